@@ -1,0 +1,3 @@
+# Algorithm 1 with its coverage loop.
+name: toil
+max_passes: 5       # passes over the training tasks; a warning when hit

@@ -1,0 +1,27 @@
+# TOIL: train on `n_train` tasks, evaluate on `n_test` held-out tasks.
+# Every group below is a plug-point; `python scripts/train.py learner=rf` swaps one.
+defaults:
+  - domain: airplane
+  - setting: observable
+  - algo: toil
+  - learner: tvlqr        # best measured on the airplane (see README)
+  - detector: mmd
+  - oracle: casadi
+  - _self_
+
+seed: 0            # training tasks and everything random in training
+test_seed: 1       # the held-out test tasks have a seed of their own (same for every algo)
+n_train: 30        # training tasks (oracle calls from x0)
+n_test: 50
+n_val: 30          # validation tasks for choosing the bandwidth (rollouts only, no oracle calls)
+max_steps: 40      # rollout step budget H (room for mid-rollout replans)
+save_generator: true
+
+hydra:
+  run:
+    dir: outputs/${algo.name}-${learner.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

@@ -1,0 +1,19 @@
+# Paper section 5.1: fly at constant speed around circular obstacles into a goal disk.
+_target_: domains.airplane.domain.AirplaneDomain
+start: [0.0, 0.0, 0.0, 0.0]     # [x, y, theta, thetadot]; theta = 0 faces +y
+goal: [0.0, 100.0]
+goal_radius: 2.0
+obstacles:                      # [x, y, r]
+  - [1.5, 20.0, 4.0]
+  - [-4.0, 42.0, 4.0]
+  - [3.5, 62.0, 4.0]
+  - [-2.0, 82.0, 3.0]
+speed_range: [5.0, 30.0]        # the dynamics parameter v ~ U(speed_range)
+gain: 1.0                       # d(thetadot)/dt = gain * u
+u_max: 3.0                      # |u| bound, part of success
+thetadot_max: 1.5               # the oracle's turn-rate bound
+max_substep: 0.05               # RK4 substep bound of the simulator (s)
+dt_clip: [0.5, 1.5]             # feedback may scale a knot's duration within this range
+lqr_q: [1.0, 1.0, 10.0, 1.0]
+lqr_r: [1.0, 10.0]              # [u, dt]
+lqr_qf: [100.0, 100.0, 10.0, 1.0]

@@ -1,0 +1,14 @@
+# CasADi + IPOPT, direct multiple shooting, free final time (airplane).
+_target_: domains.airplane.oracle.AirplaneOracle
+n_knots: 21
+substeps: 4             # RK4 substeps per interval inside the NLP
+obstacle_margin: 0.5    # metres of clearance required at every NLP substep
+goal_fraction: 0.5      # final knot within this fraction of the goal radius
+w_clear: 0.1            # weight of the (saturated, knot-averaged) clearance reward
+clear_saturation: 5.0
+v_ref: 15.0             # effort term is scaled by (v_ref / v)^3
+time_bounds: [0.9, 1.6] # T within these multiples of distance / v (plus turning time)
+n_retries: 2            # extra initial guesses (paths bent left / right) after a failure
+retry_bulge: 8.0
+max_iter: 1000
+max_cpu_time: 10.0      # seconds per IPOPT solve

@@ -1,0 +1,181 @@
+"""The airplane domain (paper section 5.1): reach a goal disk around circular obstacles.
+
+Geometry is configuration; the constructor validates it so a bad layout stops before
+any oracle call with a one-line `ConfigError`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from domains.airplane import dynamics
+from toil.domain import StepResult, Task
+from toil.errors import ConfigError
+
+
+def _vector(key: str, value, lengths: Sequence[int]) -> np.ndarray:
+    try:
+        arr = np.asarray(list(value), dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(key, value, f"expected a list of {' or '.join(map(str, lengths))} numbers")
+    if arr.ndim != 1 or len(arr) not in lengths or not np.all(np.isfinite(arr)):
+        raise ConfigError(key, value, f"expected a list of {' or '.join(map(str, lengths))} finite numbers")
+    return arr
+
+
+def _positive(key: str, value) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(key, value, "expected a positive number")
+    if not (math.isfinite(number) and number > 0):
+        raise ConfigError(key, value, "expected a positive number")
+    return number
+
+
+class AirplaneDomain:
+    """Observable setting: the speed `v` is the dynamics parameter, the gain is fixed."""
+
+    name = "airplane"
+    state_dim = 4
+    control_dim = 1
+    param_names = ("speed", "gain")
+    observed_param_indices = (0,)  # observable setting: the condition is the speed, params[0]
+
+    def __init__(self, start=(0.0, 0.0, 0.0, 0.0), goal=(0.0, 100.0), goal_radius=2.0,
+                 obstacles=(), speed_range=(5.0, 30.0), gain=1.0, u_max=3.0,
+                 thetadot_max=1.5, max_substep=0.05, dt_clip=(0.5, 1.5),
+                 lqr_q=(1.0, 1.0, 10.0, 1.0), lqr_r=(1.0, 10.0), lqr_qf=(100.0, 100.0, 10.0, 1.0)):
+        start = _vector("domain.start", start, (2, 3, 4))
+        self.x0 = np.concatenate([start, np.zeros(4 - len(start))])
+        self.goal = _vector("domain.goal", goal, (2,))
+        self.goal_radius = _positive("domain.goal_radius", goal_radius)
+        self.obstacles = self._validate_obstacles(obstacles)
+        self.speed_range = self._validate_range("domain.speed_range", speed_range)
+        self.gain = _positive("domain.gain", gain)
+        self.u_max = _positive("domain.u_max", u_max)
+        self.thetadot_max = _positive("domain.thetadot_max", thetadot_max)
+        self.max_substep = _positive("domain.max_substep", max_substep)
+        if self.max_substep > 0.05:
+            raise ConfigError("domain.max_substep", max_substep, "must be at most 0.05 s")
+        lo, hi = _vector("domain.dt_clip", dt_clip, (2,))
+        if not 0 < lo <= 1 <= hi:
+            raise ConfigError("domain.dt_clip", dt_clip, "expected [lo, hi] with 0 < lo <= 1 <= hi")
+        self.dt_clip = (float(lo), float(hi))
+        self._lqr = {"Q": _vector("domain.lqr_q", lqr_q, (4,)), "R": _vector("domain.lqr_r", lqr_r, (2,)),
+                     "Qf": _vector("domain.lqr_qf", lqr_qf, (4,))}
+        self._check_geometry()
+
+    # -- validation -------------------------------------------------------------------
+    @staticmethod
+    def _validate_obstacles(obstacles) -> np.ndarray:
+        try:
+            rows = [list(o) for o in obstacles]
+        except TypeError:
+            raise ConfigError("domain.obstacles", obstacles, "expected a list of [x, y, r]")
+        arr = np.zeros((0, 3))
+        if rows:
+            if any(len(r) != 3 for r in rows):
+                raise ConfigError("domain.obstacles", obstacles, "each obstacle must be [x, y, r]")
+            try:
+                arr = np.asarray(rows, dtype=float)
+            except (TypeError, ValueError):
+                raise ConfigError("domain.obstacles", obstacles, "each obstacle must be 3 numbers [x, y, r]")
+        for i, (x, y, r) in enumerate(arr):
+            if not np.all(np.isfinite([x, y, r])):
+                raise ConfigError(f"domain.obstacles[{i}]", [x, y, r], "expected finite numbers")
+            if r <= 0:
+                raise ConfigError(f"domain.obstacles[{i}]", [x, y, r], "radius must be positive")
+        return arr
+
+    @staticmethod
+    def _validate_range(key: str, value) -> tuple[float, float]:
+        lo, hi = _vector(key, value, (2,))
+        if not (0 < lo < hi):
+            raise ConfigError(key, value, "expected [lo, hi] with 0 < lo < hi (a non-empty range)")
+        return float(lo), float(hi)
+
+    def _check_geometry(self):
+        start = self.x0[:2]
+        for i, (x, y, r) in enumerate(self.obstacles):
+            centre = np.array([x, y])
+            if np.linalg.norm(start - centre) <= r:
+                raise ConfigError(f"domain.obstacles[{i}]", [x, y, r],
+                                  f"covers the start {start.tolist()}; move it or shrink it")
+            if np.linalg.norm(self.goal - centre) <= r + self.goal_radius:
+                raise ConfigError(f"domain.obstacles[{i}]", [x, y, r],
+                                  f"overlaps the goal disk {self.goal.tolist()} r={self.goal_radius}")
+        if np.linalg.norm(start - self.goal) <= self.goal_radius:
+            raise ConfigError("domain.start", self.x0.tolist(), "lies inside the goal disk already")
+
+    # -- tasks and features -------------------------------------------------------------
+    def sample_tasks(self, n: int, rng: np.random.Generator) -> list[Task]:
+        speeds = rng.uniform(*self.speed_range, size=n)
+        return [Task(params=np.array([v, self.gain]), condition=np.array([v])) for v in speeds]
+
+    def features(self, states: np.ndarray, condition: np.ndarray) -> np.ndarray:
+        states = np.atleast_2d(states)
+        cond = np.broadcast_to(np.asarray(condition, dtype=float), (len(states), len(condition)))
+        return np.concatenate([states, cond], axis=1)
+
+    def state_difference(self, states: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        diff = np.asarray(states, dtype=float) - reference
+        diff[..., 2] = (diff[..., 2] + np.pi) % (2 * np.pi) - np.pi
+        return diff
+
+    def lqr_weights(self) -> dict:
+        return self._lqr
+
+    # -- simulation and judgement -------------------------------------------------------
+    def n_substeps(self, duration: float) -> int:
+        return dynamics.n_substeps(duration, self.max_substep)
+
+    def step_batch(self, states, controls, durations, params, n_substeps: int) -> np.ndarray:
+        params = np.atleast_2d(params)
+        return dynamics.integrate(states, np.asarray(controls).reshape(len(np.atleast_2d(states)), -1)[:, 0],
+                                  durations, params[:, 0], params[:, 1], n_substeps)[-1]
+
+    def clip_control(self, control, duration, nominal_duration):
+        u = np.clip(control, -self.u_max, self.u_max)
+        dt = float(np.clip(duration, self.dt_clip[0] * nominal_duration, self.dt_clip[1] * nominal_duration))
+        return u, dt
+
+    def judge_points(self, points: np.ndarray) -> tuple[str | None, int]:
+        """First event along a fine path: ("goal" | "collision" | None, index of that point)."""
+        xy = points[:, :2]
+        if not np.all(np.isfinite(points)):
+            return "invalid", int(np.argmin(np.all(np.isfinite(points), axis=1)))
+        inside_goal = np.sum((xy - self.goal) ** 2, axis=1) <= self.goal_radius ** 2
+        if len(self.obstacles):
+            d2 = np.sum((xy[:, None, :] - self.obstacles[None, :, :2]) ** 2, axis=2)
+            inside_obstacle = np.any(d2 < self.obstacles[None, :, 2] ** 2, axis=1)
+        else:
+            inside_obstacle = np.zeros(len(xy), bool)
+        event = inside_goal | inside_obstacle
+        if not event.any():
+            return None, -1
+        i = int(np.argmax(event))
+        return ("collision" if inside_obstacle[i] else "goal"), i
+
+    def step(self, state, control, duration, params) -> StepResult:
+        control = np.asarray(control, dtype=float).reshape(-1)
+        if (not np.isfinite(duration) or duration <= 0 or not np.all(np.isfinite(control))
+                or np.any(np.abs(control) > self.u_max + 1e-9)):
+            return StepResult(np.asarray(state, dtype=float), "invalid")
+        points = dynamics.integrate(state, control[0], duration, params[0], params[1],
+                                    self.n_substeps(duration))[:, 0]
+        status, _ = self.judge_points(points[1:])
+        return StepResult(points[-1], status)
+
+    def judge_plan(self, x0, controls, durations, params) -> tuple[str | None, np.ndarray, np.ndarray]:
+        """Judge an open-loop plan from its executed controls: (status, fine path, knot states)."""
+        controls = np.asarray(controls, dtype=float).reshape(len(durations), -1)
+        if np.any(np.abs(controls) > self.u_max + 1e-9) or np.any(np.asarray(durations) <= 0):
+            return "invalid", np.atleast_2d(x0), np.atleast_2d(x0)
+        fine, knots = dynamics.simulate_path(x0, controls, durations, params[0], params[1],
+                                             self.max_substep)
+        status, _ = self.judge_points(fine)
+        return status, fine, knots

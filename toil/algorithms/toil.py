@@ -1,0 +1,146 @@
+"""Algorithm 1 (TOIL): initial oracle trajectories, local controllers, coverage loop.
+
+Phases, as in the paper's pseudocode:
+  1. Optimize from x0 for every training task; one local controller per trajectory.
+  2. Choose the MMD bandwidth (a number, the median heuristic, or by validation
+     rollouts on held-out tasks, which costs no oracle call).
+  3. Coverage loop: execute Pi on every training task; wherever no controller covers
+     the state, Optimize from that state and add a controller; repeat until a pass
+     makes no oracle call (or `max_passes`, with a warning). States where the oracle
+     failed are remembered and given up, not retried every pass.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from toil.detectors.mmd import median_heuristic
+from toil.errors import ConfigError
+from toil.generator import (ControllerSpec, FeatureScaler, TrajectoryGenerator,
+                            build_local_controller)
+from toil.oracle_store import OracleLedger
+from toil.rollout import generator_policy, rollout
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ToilReport:
+    initial_failures: int = 0
+    passes: int = 0
+    coverage_calls: int = 0
+    hit_max_passes: bool = False
+    given_up_states: int = 0
+    bandwidth: float = 0.0
+    bandwidth_validation: list = field(default_factory=list)
+    median_bandwidth: float = 0.0
+
+
+def initial_controllers(domain, ledger: OracleLedger, spec: ControllerSpec, tasks, feedback_params,
+                        report: ToilReport):
+    """Phase 1: one oracle trajectory from x0 per training task, and the feature scaler."""
+    trajectories = []
+    for i, task in enumerate(tasks):
+        traj = ledger.solve(domain.x0, task, reason="initial", task_index=i)
+        if traj:
+            trajectories.append((i, traj))
+        else:
+            report.initial_failures += 1
+            log.warning("initial oracle call for task %d failed: %s", i, traj.reason)
+    if not trajectories:
+        raise RuntimeError("the oracle failed on every training task; nothing to learn from")
+    all_features = np.vstack([domain.features(t.states, t.condition) for _, t in trajectories])
+    scaler = FeatureScaler().fit(all_features)
+    controllers = [build_local_controller(domain, t, scaler, spec, feedback_params,
+                                          origin={"reason": "initial", "task": i})
+                   for i, t in trajectories]
+    return scaler, controllers
+
+
+def choose_bandwidth(generator: TrajectoryGenerator, detector_cfg, val_tasks, max_steps,
+                     report: ToilReport) -> float:
+    """Phase 2: the bandwidth rule (number | 'median' | 'auto' by validation rollouts)."""
+    feats = np.vstack([c.features for c in generator.controllers])
+    report.median_bandwidth = median_heuristic(feats)
+    choice = detector_cfg.get("bandwidth", "auto")
+    if choice == "median":
+        return report.median_bandwidth
+    if choice != "auto":
+        return float(choice)
+    candidates = [report.median_bandwidth if c == "median" else float(c)
+                  for c in detector_cfg.get("candidates", [0.05, 0.1, 0.2, 0.4, "median"])]
+    candidates = sorted(set(candidates))
+    results = []
+    for h in candidates:
+        gen_h = generator.with_bandwidth(h)
+        runs = [rollout(generator.domain, generator_policy(gen_h), t, max_steps) for t in val_tasks]
+        results.append({"bandwidth": h, "success_rate": float(np.mean([r.success for r in runs])),
+                        "covered_fraction": float(np.mean(np.concatenate(
+                            [r.covered[:r.n_steps] for r in runs])))})
+    report.bandwidth_validation = results
+    best = max(r["success_rate"] for r in results)
+    tied = [r["bandwidth"] for r in results if r["success_rate"] == best]
+    return tied[(len(tied) - 1) // 2]  # the middle of the best plateau: robust to either edge
+
+
+def coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: ControllerSpec,
+                  tasks, max_steps: int, max_passes: int, report: ToilReport):
+    """Phase 3: call the oracle from every state no controller covers, until none is left."""
+    domain = generator.domain
+    given_up: list[np.ndarray] = []
+    for pass_index in range(max_passes):
+        calls_before = ledger.calls
+        for i, task in enumerate(tasks):
+            def policy(state, condition, step, task=task, i=i):
+                row = generator.feature_row(state, condition)
+                sel = generator.select(row)
+                if not sel.covered and not _near(row, given_up, generator.bandwidth):
+                    traj = ledger.solve(state, task, reason="uncovered", task_index=i, step=step,
+                                        pass_index=pass_index)
+                    if traj:
+                        generator.add(build_local_controller(
+                            domain, traj, generator.scaler, spec, generator.feedback_params,
+                            origin={"reason": "uncovered", "task": i, "step": step}))
+                        sel = generator.select(row)
+                    else:
+                        given_up.append(row)
+                ctrl = generator.controllers[sel.index]
+                u, dt = ctrl.control(domain, np.asarray(state, float), condition, sel.knot, row)
+                return u, dt, sel
+            rollout(domain, policy, task, max_steps)
+        report.passes = pass_index + 1
+        if ledger.calls == calls_before:
+            break
+    else:
+        report.hit_max_passes = True
+        log.warning("coverage loop stopped at max_passes=%d with uncovered states left", max_passes)
+    report.coverage_calls = sum(1 for e in ledger.events if e["reason"] == "uncovered")
+    report.given_up_states = len(given_up)
+
+
+def _near(row, points, radius) -> bool:
+    return any(np.linalg.norm(row - p) < radius for p in points)
+
+
+def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg, train_tasks,
+               val_tasks, max_steps: int, max_passes: int, feedback_params=()):
+    """Algorithm 1. Returns the generator Pi and a report of what the loop did."""
+    if max_passes < 0:
+        raise ConfigError("algo.max_passes", max_passes, "expected a non-negative integer")
+    report = ToilReport()
+    scaler, controllers = initial_controllers(domain, ledger, spec, train_tasks, feedback_params, report)
+    generator = TrajectoryGenerator(domain, scaler, 1.0, spec, feedback_params)
+    for c in controllers:
+        generator.add(c)
+    report.bandwidth = choose_bandwidth(generator, detector_cfg, val_tasks, max_steps, report)
+    generator = generator.with_bandwidth(report.bandwidth)
+    log.info("bandwidth %.4g (median heuristic %.4g)", report.bandwidth, report.median_bandwidth)
+    t0 = time.perf_counter()
+    coverage_loop(generator, ledger, spec, train_tasks, max_steps, max_passes, report)
+    log.info("coverage loop: %d passes, %d oracle calls, %d states given up, %.1fs",
+             report.passes, report.coverage_calls, report.given_up_states, time.perf_counter() - t0)
+    return generator, report

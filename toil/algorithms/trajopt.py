@@ -1,0 +1,30 @@
+"""Online trajectory optimization: solve from x0 for each test task and execute the plan.
+
+The plan is executed open loop through the same simulator that judges every method; a
+solve that fails (or whose plan fails when re-simulated) is a failed test instance.
+Generation time is the solve's wall time.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from toil.rollout import plan_policy, rollout
+from toil.types import Rollout
+
+
+def run_trajopt(domain, ledger, tasks, max_steps: int) -> list[Rollout]:
+    rollouts = []
+    for i, task in enumerate(tasks):
+        t0 = time.perf_counter()
+        plan = ledger.solve(domain.x0, task, reason="online", task_index=i)
+        solve_time = time.perf_counter() - t0
+        if plan:
+            r = rollout(domain, plan_policy(plan.controls, plan.durations), task, max_steps)
+        else:
+            r = rollout(domain, lambda s, c, t: (None, None, None), task, max_steps)
+            r = Rollout(**{**r.__dict__, "outcome": "oracle_failure", "success": False})
+        rollouts.append(Rollout(**{**r.__dict__, "control_time_s": solve_time}))
+    return rollouts

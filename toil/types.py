@@ -1,0 +1,112 @@
+"""Frozen, self-validating records that flow between the pieces of TOIL.
+
+A `Trajectory` is what an oracle returns (and what a local controller is fit to);
+an `OracleFailure` is what it returns instead when it could not produce a verified
+plan. A `Rollout` is one closed-loop execution of a policy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def _as_float_array(name: str, value, ndim: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim != ndim:
+        raise ValueError(f"{name} must have {ndim} dimensions, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return arr
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """An open-loop plan verified by simulation.
+
+    states[k] is the state at knot k (k = 0..N), controls[k] is held for
+    durations[k] seconds between knot k and knot k+1 (zero-order hold).
+    `params` are the dynamics parameters it was planned for, `condition` the vector a
+    policy conditions on (the dynamics parameter when observable, the observation when
+    partially observable).
+    """
+
+    states: np.ndarray
+    controls: np.ndarray
+    durations: np.ndarray
+    params: np.ndarray
+    condition: np.ndarray
+    info: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self):
+        states = _as_float_array("states", self.states, 2)
+        controls = _as_float_array("controls", self.controls, 2)
+        durations = _as_float_array("durations", self.durations, 1)
+        params = _as_float_array("params", self.params, 1)
+        condition = _as_float_array("condition", self.condition, 1)
+        if len(states) != len(controls) + 1:
+            raise ValueError(
+                f"len(states) must be len(controls) + 1, got {len(states)} and {len(controls)}"
+            )
+        if len(durations) != len(controls):
+            raise ValueError(
+                f"len(durations) must equal len(controls), got {len(durations)} and {len(controls)}"
+            )
+        if np.any(durations <= 0):
+            raise ValueError(f"durations must be positive, got min {durations.min()}")
+        for name, arr in (("states", states), ("controls", controls), ("durations", durations),
+                          ("params", params), ("condition", condition)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    @property
+    def n_knots(self) -> int:
+        return len(self.states)
+
+    @property
+    def horizon(self) -> int:
+        return len(self.controls)
+
+
+@dataclass(frozen=True)
+class OracleFailure:
+    """An oracle call that produced no usable trajectory, and why."""
+
+    reason: str
+    info: dict = field(default_factory=dict, compare=False)
+
+    def __bool__(self) -> bool:  # a failure is falsy, so `if result:` reads naturally
+        return False
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """One closed-loop execution, padded to `max_steps` steps after it ends.
+
+    Steps after the episode ended (goal reached, collision, or error) have duration 0,
+    control 0, and repeat the final state; `n_steps` says how many steps were real.
+    """
+
+    states: np.ndarray  # (H+1, dx)
+    controls: np.ndarray  # (H, du)
+    durations: np.ndarray  # (H,)
+    selected: np.ndarray  # (H,) int, -1 where no controller was used (padding / trajopt)
+    covered: np.ndarray  # (H,) bool
+    success: bool
+    outcome: str  # "goal", "collision", "timeout", "invalid"
+    n_steps: int
+    control_time_s: float  # wall time spent computing controls (select + predict)
+    params: np.ndarray
+    condition: np.ndarray
+    mmd: np.ndarray | None = None  # (H, K) MMD scores of each step, when recorded
+
+    def __post_init__(self):
+        H = len(self.controls)
+        if len(self.states) != H + 1:
+            raise ValueError(f"rollout states must have {H + 1} rows, got {len(self.states)}")
+        for name in ("durations", "selected", "covered"):
+            if len(getattr(self, name)) != H:
+                raise ValueError(f"rollout {name} must have {H} rows, got {len(getattr(self, name))}")
+        if not 0 <= self.n_steps <= H:
+            raise ValueError(f"n_steps must be in [0, {H}], got {self.n_steps}")
