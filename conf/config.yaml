@@ -8,6 +8,7 @@ defaults:
   - detector: mmd
   - oracle: casadi
   - _self_
+  - experiment: null   # e.g. experiment=paper (files in conf/experiment/)
 
 seed: 0            # training tasks and everything random in training
 test_seed: 1       # the held-out test tasks have a seed of their own (same for every algo)

@@ -50,9 +50,10 @@ def _int_at_least(cfg, key: str, lo: int):
 
 def validate_config(cfg: DictConfig):
     for key, lo in (("n_train", 1), ("n_test", 1), ("n_val", 1), ("max_steps", 1), ("seed", 0),
-                    ("test_seed", 0), ("algo.max_passes", 0)):
-        if OmegaConf.select(cfg, key) is not None or key != "algo.max_passes":
-            _int_at_least(cfg, key, lo)
+                    ("test_seed", 0)):
+        _int_at_least(cfg, key, lo)
+    if cfg.algo.name == "toil":
+        _int_at_least(cfg, "algo.max_passes", 0)
     if cfg.setting.name not in SETTINGS:
         raise ConfigError("setting", cfg.setting.name, f"valid settings are {', '.join(SETTINGS)}")
     if cfg.algo.name not in ALGOS:
@@ -67,10 +68,24 @@ def validate_config(cfg: DictConfig):
             raise ConfigError("detector.bandwidth", bw, "expected 'auto', 'median' or a positive number")
 
 
-def build_domain(cfg: DictConfig):
+def instantiate_checked(node, **kwargs):
+    """hydra.utils.instantiate, with a ConfigError raised inside re-raised as itself."""
+    from hydra.errors import InstantiationException
     from hydra.utils import instantiate
 
-    return instantiate(cfg.domain, _convert_="all")
+    try:
+        return instantiate(node, _convert_="all", **kwargs)
+    except InstantiationException as exc:
+        cause = exc.__cause__
+        while cause is not None and not isinstance(cause, ConfigError):
+            cause = cause.__cause__
+        if cause is not None:
+            raise cause from None
+        raise
+
+
+def build_domain(cfg: DictConfig):
+    return instantiate_checked(cfg.domain)
 
 
 def make_tasks(domain, cfg: DictConfig):
@@ -82,8 +97,6 @@ def make_tasks(domain, cfg: DictConfig):
 
 # -- train ----------------------------------------------------------------------------------------
 def train_main(cfg: DictConfig, run_dir: Path) -> dict:
-    from hydra.utils import instantiate
-
     from toil.algorithms.toil import train_toil
     from toil.algorithms.trajopt import run_trajopt
     from toil.evaluation import evaluate_generator, rollout_metrics, save_json, save_rollouts
@@ -92,8 +105,8 @@ def train_main(cfg: DictConfig, run_dir: Path) -> dict:
     try:  # every check that can fail on user input runs before the first oracle call
         validate_config(cfg)
         domain = build_domain(cfg)
-        spec = instantiate(cfg.learner, _convert_="all")
-        oracle = instantiate(cfg.oracle, domain=domain, _convert_="all")
+        spec = instantiate_checked(cfg.learner)
+        oracle = instantiate_checked(cfg.oracle, domain=domain)
     except ConfigError as exc:
         fail(str(exc))
     train_tasks, val_tasks, test_tasks = make_tasks(domain, cfg)

@@ -84,11 +84,11 @@ class AirplaneDomain:
                 arr = np.asarray(rows, dtype=float)
             except (TypeError, ValueError):
                 raise ConfigError("domain.obstacles", obstacles, "each obstacle must be 3 numbers [x, y, r]")
-        for i, (x, y, r) in enumerate(arr):
-            if not np.all(np.isfinite([x, y, r])):
-                raise ConfigError(f"domain.obstacles[{i}]", [x, y, r], "expected finite numbers")
-            if r <= 0:
-                raise ConfigError(f"domain.obstacles[{i}]", [x, y, r], "radius must be positive")
+        for i, row in enumerate(arr.tolist()):
+            if not np.all(np.isfinite(row)):
+                raise ConfigError(f"domain.obstacles[{i}]", row, "expected finite numbers")
+            if row[2] <= 0:
+                raise ConfigError(f"domain.obstacles[{i}]", row, "radius must be positive")
         return arr
 
     @staticmethod
@@ -100,7 +100,7 @@ class AirplaneDomain:
 
     def _check_geometry(self):
         start = self.x0[:2]
-        for i, (x, y, r) in enumerate(self.obstacles):
+        for i, (x, y, r) in enumerate(self.obstacles.tolist()):
             centre = np.array([x, y])
             if np.linalg.norm(start - centre) <= r:
                 raise ConfigError(f"domain.obstacles[{i}]", [x, y, r],

@@ -21,6 +21,7 @@ import numpy as np
 
 from domains.airplane.domain import AirplaneDomain
 from toil.domain import Task
+from toil.errors import ConfigError
 from toil.types import OracleFailure, Trajectory
 
 
@@ -30,8 +31,20 @@ class AirplaneOracle:
                  clear_saturation: float = 5.0, v_ref: float = 15.0,
                  time_bounds: tuple[float, float] = (0.9, 1.6), n_retries: int = 2,
                  retry_bulge: float = 8.0, max_iter: int = 1000, max_cpu_time: float = 10.0):
-        if int(n_knots) < 3:
-            raise ValueError(f"oracle.n_knots must be at least 3, got {n_knots}")
+        for key, value, lo in (("n_knots", n_knots, 3), ("substeps", substeps, 1), ("n_retries", n_retries, 0),
+                               ("max_iter", max_iter, 1)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+                raise ConfigError(f"oracle.{key}", value, f"expected an integer >= {lo}")
+        for key, value in (("obstacle_margin", obstacle_margin), ("w_clear", w_clear)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ConfigError(f"oracle.{key}", value, "expected a non-negative number")
+        for key, value in (("v_ref", v_ref), ("max_cpu_time", max_cpu_time), ("clear_saturation", clear_saturation)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"oracle.{key}", value, "expected a positive number")
+        if not (isinstance(goal_fraction, (int, float)) and 0 < goal_fraction <= 1):
+            raise ConfigError("oracle.goal_fraction", goal_fraction, "expected a number in (0, 1]")
+        if len(time_bounds) != 2 or not 0 < time_bounds[0] < time_bounds[1]:
+            raise ConfigError("oracle.time_bounds", list(time_bounds), "expected [lo, hi] with 0 < lo < hi")
         self.domain = domain
         self.n_intervals = int(n_knots) - 1
         self.substeps = int(substeps)
