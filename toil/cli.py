@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,6 @@ from toil.errors import ConfigError, GeneratorFileError
 log = logging.getLogger("toil")
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 SETTINGS = ("observable",)
-ALGOS = ("toil", "trajopt")
 
 
 def fail(message: str, code: int = 2):
@@ -56,8 +56,8 @@ def validate_config(cfg: DictConfig):
         _int_at_least(cfg, "algo.max_passes", 0)
     if cfg.setting.name not in SETTINGS:
         raise ConfigError("setting", cfg.setting.name, f"valid settings are {', '.join(SETTINGS)}")
-    if cfg.algo.name not in ALGOS:
-        raise ConfigError("algo", cfg.algo.name, f"valid algorithms are {', '.join(ALGOS)}")
+    if cfg.algo.name not in ALGORITHMS:
+        raise ConfigError("algo", cfg.algo.name, f"valid algorithms are {', '.join(ALGORITHMS)}")
     bw = cfg.detector.bandwidth
     if bw not in ("auto", "median"):
         try:
@@ -96,13 +96,60 @@ def make_tasks(domain, cfg: DictConfig):
 
 
 # -- train ----------------------------------------------------------------------------------------
-def train_main(cfg: DictConfig, run_dir: Path) -> dict:
+@dataclass
+class RunContext:
+    """Everything an algorithm entry point needs; built after validation, before any oracle call."""
+
+    cfg: DictConfig
+    domain: object
+    spec: object  # ControllerSpec from the learner= group
+    ledger: object  # OracleLedger: every oracle call goes through it
+    train_tasks: list
+    val_tasks: list
+    test_tasks: list
+    run_dir: Path
+
+
+def run_toil(ctx: RunContext):
+    """Algorithm 1, then Algorithm 3 on the test tasks. Returns (rollouts, metrics, generator)."""
     from toil.algorithms.toil import train_toil
+    from toil.evaluation import evaluate_generator
+
+    t0 = time.perf_counter()
+    feedback = ctx.domain.observed_param_indices if ctx.spec.feedback else ()
+    generator, report = train_toil(ctx.domain, ctx.ledger, ctx.spec, ctx.cfg.detector, ctx.train_tasks,
+                                   ctx.val_tasks, ctx.cfg.max_steps, ctx.cfg.algo.max_passes, feedback)
+    metrics = {"training_time_s": time.perf_counter() - t0, "oracle_calls": ctx.ledger.calls,
+               "oracle_failures": ctx.ledger.failures, "oracle_solve_time_s": ctx.ledger.solve_time_s,
+               "n_controllers": len(generator), "bandwidth": report.bandwidth,
+               "median_bandwidth": report.median_bandwidth, "bandwidth_validation": report.bandwidth_validation,
+               "coverage_passes": report.passes, "coverage_oracle_calls": report.coverage_calls,
+               "given_up_states": report.given_up_states, "hit_max_passes": report.hit_max_passes,
+               "initial_oracle_failures": report.initial_failures}
+    if ctx.cfg.save_generator:
+        generator.save(ctx.run_dir / "generator.npz")
+    return evaluate_generator(generator, ctx.test_tasks, ctx.cfg.max_steps), metrics, generator
+
+
+def run_online_trajopt(ctx: RunContext):
     from toil.algorithms.trajopt import run_trajopt
-    from toil.evaluation import evaluate_generator, rollout_metrics, save_json, save_rollouts
+
+    rollouts = run_trajopt(ctx.domain, ctx.ledger, ctx.test_tasks, ctx.cfg.max_steps)
+    metrics = {"learner": None, "training_time_s": 0.0, "oracle_calls": 0,
+               "online_oracle_calls": ctx.ledger.calls, "oracle_failures": ctx.ledger.failures,
+               "n_controllers": 0}
+    return rollouts, metrics, None
+
+
+# algo name -> entry point(ctx) -> (test rollouts, metrics, generator or None)
+ALGORITHMS = {"toil": run_toil, "trajopt": run_online_trajopt}
+
+
+def prepare(cfg: DictConfig, run_dir: Path) -> RunContext:
+    """Validate everything a user can get wrong, then build the pieces. No oracle call yet."""
     from toil.oracle_store import OracleLedger
 
-    try:  # every check that can fail on user input runs before the first oracle call
+    try:
         validate_config(cfg)
         domain = build_domain(cfg)
         spec = instantiate_checked(cfg.learner)
@@ -110,32 +157,22 @@ def train_main(cfg: DictConfig, run_dir: Path) -> dict:
     except ConfigError as exc:
         fail(str(exc))
     train_tasks, val_tasks, test_tasks = make_tasks(domain, cfg)
-    ledger = OracleLedger(oracle, run_dir / "oracle")
-    metrics = {"algo": cfg.algo.name, "domain": domain.name, "setting": cfg.setting.name,
-               "learner": spec.name if cfg.algo.name != "trajopt" else None,
-               "seed": cfg.seed, "test_seed": cfg.test_seed, "n_train": cfg.n_train,
+    return RunContext(cfg, domain, spec, OracleLedger(oracle, run_dir / "oracle"), train_tasks, val_tasks,
+                      test_tasks, run_dir)
+
+
+def train_main(cfg: DictConfig, run_dir: Path) -> dict:
+    from toil.evaluation import rollout_metrics, save_json, save_rollouts
+
+    ctx = prepare(cfg, run_dir)
+    oracle = ctx.ledger.oracle
+    metrics = {"algo": cfg.algo.name, "domain": ctx.domain.name, "setting": cfg.setting.name,
+               "learner": ctx.spec.name, "seed": cfg.seed, "test_seed": cfg.test_seed, "n_train": cfg.n_train,
                "oracle_build_time_s": getattr(oracle, "build_time_s", None)}
-    t0 = time.perf_counter()
-    if cfg.algo.name == "toil":
-        feedback = domain.observed_param_indices if spec.feedback else ()
-        generator, report = train_toil(domain, ledger, spec, cfg.detector, train_tasks, val_tasks,
-                                       cfg.max_steps, cfg.algo.max_passes, feedback)
-        metrics["training_time_s"] = time.perf_counter() - t0
-        metrics.update(oracle_calls=ledger.calls, oracle_failures=ledger.failures,
-                       oracle_solve_time_s=ledger.solve_time_s, n_controllers=len(generator),
-                       bandwidth=report.bandwidth, median_bandwidth=report.median_bandwidth,
-                       bandwidth_validation=report.bandwidth_validation, coverage_passes=report.passes,
-                       coverage_oracle_calls=report.coverage_calls, given_up_states=report.given_up_states,
-                       hit_max_passes=report.hit_max_passes, initial_oracle_failures=report.initial_failures)
-        if cfg.save_generator:
-            generator.save(run_dir / "generator.npz")
-        rollouts = evaluate_generator(generator, test_tasks, cfg.max_steps)
-    else:
-        rollouts = run_trajopt(domain, ledger, test_tasks, cfg.max_steps)
-        metrics.update(training_time_s=0.0, oracle_calls=0, online_oracle_calls=ledger.calls,
-                       oracle_failures=ledger.failures, n_controllers=0)
+    rollouts, algo_metrics, _generator = ALGORITHMS[cfg.algo.name](ctx)
+    metrics.update(algo_metrics)
     metrics.update(rollout_metrics(rollouts))
-    save_rollouts(run_dir / "rollouts.npz", domain, rollouts)
+    save_rollouts(run_dir / "rollouts.npz", ctx.domain, rollouts)
     save_json(run_dir / "metrics.json", metrics)
     print(summary_line(metrics, run_dir))
     return metrics
