@@ -75,10 +75,11 @@ class OracleLedger:
         self.solve_time_s = 0.0
         self.events: list[dict] = []  # one per call: from which state, why, what came back
 
-    def solve(self, x0, task, reason: str, **context) -> Trajectory | OracleFailure:
+    def solve(self, x0, task, reason: str, oracle=None, **context) -> Trajectory | OracleFailure:
+        """One oracle call (by `oracle` if given, e.g. one built for fewer knots)."""
         t0 = time.perf_counter()
         try:
-            result = self.oracle.solve(x0, task)
+            result = (oracle or self.oracle).solve(x0, task)
         except Exception as exc:  # an oracle that raises is a failed call, not a crash
             result = OracleFailure(reason=f"oracle raised {type(exc).__name__}: {exc}")
         elapsed = time.perf_counter() - t0

@@ -1,0 +1,13 @@
+# The paper's baseline 3: DAgger with the trajectory optimizer as the expert.
+name: dagger
+iterations: 4
+beta0: 1.0          # iteration 1 follows the expert
+beta_decay: 0.5     # beta_i = beta0 * beta_decay^i
+min_intervals: 2    # smallest knot budget of a label's plan
+regressor_name: rf
+regressor:
+  _target_: toil.learners.forest.RandomForest
+  n_estimators: 100
+  bootstrap: true
+  max_features: 1.0
+  random_state: 0

@@ -1,0 +1,9 @@
+# The paper's baseline 2: one random forest on all pairs of the initial trajectories.
+name: supervised
+regressor_name: rf
+regressor:
+  _target_: toil.learners.forest.RandomForest
+  n_estimators: 100
+  bootstrap: true
+  max_features: 1.0
+  random_state: 0

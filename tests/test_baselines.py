@@ -1,0 +1,72 @@
+"""Baselines (supervised, DAgger, nearest) and the side-by-side benchmark, at tiny sizes."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toil.algorithms.nearest import NearestPlanPolicy
+from toil.types import Trajectory
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run(script, *args):
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=900)
+
+
+def test_nearest_picks_the_plan_with_the_nearest_condition():
+    plans = [Trajectory(np.zeros((2, 4)), np.zeros((1, 1)), np.ones(1), np.array([v, 1.0]), np.array([v]))
+             for v in (5.0, 10.0, 20.0)]
+    policy = NearestPlanPolicy(plans)
+    assert policy.plan_for(np.array([11.0])).condition[0] == 10.0
+    assert policy.plan_for(np.array([100.0])).condition[0] == 20.0
+
+
+def test_supervised_makes_only_the_initial_oracle_calls(tmp_path):
+    res = run("train.py", f"hydra.run.dir={tmp_path}", "algo=supervised", "n_train=3", "n_test=2", "n_val=2")
+    assert res.returncode == 0, res.stderr[-3000:]
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["algo"] == "supervised" and m["oracle_calls"] == 3 and m["n_pairs"] == 3 * 20
+
+
+def test_dagger_labels_every_visited_state_with_an_oracle_call(tmp_path):
+    res = run("train.py", f"hydra.run.dir={tmp_path}", "algo=dagger", "n_train=2", "n_test=2", "n_val=2",
+              "algo.iterations=1", "max_steps=25")
+    assert res.returncode == 0, res.stderr[-3000:]
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    labels = [json.loads(line) for line in (tmp_path / "oracle" / "failures.jsonl").read_text().splitlines()] \
+        if (tmp_path / "oracle" / "failures.jsonl").exists() else []
+    saved = len(list((tmp_path / "oracle").glob("*.npz")))
+    assert m["oracle_calls"] == saved + len(labels) == m["oracle_failures"] + saved
+    assert m["oracle_calls"] > 2 + 10  # the 2 initial calls and at least one label per visited step
+    assert m["n_pairs"] == 2 * 20 + (m["oracle_calls"] - 2 - m["oracle_failures"])
+
+
+@pytest.mark.slow
+def test_benchmark_writes_tables_json_and_figure(tmp_path):
+    res = run("benchmark.py", f"hydra.run.dir={tmp_path}", "n_train=3", "n_val=3", "n_test=3",
+              "algo.iterations=1", "max_steps=25")
+    assert res.returncode == 0, res.stderr[-3000:]
+    results = json.loads((tmp_path / "benchmark.json").read_text())
+    assert [r["algo"] for r in results] == ["trajopt", "toil", "dagger", "supervised", "nearest"]
+    for r in results:
+        for key in ("algo", "success_rate", "generation_time_s", "training_time_s", "oracle_calls"):
+            assert key in r
+        assert (tmp_path / r["algo"] / "rollouts.npz").is_file()
+    md = (tmp_path / "benchmark.md").read_text()
+    assert md.startswith("`python scripts/benchmark.py") and "| Trajectory Generation Time |" in md
+    assert (tmp_path / "success.png").stat().st_size > 1000
+    # the same test instances for every algorithm
+    speeds = [np.load(tmp_path / r["algo"] / "rollouts.npz")["speed"] for r in results]
+    for s in speeds[1:]:
+        np.testing.assert_array_equal(s, speeds[0])
+
+
+def test_benchmark_rejects_algo_override(tmp_path):
+    res = run("benchmark.py", f"hydra.run.dir={tmp_path}", "algo=toil")
+    assert res.returncode == 2 and "benchmark_algos" in res.stderr
