@@ -1,0 +1,179 @@
+"""Nothing lost, nothing unsafe: resume after SIGKILL, injected oracle faults, determinism,
+tampered model files, and property tests for the config validators."""
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from domains.airplane.domain import AirplaneDomain
+from toil.errors import ConfigError
+from toil.generator import TrajectoryGenerator
+
+ROOT = Path(__file__).resolve().parent.parent
+TIMING_KEYS = {"training_time_s", "generation_time_s", "generation_time_median_s", "generation_time_max_s",
+               "step_time_s", "oracle_solve_time_s", "oracle_build_time_s", "oracle_calls_replayed"}
+
+
+def train(*args, **kw):
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / "train.py"), *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600, **kw)
+
+
+def load_metrics(d):
+    return json.loads((Path(d) / "metrics.json").read_text())
+
+
+def same_controls(dir_a, dir_b, domain):
+    a = TrajectoryGenerator.load(Path(dir_a) / "generator.npz", domain)
+    b = TrajectoryGenerator.load(Path(dir_b) / "generator.npz", domain)
+    assert len(a) == len(b)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        c = a.controllers[rng.integers(len(a))]
+        state = c.trajectory.states[rng.integers(c.trajectory.n_knots)] + rng.normal(0, 0.5, 4)
+        cond = c.trajectory.condition + rng.normal(0, 1.0, 1)
+        ua, dta, sa = a.act(state, cond)
+        ub, dtb, sb = b.act(state, cond)
+        np.testing.assert_array_equal(ua, ub)
+        assert dta == dtb and sa.index == sb.index
+
+
+@pytest.mark.slow
+def test_sigkill_then_resume_redoes_no_saved_oracle_call(tmp_path, airplane):
+    args = ["n_train=14", "n_val=4", "n_test=4"]
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "train.py"), f"hydra.run.dir={killed}", *args],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list((killed / "oracle").glob("*.npz"))) < 4 and proc.poll() is None:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    saved = len(list((killed / "oracle").glob("*.npz")))
+    assert 4 <= saved < 14, "the run must be killed part-way through its oracle calls"
+    assert not (killed / "metrics.json").exists()
+    res = train(f"resume={killed}")
+    assert res.returncode == 0, res.stderr[-3000:]
+    fresh = tmp_path / "fresh"
+    assert train(f"hydra.run.dir={fresh}", *args).returncode == 0
+    a, b = load_metrics(killed), load_metrics(fresh)
+    assert a["oracle_calls"] == b["oracle_calls"] and a["oracle_calls_replayed"] >= saved
+    assert {k: v for k, v in a.items() if k not in TIMING_KEYS} == {k: v for k, v in b.items() if k not in TIMING_KEYS}
+    same_controls(killed, fresh, airplane)
+
+
+def test_resume_that_asks_different_questions_is_refused(tmp_path):
+    run_dir = tmp_path / "run"
+    assert train(f"hydra.run.dir={run_dir}", "n_train=3", "n_val=2", "n_test=2").returncode == 0
+    overrides = run_dir / ".hydra" / "overrides.yaml"
+    overrides.write_text(overrides.read_text().replace("n_train=3", "n_train=3\n- seed=5"))
+    res = train(f"resume={run_dir}")
+    assert res.returncode == 2 and "resume diverged at oracle call 0" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_resume_takes_no_other_arguments(tmp_path):
+    res = train(f"resume={tmp_path}", "seed=3")
+    assert res.returncode == 2 and "takes no other arguments" in res.stderr
+
+
+def test_injected_oracle_faults_are_counted_and_training_completes(tmp_path):
+    res = train(f"hydra.run.dir={tmp_path}", "n_train=7", "n_val=3", "n_test=3", "inject_oracle_failures=3")
+    assert res.returncode == 0, res.stderr[-3000:]
+    m = load_metrics(tmp_path)
+    failures = [json.loads(x) for x in (tmp_path / "oracle" / "failures.jsonl").read_text().splitlines()]
+    injected = [f for f in failures if "injected fault" in f["failure"]]
+    assert len(injected) == m["oracle_calls"] // 3 and m["oracle_failures"] == len(failures)
+    assert m["initial_oracle_failures"] == 2  # calls 3 and 6 of the 7 initial ones
+    assert m["n_controllers"] == m["oracle_calls"] - m["oracle_failures"]  # a failure never becomes a controller
+
+
+def test_per_call_time_limit_is_a_counted_failure(airplane):
+    from domains.airplane.oracle import AirplaneOracle
+    from toil.domain import Task
+
+    oracle = AirplaneOracle(airplane, max_cpu_time=1e-4, n_retries=0)
+    result = oracle.solve(airplane.x0, Task(np.array([10.0, 1.0]), np.array([10.0])))
+    assert not result and "CpuTime" in result.reason
+
+
+def test_same_seed_gives_the_same_metrics_and_rollouts(tmp_path):
+    runs = [tmp_path / "a", tmp_path / "b"]
+    for d in runs:
+        assert train(f"hydra.run.dir={d}", "n_train=4", "n_val=3", "n_test=4", "learner=rf").returncode == 0
+    a, b = (load_metrics(d) for d in runs)
+    assert {k: v for k, v in a.items() if k not in TIMING_KEYS} == {k: v for k, v in b.items() if k not in TIMING_KEYS}
+    za, zb = (np.load(d / "rollouts.npz") for d in runs)
+    assert set(za.files) == set(zb.files)
+    for key in za.files:
+        if key != "control_time_s":
+            np.testing.assert_array_equal(za[key], zb[key], err_msg=key)
+
+
+def test_evaluate_rejects_a_tampered_generator(tmp_path):
+    run_dir = tmp_path / "run"
+    assert train(f"hydra.run.dir={run_dir}", "n_train=3", "n_val=2", "n_test=2").returncode == 0
+    with np.load(run_dir / "generator.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["c1_controls"] = arrays["c1_controls"] + 0.1
+    np.savez(run_dir / "generator.npz", **arrays)
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), f"run_dir={run_dir}"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and "checksum mismatch" in res.stderr and "Traceback" not in res.stderr
+
+
+def num(lo, hi):
+    return st.one_of(st.floats(lo, hi), st.sampled_from([float("nan"), float("inf"), -float("inf")]))
+
+
+coord = num(-200, 200)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(coord, coord, num(-5, 20)), max_size=5),
+       st.tuples(num(-10, 40), num(-10, 40)),
+       num(-3, 10), st.tuples(coord, coord))
+def test_domain_validator_accepts_or_names_the_problem(obstacles, speed_range, goal_radius, goal):
+    try:
+        d = AirplaneDomain(obstacles=[list(o) for o in obstacles], speed_range=speed_range,
+                           goal_radius=goal_radius, goal=goal)
+    except ConfigError as exc:
+        assert exc.key.startswith("domain.") and "\n" not in str(exc)
+        return
+    # accepted: the layout is usable
+    assert 0 < d.speed_range[0] < d.speed_range[1] and d.goal_radius > 0
+    for x, y, r in d.obstacles:
+        assert r > 0 and np.hypot(*(d.x0[:2] - (x, y))) > r
+        assert np.hypot(*(d.goal - (x, y))) > r + d.goal_radius
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.sampled_from(["n_train", "n_test", "n_val", "max_steps", "seed"]),
+       st.one_of(st.integers(-5, 5), st.floats(-2, 2), st.text(max_size=3), st.booleans()))
+def test_config_validator_rejects_non_integers_and_out_of_range(key, value):
+    from omegaconf import OmegaConf
+
+    from toil.cli import validate_config
+
+    base = {"n_train": 2, "n_test": 2, "n_val": 2, "max_steps": 5, "seed": 0, "test_seed": 0,
+            "setting": {"name": "observable"}, "algo": {"name": "toil", "max_passes": 1},
+            "detector": {"bandwidth": "auto"}}
+    base[key] = value
+    cfg = OmegaConf.create(base)
+    lo = 0 if key == "seed" else 1
+    valid = isinstance(value, int) and not isinstance(value, bool) and value >= lo
+    if valid:
+        validate_config(cfg)
+    else:
+        with pytest.raises(ConfigError) as info:
+            validate_config(cfg)
+        assert info.value.key == key
