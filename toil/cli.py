@@ -12,10 +12,10 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from toil.errors import ConfigError, GeneratorFileError
+from toil.settings import SETTINGS, check_setting, feedback_param_indices, sample_tasks
 
 log = logging.getLogger("toil")
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
-SETTINGS = ("observable",)
 
 
 def fail(message: str, code: int = 2):
@@ -41,6 +41,40 @@ def check_group_choices(argv: list[str], conf_dir: Path = CONF_DIR):
                 fail(f"invalid {key}={choice!r}: valid options are {', '.join(groups[key])}")
 
 
+def check_overrides(argv: list[str], conf_dir: Path = CONF_DIR):
+    """Compose the config once up front, so a typo'd key is one line and exit 2, not a traceback."""
+    check_group_choices(argv, conf_dir)
+    if any(a in ("-m", "--multirun") for a in argv) or any(a.startswith("-") for a in argv):
+        return  # multirun lists and hydra flags: Hydra checks them itself
+    from hydra import compose, initialize_config_dir
+
+    overrides = [a for a in argv if not a.startswith(("hydra.", "hydra/"))]
+    try:
+        with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
+            compose("config", overrides=overrides)
+    except Exception as exc:  # Hydra's own message, folded onto one line
+        text = str(exc) + ("\n" + str(exc.__cause__) if exc.__cause__ else "")
+        lines = [ln.strip() for ln in text.splitlines()
+                 if ln.strip() and not ln.strip().startswith(("full_key", "object_type", "To append", "reference_type"))]
+        fail(f"invalid override: {' '.join(lines)}")
+
+
+def resume_argv(argv: list[str]) -> list[str]:
+    """`resume=DIR` -> the interrupted run's own overrides, its run directory, and resume=DIR."""
+    resume = [a for a in argv if a.startswith("resume=")]
+    if not resume:
+        return argv
+    run_dir = Path(resume[-1].split("=", 1)[1])
+    if len(argv) != 1:
+        fail(f"invalid arguments {[a for a in argv if not a.startswith('resume=')]}: resume={run_dir} "
+             "continues that run with its own configuration and takes no other arguments")
+    saved = run_dir / ".hydra" / "overrides.yaml"
+    if not saved.is_file():
+        fail(f"invalid resume={str(run_dir)!r}: no .hydra/overrides.yaml there (not a train.py run directory)")
+    overrides = [o for o in OmegaConf.load(saved) if not str(o).startswith(("hydra.run.dir=", "resume="))]
+    return [*map(str, overrides), f"hydra.run.dir={run_dir}", f"resume={run_dir}"]
+
+
 def _int_at_least(cfg, key: str, lo: int):
     value = OmegaConf.select(cfg, key)
     if isinstance(value, bool) or not isinstance(value, int) or value < lo:
@@ -56,6 +90,8 @@ def validate_config(cfg: DictConfig):
         _int_at_least(cfg, "algo.max_passes", 0)
     if cfg.setting.name not in SETTINGS:
         raise ConfigError("setting", cfg.setting.name, f"valid settings are {', '.join(SETTINGS)}")
+    if cfg.setting.name == "partial":
+        _int_at_least(cfg, "setting.n_samples", 1)
     if cfg.algo.name not in ALGORITHMS:
         raise ConfigError("algo", cfg.algo.name, f"valid algorithms are {', '.join(ALGORITHMS)}")
     bw = cfg.detector.bandwidth
@@ -84,14 +120,32 @@ def instantiate_checked(node, **kwargs):
         raise
 
 
+def check_estimator(key: str, prototype, domain):
+    """Fit a copy on a few random rows now, so a bad hyper-parameter is a one-line error before
+    any oracle call instead of a traceback after the first trajectory."""
+    if prototype is None:
+        return
+    from sklearn.base import clone
+
+    rng = np.random.default_rng(0)
+    n_features = domain.features(domain.x0[None], domain.sample_tasks(1, rng)[0].condition).shape[1]
+    X, y = rng.normal(size=(8, n_features)), rng.normal(size=(8, domain.control_dim + 1))
+    try:
+        clone(prototype).fit(X, y)
+    except Exception as exc:  # scikit-learn's own parameter validation names the bad value
+        params = getattr(prototype, "get_params", dict)()
+        raise ConfigError(key, params, " ".join(str(exc).split())) from None
+
+
 def build_domain(cfg: DictConfig):
     return instantiate_checked(cfg.domain)
 
 
 def make_tasks(domain, cfg: DictConfig):
-    train = domain.sample_tasks(cfg.n_train, np.random.default_rng([cfg.seed, 0]))
-    val = domain.sample_tasks(cfg.n_val, np.random.default_rng([cfg.seed, 1]))
-    test = domain.sample_tasks(cfg.n_test, np.random.default_rng([cfg.test_seed, 2]))
+    """Training, validation and test tasks for the setting (partial: o plus M posterior samples)."""
+    train = sample_tasks(domain, cfg.setting, cfg.n_train, np.random.default_rng([cfg.seed, 0]))
+    val = sample_tasks(domain, cfg.setting, cfg.n_val, np.random.default_rng([cfg.seed, 1]))
+    test = sample_tasks(domain, cfg.setting, cfg.n_test, np.random.default_rng([cfg.test_seed, 2]))
     return train, val, test
 
 
@@ -116,7 +170,7 @@ def run_toil(ctx: RunContext):
     from toil.evaluation import evaluate_generator
 
     t0 = time.perf_counter()
-    feedback = ctx.domain.observed_param_indices if ctx.spec.feedback else ()
+    feedback = feedback_param_indices(ctx.domain, ctx.cfg.setting.name) if ctx.spec.feedback else ()
     generator, report = train_toil(ctx.domain, ctx.ledger, ctx.spec, ctx.cfg.detector, ctx.train_tasks,
                                    ctx.val_tasks, ctx.cfg.max_steps, ctx.cfg.algo.max_passes, feedback)
     metrics = {"training_time_s": time.perf_counter() - t0, "oracle_calls": ctx.ledger.calls,
@@ -141,39 +195,70 @@ def run_online_trajopt(ctx: RunContext):
     return rollouts, metrics, None
 
 
+def _lazy(module: str):
+    def entry(ctx):
+        import importlib
+
+        return importlib.import_module(module).run(ctx)
+    return entry
+
+
 # algo name -> entry point(ctx) -> (test rollouts, metrics, generator or None)
-ALGORITHMS = {"toil": run_toil, "trajopt": run_online_trajopt}
+ALGORITHMS = {"toil": run_toil, "trajopt": run_online_trajopt,
+              "supervised": _lazy("toil.algorithms.supervised"), "dagger": _lazy("toil.algorithms.dagger"),
+              "nearest": _lazy("toil.algorithms.nearest")}
 
 
 def prepare(cfg: DictConfig, run_dir: Path) -> RunContext:
     """Validate everything a user can get wrong, then build the pieces. No oracle call yet."""
-    from toil.oracle_store import OracleLedger
+    from toil.oracle_store import FaultInjectingOracle, OracleLedger
 
     try:
         validate_config(cfg)
         domain = build_domain(cfg)
+        check_setting(domain, cfg.setting)
         spec = instantiate_checked(cfg.learner)
+        check_estimator("learner.regressor", spec.regressor, domain)
+        if OmegaConf.select(cfg, "algo.regressor") is not None:
+            check_estimator("algo.regressor", instantiate_checked(cfg.algo.regressor), domain)
         oracle = instantiate_checked(cfg.oracle, domain=domain)
+        faults = OmegaConf.select(cfg, "inject_oracle_failures", default=0)
+        if faults:
+            _int_at_least(cfg, "inject_oracle_failures", 1)
+            oracle = FaultInjectingOracle(oracle, faults)
     except ConfigError as exc:
         fail(str(exc))
     train_tasks, val_tasks, test_tasks = make_tasks(domain, cfg)
-    return RunContext(cfg, domain, spec, OracleLedger(oracle, run_dir / "oracle"), train_tasks, val_tasks,
-                      test_tasks, run_dir)
+    resume = OmegaConf.select(cfg, "resume", default=None) is not None
+    ledger = OracleLedger(oracle, run_dir / "oracle", resume=resume)
+    return RunContext(cfg, domain, spec, ledger, train_tasks, val_tasks, test_tasks, run_dir)
 
 
 def train_main(cfg: DictConfig, run_dir: Path) -> dict:
     from toil.evaluation import rollout_metrics, save_json, save_rollouts
+    from toil.oracle_store import ResumeError
 
     ctx = prepare(cfg, run_dir)
+    recording = OmegaConf.select(cfg, "log.name") == "rerun"
+    if recording:  # fail on a missing rerun-sdk before any oracle call
+        from toil.recording import record_run, require_rerun
+        require_rerun()
     oracle = ctx.ledger.oracle
     metrics = {"algo": cfg.algo.name, "domain": ctx.domain.name, "setting": cfg.setting.name,
                "learner": ctx.spec.name, "seed": cfg.seed, "test_seed": cfg.test_seed, "n_train": cfg.n_train,
-               "oracle_build_time_s": getattr(oracle, "build_time_s", None)}
-    rollouts, algo_metrics, _generator = ALGORITHMS[cfg.algo.name](ctx)
+               "oracle_build_time_s": getattr(oracle, "build_time_s", None),
+               "robust_oracle_build_time_s": getattr(oracle, "robust_build_time_s", None)}
+    try:
+        rollouts, algo_metrics, _generator = ALGORITHMS[cfg.algo.name](ctx)
+    except ResumeError as exc:
+        fail(str(exc))
     metrics.update(algo_metrics)
+    metrics["oracle_calls_replayed"] = ctx.ledger.replayed
     metrics.update(rollout_metrics(rollouts))
-    save_rollouts(run_dir / "rollouts.npz", ctx.domain, rollouts)
+    save_rollouts(run_dir / "rollouts.npz", ctx.domain, rollouts, cfg.setting.name)
     save_json(run_dir / "metrics.json", metrics)
+    if recording:  # after evaluation, from the stored rollouts: nothing on the timed path
+        record_run(cfg.log, ctx, rollouts, _generator)
     print(summary_line(metrics, run_dir))
     return metrics
 
@@ -225,13 +310,13 @@ def evaluate_main(argv: list[str]) -> dict:
         fail(str(exc))
     n_test = args.get("n_test", cfg.n_test)
     seed = args.get("seed", cfg.test_seed)
-    tasks = domain.sample_tasks(n_test, np.random.default_rng([seed, 2]))
+    tasks = sample_tasks(domain, cfg.setting, n_test, np.random.default_rng([seed, 2]))
     rollouts = evaluate_generator(generator, tasks, cfg.max_steps)
     metrics = {"algo": cfg.algo.name, "domain": domain.name, "setting": cfg.setting.name,
                "learner": cfg.learner.name, "test_seed": seed, "n_controllers": len(generator),
                "training_time_s": float("nan"), "oracle_calls": 0, **rollout_metrics(rollouts)}
     out_dir = args.get("out_dir", run_dir / f"evaluate-seed{seed}-n{n_test}")
-    save_rollouts(out_dir / "rollouts.npz", domain, rollouts)
+    save_rollouts(out_dir / "rollouts.npz", domain, rollouts, cfg.setting.name)
     save_json(out_dir / "metrics.json", metrics)
     print(f"success {metrics['n_success']}/{n_test} = {metrics['success_rate']:.2f}, generation "
           f"{1e3 * metrics['generation_time_s']:.2f} ms/trajectory -> {out_dir}")
