@@ -2,7 +2,6 @@
 tampered model files, and property tests for the config validators."""
 
 import json
-import shutil
 import signal
 import subprocess
 import sys

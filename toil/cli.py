@@ -172,7 +172,8 @@ def run_toil(ctx: RunContext):
     t0 = time.perf_counter()
     feedback = feedback_param_indices(ctx.domain, ctx.cfg.setting.name) if ctx.spec.feedback else ()
     generator, report = train_toil(ctx.domain, ctx.ledger, ctx.spec, ctx.cfg.detector, ctx.train_tasks,
-                                   ctx.val_tasks, ctx.cfg.max_steps, ctx.cfg.algo.max_passes, feedback)
+                                   ctx.val_tasks, ctx.cfg.max_steps, ctx.cfg.algo.max_passes, feedback,
+                                   ctx.cfg.algo.get("coverage", "sequential"))
     metrics = {"training_time_s": time.perf_counter() - t0, "oracle_calls": ctx.ledger.calls,
                "oracle_failures": ctx.ledger.failures, "oracle_solve_time_s": ctx.ledger.solve_time_s,
                "n_controllers": len(generator), "bandwidth": report.bandwidth,
@@ -211,7 +212,8 @@ ALGORITHMS = {"toil": run_toil, "trajopt": run_online_trajopt,
 
 def prepare(cfg: DictConfig, run_dir: Path) -> RunContext:
     """Validate everything a user can get wrong, then build the pieces. No oracle call yet."""
-    from toil.oracle_store import FaultInjectingOracle, OracleLedger
+    from toil.oracle_store import OracleLedger
+    from toil.parallel import OracleFactory, make_backend
 
     try:
         validate_config(cfg)
@@ -225,12 +227,15 @@ def prepare(cfg: DictConfig, run_dir: Path) -> RunContext:
         faults = OmegaConf.select(cfg, "inject_oracle_failures", default=0)
         if faults:
             _int_at_least(cfg, "inject_oracle_failures", 1)
-            oracle = FaultInjectingOracle(oracle, faults)
+        factory = OracleFactory(OmegaConf.to_container(cfg.domain, resolve=True),
+                                OmegaConf.to_container(cfg.oracle, resolve=True), faults, domain, oracle)
+        parallel = OmegaConf.select(cfg, "parallel", default=None) or {"name": "serial"}
+        backend = make_backend(parallel, factory)
     except ConfigError as exc:
         fail(str(exc))
     train_tasks, val_tasks, test_tasks = make_tasks(domain, cfg)
     resume = OmegaConf.select(cfg, "resume", default=None) is not None
-    ledger = OracleLedger(oracle, run_dir / "oracle", resume=resume)
+    ledger = OracleLedger(directory=run_dir / "oracle", resume=resume, factory=factory, backend=backend)
     return RunContext(cfg, domain, spec, ledger, train_tasks, val_tasks, test_tasks, run_dir)
 
 
@@ -252,8 +257,11 @@ def train_main(cfg: DictConfig, run_dir: Path) -> dict:
         rollouts, algo_metrics, _generator = ALGORITHMS[cfg.algo.name](ctx)
     except ResumeError as exc:
         fail(str(exc))
+    finally:
+        ctx.ledger.close()
     metrics.update(algo_metrics)
     metrics["oracle_calls_replayed"] = ctx.ledger.replayed
+    metrics["parallel"] = ctx.ledger.backend.name
     metrics.update(rollout_metrics(rollouts))
     save_rollouts(run_dir / "rollouts.npz", ctx.domain, rollouts, cfg.setting.name)
     save_json(run_dir / "metrics.json", metrics)

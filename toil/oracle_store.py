@@ -11,6 +11,7 @@ import json
 import os
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -85,8 +86,22 @@ def load_saved_calls(directory: Path) -> dict[int, tuple[Trajectory | OracleFail
     return saved
 
 
+@dataclass(frozen=True)
+class CallSpec:
+    """One oracle call a training loop wants: from where, for which task, why."""
+
+    x0: np.ndarray
+    task: object
+    reason: str
+    context: dict = field(default_factory=dict)
+    n_knots: int | None = None
+
+
 class OracleLedger:
     """Counts every full optimization as one call; keeps what it returned on disk.
+
+    Calls are numbered in request order and computed by a backend (serial, processes, Ray;
+    toil/parallel.py), so numbering, files and results do not depend on where they ran.
 
     With `resume=True` the calls already saved in `directory` are answered from disk, in
     order, instead of being solved again. Training is deterministic given the seed, so a
@@ -94,71 +109,92 @@ class OracleLedger:
     carries on where the interrupted run stopped; a question that differs is a ResumeError.
     """
 
-    def __init__(self, oracle, directory: Path | None = None, resume: bool = False):
-        self.oracle = oracle
+    def __init__(self, oracle=None, directory: Path | None = None, resume: bool = False, factory=None,
+                 backend=None):
+        from toil.parallel import OracleFactory, SerialBackend
+
+        self.factory = factory or OracleFactory(None, None, oracle=oracle)
+        self.backend = backend or SerialBackend(self.factory)
+        self._local = SerialBackend(self.factory)
         self.directory = Path(directory) if directory is not None else None
         self.calls = 0
         self.failures = 0
         self.replayed = 0
-        self.solve_time_s = 0.0
+        self.solve_time_s = 0.0  # wall time of the calls (a batch's wall time when parallel)
         self.events: list[dict] = []  # one per call: from which state, why, what came back
         self._saved = load_saved_calls(self.directory) if resume and self.directory else {}
 
-    def _replay(self, x0, task):
-        result, event = self._saved.pop(self.calls)
-        if not (np.allclose(event["x0"], np.asarray(x0), rtol=0, atol=1e-9)
-                and np.allclose(event["params"], np.asarray(task.params), rtol=0, atol=1e-12)):
-            raise ResumeError(f"resume diverged at oracle call {self.calls}: the saved call was from "
+    @property
+    def oracle(self):
+        return self.factory.get(None)
+
+    def _replay(self, index: int, spec: CallSpec):
+        result, event = self._saved.pop(index)
+        if not (np.allclose(event["x0"], np.asarray(spec.x0), rtol=0, atol=1e-9)
+                and np.allclose(event["params"], np.asarray(spec.task.params), rtol=0, atol=1e-12)):
+            raise ResumeError(f"resume diverged at oracle call {index}: the saved call was from "
                               f"x0={event['x0']} params={event['params']}, this run asks x0="
-                              f"{np.asarray(x0).tolist()} params={np.asarray(task.params).tolist()}; "
+                              f"{np.asarray(spec.x0).tolist()} params={np.asarray(spec.task.params).tolist()}; "
                               "the code or config changed since the interrupted run, start a new run")
         self.replayed += 1
         return result, {**event, "replayed": True}
 
-    def solve(self, x0, task, reason: str, oracle=None, **context) -> Trajectory | OracleFailure:
-        """One oracle call (by `oracle` if given, e.g. one built for fewer knots)."""
-        if self.calls in self._saved:
-            result, event = self._replay(x0, task)
+    def solve(self, x0, task, reason: str, n_knots: int | None = None, local: bool = False,
+              **context) -> Trajectory | OracleFailure:
+        """One oracle call (with an oracle built for `n_knots` knots if given). `local=True`
+        solves in this process whatever the backend (online trajopt times its solves)."""
+        return self.solve_many([CallSpec(x0, task, reason, context, n_knots)], local=local)[0]
+
+    def solve_many(self, specs: list[CallSpec], local: bool = False) -> list[Trajectory | OracleFailure]:
+        """Several independent calls, solved concurrently by the backend, recorded in order."""
+        from toil.parallel import OracleRequest
+
+        first = self.calls
+        results: list = [None] * len(specs)
+        replayed_events = {}
+        todo = []
+        for i, spec in enumerate(specs):
+            if first + i in self._saved:
+                results[i], replayed_events[i] = self._replay(first + i, spec)
+            else:
+                todo.append(i)
+        t0 = time.perf_counter()
+        backend = self._local if local else self.backend
+        computed = backend.solve_many([OracleRequest(first + i, np.asarray(specs[i].x0, float),
+                                                          specs[i].task, specs[i].n_knots) for i in todo])
+        elapsed = time.perf_counter() - t0
+        self.solve_time_s += elapsed
+        for i, result in zip(todo, computed):
+            results[i] = result
+        for i, (spec, result) in enumerate(zip(specs, results)):
             self.calls += 1
             self.failures += not result
-            self.events.append(event)
-            return result
-        t0 = time.perf_counter()
-        try:
-            result = (oracle or self.oracle).solve(x0, task)
-        except Exception as exc:  # an oracle that raises is a failed call, not a crash
-            result = OracleFailure(reason=f"oracle raised {type(exc).__name__}: {exc}")
-        elapsed = time.perf_counter() - t0
-        self.calls += 1
-        self.solve_time_s += elapsed
-        event = {"call": self.calls - 1, "reason": reason, "x0": np.asarray(x0).tolist(),
-                 "params": np.asarray(task.params).tolist(), "ok": bool(result),
-                 "time_s": elapsed, **_jsonable(context)}
+            if i in replayed_events:
+                self.events.append(replayed_events[i])
+                continue
+            self._record(first + i, spec, result, elapsed / max(len(todo), 1))
+        return results
+
+    def _record(self, index: int, spec: CallSpec, result, time_s: float):
+        info_time = (result.info or {}).get("solve_time_s") if hasattr(result, "info") else None
+        event = {"call": index, "reason": spec.reason, "x0": np.asarray(spec.x0).tolist(),
+                 "params": np.asarray(spec.task.params).tolist(), "ok": bool(result),
+                 "time_s": info_time if info_time is not None else time_s, **_jsonable(spec.context)}
+        if spec.n_knots is not None:
+            event["n_knots"] = spec.n_knots
         if not result:
-            self.failures += 1
             event["failure"] = result.reason
         self.events.append(event)
-        if self.directory is not None:
-            if result:
-                save_trajectory(self.directory / f"{self.calls - 1:04d}.npz", result, {"event": event})
-            else:
-                self.directory.mkdir(parents=True, exist_ok=True)
-                with open(self.directory / "failures.jsonl", "a") as f:
-                    f.write(json.dumps(event) + "\n")
-                    f.flush()
-                    os.fsync(f.fileno())
-        return result
+        if self.directory is None:
+            return
+        if result:
+            save_trajectory(self.directory / f"{index:04d}.npz", result, {"event": event})
+        else:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            with open(self.directory / "failures.jsonl", "a") as f:
+                f.write(json.dumps(event) + "\n")
+                f.flush()
+                os.fsync(f.fileno())
 
-
-class FaultInjectingOracle:
-    """Test harness: every `every`-th call raises, as a crashing solver would."""
-
-    def __init__(self, oracle, every: int):
-        self.oracle, self.every, self.n = oracle, int(every), 0
-        self.build_time_s = getattr(oracle, "build_time_s", None)
-
-    def solve(self, x0, task, rng=None):
-        self.n += 1
-        if self.n % self.every == 0:
-            raise RuntimeError(f"injected fault on call {self.n}")
-        return self.oracle.solve(x0, task)
+    def close(self):
+        self.backend.close()

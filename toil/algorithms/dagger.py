@@ -1,7 +1,7 @@
 """Baseline 3 of the paper: DAgger (Ross, Gordon and Bagnell 2011) with the trajectory
 optimizer as the expert.
 
-Iteration i rolls out the mixture beta_i * expert + (1 - beta_i) * learner on every training
+Iteration i rolls out (all training tasks in lock-step) the mixture beta_i * expert + (1 - beta_i) * learner on every training
 task, calls the oracle at every visited state to label it with the first control and duration
 of its plan, aggregates the labels and refits one global regressor. beta_i = beta0 * decay^i
 (beta_0 = 1: the first iteration follows the expert). Every label is one oracle call.
@@ -22,44 +22,51 @@ import numpy as np
 from toil.algorithms.supervised import fit_policy, initial_trajectories, trajectory_pairs
 from toil.errors import ConfigError
 from toil.generator import FeatureScaler
+from toil.oracle_store import CallSpec
 from toil.rollout import rollout
 
 log = logging.getLogger(__name__)
 
 
-class KnotBudgetOracles:
-    """The configured oracle, built once per knot count on first use."""
+def mixture_rollouts(ctx, learner, beta, min_intervals, iteration):
+    """Execute the beta-mixture on every training task in lock-step; label every visited state.
 
-    def __init__(self, oracle_cfg, domain):
-        self.oracle_cfg, self.domain, self._cache = oracle_cfg, domain, {}
-        self.n_intervals = int(oracle_cfg.n_knots) - 1
-
-    def for_intervals(self, n: int):
-        if n not in self._cache:
-            from hydra.utils import instantiate
-
-            self._cache[n] = instantiate(self.oracle_cfg, domain=self.domain, n_knots=n + 1, _convert_="all")
-        return self._cache[n]
-
-
-def mixture_rollout(ctx, task, task_index, learner, oracles, beta, min_intervals, rng, iteration):
-    """Execute the beta-mixture on one task; label every visited state with the oracle."""
+    At each step the labels of all still-running tasks are independent oracle calls, solved
+    together (concurrently with a parallel backend). Each task draws its expert/learner coins
+    from its own stream, so results do not depend on how calls are batched.
+    """
+    domain, cfg = ctx.domain, ctx.cfg
+    n_intervals = int(cfg.oracle.n_knots) - 1
+    tasks = ctx.train_tasks
+    states = [np.asarray(domain.x0, float) for _ in tasks]
+    coins = [np.random.default_rng([cfg.seed, 3, iteration, k]) for k in range(len(tasks))]
+    running = list(range(len(tasks)))
     X, Y = [], []
-
-    def policy(state, condition, step):
-        n = max(oracles.n_intervals - step, min_intervals)
-        label = ctx.ledger.solve(state, task, reason="dagger_label", oracle=oracles.for_intervals(n),
-                                 task_index=task_index, step=step, iteration=iteration)
-        if label:
-            X.append(ctx.domain.features(np.asarray(state)[None], condition)[0])
-            Y.append(np.concatenate([label.controls[0], label.durations[:1]]))
-        if label and (learner is None or rng.random() < beta):
-            return label.controls[0], float(label.durations[0]), None
-        if learner is None:  # the expert failed and there is no learner yet: nothing to execute
-            return None, None, None
-        return learner(state, condition, step)
-
-    rollout(ctx.domain, policy, task, ctx.cfg.max_steps)
+    for step in range(cfg.max_steps):
+        if not running:
+            break
+        n = max(n_intervals - step, min_intervals)
+        labels = ctx.ledger.solve_many([CallSpec(states[k], tasks[k], "dagger_label",
+                                                 {"task_index": k, "step": step, "iteration": iteration},
+                                                 n_knots=n + 1) for k in running])
+        still = []
+        for k, label in zip(running, labels):
+            condition = tasks[k].condition
+            if label:
+                X.append(domain.features(states[k][None], condition)[0])
+                Y.append(np.concatenate([label.controls[0], label.durations[:1]]))
+            use_expert = bool(label) and (learner is None or coins[k].random() < beta)
+            if use_expert:
+                u, dt = label.controls[0], float(label.durations[0])
+            elif learner is not None:
+                u, dt, _ = learner(states[k], condition, step)
+            else:  # the expert failed and there is no learner yet: nothing to execute
+                continue
+            result = domain.step(states[k], u, dt, tasks[k].params)
+            states[k] = result.next_state
+            if result.status is None:
+                still.append(k)
+        running = still
     return X, Y
 
 
@@ -74,9 +81,7 @@ def run(ctx):
     if algo.iterations < 1 or not 0 <= algo.beta0 <= 1 or not 0 <= algo.beta_decay <= 1:
         raise ConfigError("algo", dict(algo), "need iterations >= 1 and beta0, beta_decay in [0, 1]")
     t0 = time.perf_counter()
-    rng = np.random.default_rng([ctx.cfg.seed, 3])
     prototype = instantiate(algo.regressor, _convert_="all")
-    oracles = KnotBudgetOracles(ctx.cfg.oracle, ctx.domain)
     # D0: the initial trajectories, as the supervised baseline
     X, Y = trajectory_pairs(ctx.domain, initial_trajectories(ctx))
     scaler = FeatureScaler().fit(X)  # fixed after D0, like TOIL's
@@ -84,10 +89,9 @@ def run(ctx):
     candidates = [(validation_success(ctx, learner), 0, learner)]
     for i in range(algo.iterations):
         beta = algo.beta0 * algo.beta_decay ** i
-        for k, task in enumerate(ctx.train_tasks):
-            Xi, Yi = mixture_rollout(ctx, task, k, learner, oracles, beta, algo.min_intervals, rng, i)
-            if Xi:
-                X, Y = np.vstack([X, Xi]), np.vstack([Y, Yi])
+        Xi, Yi = mixture_rollouts(ctx, learner, beta, algo.min_intervals, i)
+        if Xi:
+            X, Y = np.vstack([X, Xi]), np.vstack([Y, Yi])
         learner = fit_policy(ctx.domain, scaler, prototype, X, Y)
         candidates.append((validation_success(ctx, learner), i + 1, learner))
         log.info("dagger iteration %d: beta %.3f, %d pairs, %d oracle calls, validation success %.2f",

@@ -38,11 +38,11 @@ def trajectory_pairs(domain, trajectories):
 
 def initial_trajectories(ctx):
     """One oracle call from x0 per training task (failures counted, not used)."""
-    trajs = []
-    for i, task in enumerate(ctx.train_tasks):
-        traj = ctx.ledger.solve(ctx.domain.x0, task, reason="initial", task_index=i)
-        if traj:
-            trajs.append(traj)
+    from toil.oracle_store import CallSpec
+
+    results = ctx.ledger.solve_many([CallSpec(ctx.domain.x0, task, "initial", {"task_index": i})
+                                     for i, task in enumerate(ctx.train_tasks)])
+    trajs = [t for t in results if t]
     if not trajs:
         raise RuntimeError("the oracle failed on every training task; nothing to learn from")
     return trajs

@@ -7,7 +7,8 @@ Phases, as in the paper's pseudocode:
   3. Coverage loop: execute Pi on every training task; wherever no controller covers
      the state, Optimize from that state and add a controller; repeat until a pass
      makes no oracle call (or `max_passes`, with a warning). States where the oracle
-     failed are remembered and given up, not retried every pass.
+     failed are remembered and given up, not retried every pass. `coverage=batched`
+     collects each task's first uncovered state per pass and solves them concurrently.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from toil.detectors.mmd import median_heuristic
 from toil.errors import ConfigError
 from toil.generator import (ControllerSpec, FeatureScaler, TrajectoryGenerator,
                             build_local_controller)
-from toil.oracle_store import OracleLedger
+from toil.oracle_store import CallSpec, OracleLedger
 from toil.rollout import generator_policy, rollout
 
 log = logging.getLogger(__name__)
@@ -43,9 +44,10 @@ class ToilReport:
 def initial_controllers(domain, ledger: OracleLedger, spec: ControllerSpec, tasks, feedback_params,
                         report: ToilReport):
     """Phase 1: one oracle trajectory from x0 per training task, and the feature scaler."""
+    results = ledger.solve_many([CallSpec(domain.x0, task, "initial", {"task_index": i})
+                                 for i, task in enumerate(tasks)])  # independent: solved concurrently
     trajectories = []
-    for i, task in enumerate(tasks):
-        traj = ledger.solve(domain.x0, task, reason="initial", task_index=i)
+    for i, traj in enumerate(results):
         if traj:
             trajectories.append((i, traj))
         else:
@@ -99,7 +101,7 @@ def coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: Co
                 row = generator.feature_row(state, condition)
                 sel = generator.select(row)
                 if not sel.covered and not _near(row, given_up, generator.bandwidth):
-                    traj = ledger.solve(state, task, reason="uncovered", task_index=i, step=step,
+                    traj = ledger.solve(state, task, "uncovered", task_index=i, step=step,
                                         pass_index=pass_index)
                     if traj:
                         generator.add(build_local_controller(
@@ -122,12 +124,56 @@ def coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: Co
     report.given_up_states = len(given_up)
 
 
+def batched_coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: ControllerSpec,
+                          tasks, max_steps: int, max_passes: int, report: ToilReport):
+    """Phase 3, batched: each pass rolls out every task up to its first uncovered state, then
+    solves all those states concurrently and adds their controllers in task order.
+
+    Unlike the paper's loop, a pass finds at most one new state per task (the rollout does not
+    continue on the new controller within the pass), so it can take more passes; the states it
+    finds are the same kind, and the calls of a pass run in parallel.
+    """
+    domain = generator.domain
+    given_up: list[np.ndarray] = []
+    for pass_index in range(max_passes):
+        found = []
+        for i, task in enumerate(tasks):
+            def policy(state, condition, step, i=i, task=task):
+                row = generator.feature_row(state, condition)
+                sel = generator.select(row)
+                if not sel.covered and not _near(row, given_up, generator.bandwidth):
+                    found.append((i, task, np.asarray(state, float), row, step))
+                    return None, None, None  # stop this rollout at its first uncovered state
+                ctrl = generator.controllers[sel.index]
+                u, dt = ctrl.control(domain, np.asarray(state, float), condition, sel.knot, row)
+                return u, dt, sel
+            rollout(domain, policy, task, max_steps)
+        report.passes = pass_index + 1
+        if not found:
+            break
+        results = ledger.solve_many([CallSpec(state, task, "uncovered", {"task_index": i, "step": step,
+                                                                          "pass_index": pass_index})
+                                     for i, task, state, _, step in found])
+        for (i, _, _, row, step), traj in zip(found, results):
+            if traj:
+                generator.add(build_local_controller(domain, traj, generator.scaler, spec,
+                                                     generator.feedback_params,
+                                                     origin={"reason": "uncovered", "task": i, "step": step}))
+            else:
+                given_up.append(row)
+    else:
+        report.hit_max_passes = True
+        log.warning("coverage loop stopped at max_passes=%d with uncovered states left", max_passes)
+    report.coverage_calls = sum(1 for e in ledger.events if e["reason"] == "uncovered")
+    report.given_up_states = len(given_up)
+
+
 def _near(row, points, radius) -> bool:
     return any(np.linalg.norm(row - p) < radius for p in points)
 
 
 def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg, train_tasks,
-               val_tasks, max_steps: int, max_passes: int, feedback_params=()):
+               val_tasks, max_steps: int, max_passes: int, feedback_params=(), coverage: str = "sequential"):
     """Algorithm 1. Returns the generator Pi and a report of what the loop did."""
     if max_passes < 0:
         raise ConfigError("algo.max_passes", max_passes, "expected a non-negative integer")
@@ -140,7 +186,10 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
     generator = generator.with_bandwidth(report.bandwidth)
     log.info("bandwidth %.4g (median heuristic %.4g)", report.bandwidth, report.median_bandwidth)
     t0 = time.perf_counter()
-    coverage_loop(generator, ledger, spec, train_tasks, max_steps, max_passes, report)
+    loop = {"sequential": coverage_loop, "batched": batched_coverage_loop}.get(coverage)
+    if loop is None:
+        raise ConfigError("algo.coverage", coverage, "valid loops are sequential (the paper's) and batched")
+    loop(generator, ledger, spec, train_tasks, max_steps, max_passes, report)
     log.info("coverage loop: %d passes, %d oracle calls, %d states given up, %.1fs",
              report.passes, report.coverage_calls, report.given_up_states, time.perf_counter() - t0)
     return generator, report

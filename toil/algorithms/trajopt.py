@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 
 from toil.rollout import plan_policy, rollout
 from toil.types import Rollout
@@ -19,7 +18,7 @@ def run_trajopt(domain, ledger, tasks, max_steps: int) -> list[Rollout]:
     rollouts = []
     for i, task in enumerate(tasks):
         t0 = time.perf_counter()
-        plan = ledger.solve(domain.x0, task, reason="online", task_index=i)
+        plan = ledger.solve(domain.x0, task, "online", local=True, task_index=i)
         solve_time = time.perf_counter() - t0
         if plan:
             r = rollout(domain, plan_policy(plan.controls, plan.durations), task, max_steps)

@@ -1,0 +1,2 @@
+# Every oracle call in this process, one after another.
+name: serial
