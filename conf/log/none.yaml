@@ -1,0 +1,2 @@
+# No recording (the default): nothing is logged anywhere, the per-step path is untouched.
+name: none

@@ -1,0 +1,298 @@
+#!/usr/bin/env python
+"""Static plots of a run directory, written into it as PNG.
+
+    python scripts/plot.py RUN_DIR
+
+- figure1.png (an airplane run): the paper's Figure 1 views. (a) the layout; (b) the test path
+  with the most anomalous states, anomalous (no controller covers) in magenta and covered in
+  blue, beside the oracle's trajectory; (c) the training trajectories and every test path, each
+  segment coloured by the controller that produced it.
+- mmd.png (a run with generator.npz): for the test path of (b), the MMD of the selected
+  controller against its threshold, and the least MMD over all controllers, per step.
+- benchmark.png, when RUN_DIR holds benchmark.json (a list of {algo, success_rate,
+  generation_time_s, training_time_s, oracle_calls}): success rate and generation time per algorithm.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # runnable from a checkout
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+from matplotlib.colors import ListedColormap  # noqa: E402
+from matplotlib.patches import Circle  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
+
+from toil.cli import fail  # noqa: E402
+from toil.recording import (ANOMALY_RGB, COVERED_RGB, ORACLE_RGB, AirplaneScene,  # noqa: E402
+                            controller_colors, controller_order, replay_decisions, rollout_segments,
+                            scene_for)
+from toil.types import Rollout  # noqa: E402
+
+ANOMALY, COVERED, NAVY = (np.array(c) / 255 for c in (ANOMALY_RGB, COVERED_RGB, ORACLE_RGB))
+
+
+# -- loading a run -------------------------------------------------------------------------------
+def load_rollouts(path: Path) -> list[Rollout]:
+    """The rows of rollouts.npz as Rollout records (the file's keys are the contract)."""
+    with np.load(path, allow_pickle=False) as z:
+        cols = {k: z[k] for k in ("states", "controls", "durations", "selected", "covered", "success",
+                                  "outcome", "n_steps", "control_time_s", "params", "condition")}
+    return [Rollout(states=cols["states"][i], controls=cols["controls"][i], durations=cols["durations"][i],
+                    selected=cols["selected"][i], covered=cols["covered"][i], success=bool(cols["success"][i]),
+                    outcome=str(cols["outcome"][i]), n_steps=int(cols["n_steps"][i]),
+                    control_time_s=float(cols["control_time_s"][i]), params=cols["params"][i],
+                    condition=cols["condition"][i]) for i in range(len(cols["states"]))]
+
+
+def load_run(run_dir: Path):
+    """(config, domain, test rollouts, generator or None) of a scripts/train.py run directory."""
+    from omegaconf import OmegaConf
+
+    from toil.cli import build_domain
+    from toil.generator import TrajectoryGenerator
+
+    cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
+    domain = build_domain(cfg)
+    rollouts = load_rollouts(run_dir / "rollouts.npz")
+    gen_path = run_dir / "generator.npz"
+    generator = TrajectoryGenerator.load(gen_path, domain) if gen_path.is_file() else None
+    return cfg, domain, rollouts, generator
+
+
+# -- Figure 1 ------------------------------------------------------------------------------------
+def draw_layout(ax, domain):
+    for x, y, r in domain.obstacles:
+        ax.add_patch(Circle((x, y), r, color=(0.25, 0.45, 0.85), alpha=0.85, lw=0))
+    ax.add_patch(Circle(tuple(domain.goal), domain.goal_radius, color=(0.85, 0.15, 0.15), alpha=0.85, lw=0))
+    ax.plot(*domain.x0[:2], marker="^", color="k", ms=9, zorder=5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+
+
+def draw_path_by_controller(ax, scene, rollout, colors, lw=1.6, alpha=1.0):
+    """Each step's fine path in the colour of the controller that produced it (navy: no controller)."""
+    segments = rollout_segments(scene, rollout)
+    seg_colors = [colors[k] if k >= 0 else NAVY for k in rollout.selected[:rollout.n_steps]]
+    ax.add_collection(LineCollection(segments, colors=seg_colors, linewidths=lw, alpha=alpha, zorder=3))
+
+
+def mark_anomalies(ax, rollout, size=28, label=None):
+    n = rollout.n_steps
+    bad = ~rollout.covered[:n] & (rollout.selected[:n] >= 0)
+    xy = rollout.states[:n][bad, :2]
+    ax.scatter(xy[:, 0], xy[:, 1], s=size, color=ANOMALY, zorder=6, label=label, edgecolors="none")
+
+
+def most_telling(rollouts) -> int:
+    """The test path that shows the MMD test best: as many covered as anomalous states, then most anomalous."""
+    def key(i):
+        r = rollouts[i]
+        used = r.selected[:r.n_steps] >= 0
+        covered, anomalous = int(np.sum(r.covered[:r.n_steps] & used)), int(np.sum(~r.covered[:r.n_steps] & used))
+        return min(covered, anomalous), anomalous, -i
+    return max(range(len(rollouts)), key=key)
+
+
+def nearest_training_trajectory(generator, condition):
+    initial = [c.trajectory for c in generator.controllers if c.origin.get("reason", "initial") == "initial"]
+    initial = initial or [c.trajectory for c in generator.controllers]
+    return initial[int(np.argmin([np.linalg.norm(t.condition - condition) for t in initial]))]
+
+
+def panel_anomalies(ax, scene, rollout, generator, index):
+    """(b): one test path, its states blue when covered and magenta when anomalous."""
+    n = rollout.n_steps
+    _, fine, _ = scene.domain.judge_plan(rollout.states[0], rollout.controls[:n], rollout.durations[:n],
+                                         rollout.params)
+    ax.plot(fine[:, 0], fine[:, 1], color="0.35", lw=1.2, zorder=3, label="TOIL path" if generator else "path")
+    if generator is not None:
+        ref = nearest_training_trajectory(generator, rollout.condition)
+        ref_xy = scene.plan_xy(ref.states[0], ref.controls, ref.durations, ref.params)
+        ax.plot(ref_xy[:, 0], ref_xy[:, 1], color=NAVY, lw=1.0, ls="--", zorder=4,
+                label=f"oracle (training, v={ref.condition[0]:.1f})")
+        covered = rollout.covered[:n]
+        xy = rollout.states[:n, :2]
+        ax.scatter(xy[covered, 0], xy[covered, 1], s=16, color=COVERED, zorder=5, label="covered")
+        mark_anomalies(ax, rollout, label="anomalous")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), fontsize=7, ncol=2, frameon=False)
+    what = "anomalous states in magenta" if generator is not None else "the executed plan"
+    ax.set_title(f"(b) test {index} (v={rollout.condition[0]:.1f}, {rollout.outcome}):\n{what}", fontsize=9)
+
+
+def panel_controllers(ax, scene, rollouts, generator, colors):
+    """(c): training trajectories and all test paths, coloured by controller."""
+    if generator is not None:
+        for k, c in enumerate(generator.controllers):
+            t = c.trajectory
+            xy = scene.plan_xy(t.states[0], t.controls, t.durations, t.params)
+            ax.plot(xy[:, 0], xy[:, 1], color=colors[k], lw=0.6, alpha=0.45, zorder=2)
+    for r in rollouts:
+        draw_path_by_controller(ax, scene, r, colors, lw=1.2, alpha=0.9)
+        mark_anomalies(ax, r, size=6)
+    title = (f"(c) {len(rollouts)} test paths, coloured by the selected\ncontroller; "
+             f"{len(generator)} training trajectories (thin)") if generator is not None else \
+        f"(c) {len(rollouts)} oracle plans, executed"
+    ax.set_title(title, fontsize=9)
+
+
+def x_extent(domain, paths) -> tuple[float, float]:
+    """x range of the layout and of the given (m, 2) paths, with a margin."""
+    xs = [domain.obstacles[:, 0] - domain.obstacles[:, 2], domain.obstacles[:, 0] + domain.obstacles[:, 2],
+          [domain.goal[0] - domain.goal_radius, domain.goal[0] + domain.goal_radius, domain.x0[0]]]
+    xs += [p[:, 0] for p in paths]
+    lo, hi = min(np.min(x) for x in xs), max(np.max(x) for x in xs)
+    return lo - 2.0, hi + 2.0
+
+
+def figure1(run_dir: Path, cfg, domain, rollouts, generator) -> Path:
+    scene = AirplaneScene(domain)
+    colors = controller_colors(generator) / 255.0
+    index = most_telling(rollouts)
+    all_paths = [seg for r in rollouts for seg in rollout_segments(scene, r)]
+    extents = [x_extent(domain, []), x_extent(domain, rollout_segments(scene, rollouts[index])),
+               x_extent(domain, all_paths)]
+    widths = [hi - lo for lo, hi in extents]
+    ys = np.concatenate([p[:, 1] for p in all_paths] + [domain.obstacles[:, 1], [domain.goal[1], domain.x0[1]]])
+    y_range = (ys.min() - 4, ys.max() + 4)
+    # equal aspect: size the figure to the data so the panels fill it (5.8 in of plot height)
+    width_in = 5.8 * sum(widths) / (y_range[1] - y_range[0]) + 3.5
+    fig, axes = plt.subplots(1, 3, figsize=(width_in, 7.2), width_ratios=widths, layout="constrained")
+    draw_layout(axes[0], domain)
+    axes[0].set_title("(a) layout: start (black),\nobstacles (blue), goal (red)", fontsize=9)
+    for ax in axes[1:]:
+        draw_layout(ax, domain)
+    panel_anomalies(axes[1], scene, rollouts[index], generator, index)
+    panel_controllers(axes[2], scene, rollouts, generator, colors)
+    for ax, (lo, hi) in zip(axes, extents):
+        ax.set_xlim(lo, hi)
+        ax.set_ylim(*y_range)
+    if generator is not None:
+        controller_colorbar(fig, axes[2], generator, colors)
+    m = _metrics(run_dir)
+    calls = (f"{m['online_oracle_calls']} online oracle calls" if m.get("online_oracle_calls")
+             else f"{m.get('oracle_calls', '?')} oracle calls")
+    fig.suptitle(f"{cfg.algo.name}/{m.get('learner') or '-'} on {domain.name}: success "
+                 f"{m.get('success_rate', float('nan')):.2f} on {len(rollouts)} test speeds, {calls}", fontsize=10)
+    out = run_dir / "figure1.png"
+    fig.savefig(out, dpi=130, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def controller_colorbar(fig, ax, generator, colors):
+    """One bin per controller, in the order of their training speed (the colour order)."""
+    order = controller_order(generator)
+    K = len(order)
+    sm = plt.cm.ScalarMappable(cmap=ListedColormap(colors[order]), norm=plt.Normalize(-0.5, K - 0.5))
+    bar = fig.colorbar(sm, ax=ax, fraction=0.05, pad=0.02)
+    ticks = np.unique(np.linspace(0, K - 1, min(K, 8)).round().astype(int))
+    bar.set_ticks(ticks, labels=[f"#{order[t]}: {generator.controllers[order[t]].trajectory.condition[0]:.1f}"
+                                 for t in ticks], fontsize=7)
+    bar.set_label("selected controller (#index: its training speed)", fontsize=8)
+
+
+def mmd_plot(run_dir: Path, rollouts, generator) -> Path:
+    """The MMD test of Algorithm 2 along one test path: selected controller's MMD vs its threshold."""
+    index = most_telling(rollouts)
+    d = replay_decisions(generator, rollouts[index])
+    steps = np.arange(len(d.selected))
+    picked = d.scores[steps, d.selected]
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    ax.plot(steps, picked, color="k", marker="o", ms=3, lw=1, label="MMD of the selected controller")
+    ax.plot(steps, d.thresholds[d.selected], color=COVERED, ls="--", lw=1, label="its threshold (max MMD of its data)")
+    ax.plot(steps, d.scores.min(axis=1), color="0.6", lw=1, label="least MMD over all controllers")
+    bad = ~d.covered
+    ax.scatter(steps[bad], picked[bad], color=ANOMALY, s=30, zorder=5, label="anomalous (none covers)")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("step")
+    ax.set_ylabel("MMD")
+    ax.set_title(f"test {index}: MMD test per step ({len(generator)} controllers)", fontsize=9)
+    ax.legend(fontsize=7)
+    out = run_dir / "mmd.png"
+    fig.savefig(out, dpi=130, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+# -- benchmark -----------------------------------------------------------------------------------
+def group_by_algo(rows: list[dict]) -> dict[str, list[dict]]:
+    groups: dict[str, list[dict]] = {}
+    for row in rows:
+        groups.setdefault(str(row["algo"]), []).append(row)
+    return groups
+
+
+def _mean(rows, key):
+    values = [float(r[key]) for r in rows if r.get(key) is not None]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def benchmark_plot(run_dir: Path) -> Path:
+    rows = json.loads((run_dir / "benchmark.json").read_text())
+    if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) and "algo" in r for r in rows):
+        fail(f"invalid {run_dir / 'benchmark.json'}: expected a non-empty list of objects with 'algo'")
+    groups = group_by_algo(rows)
+    names = list(groups)
+    x = np.arange(len(names))
+    fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(max(7, 1.6 * len(names) + 3), 3.6), layout="constrained")
+    success = [_mean(groups[n], "success_rate") for n in names]
+    ax_s.bar(x, success, color="0.75", edgecolor="k")
+    for i, n in enumerate(names):  # every run (seed) as a dot over its algorithm's mean
+        ax_s.scatter(np.full(len(groups[n]), i), [r["success_rate"] for r in groups[n]], color="k", s=12, zorder=3)
+        calls, online = _mean(groups[n], "oracle_calls"), _mean(groups[n], "online_oracle_calls")
+        label = f"{online:.0f} online calls" if online > 0 else f"{calls:.0f} calls"
+        ax_s.text(i, min(success[i], 1.0) + 0.03, label, ha="center", fontsize=7)
+    ax_s.set_ylim(0, 1.15)
+    ax_s.set_ylabel("success rate")
+    ax_s.set_title("success rate (bar: mean, dots: runs)", fontsize=9)
+    gen_ms = [1e3 * _mean(groups[n], "generation_time_s") for n in names]
+    ax_t.bar(x, gen_ms, color="0.75", edgecolor="k")
+    ax_t.set_yscale("log")
+    ax_t.set_ylabel("generation time per trajectory (ms)")
+    ax_t.set_title("online generation time (log scale)", fontsize=9)
+    for ax in (ax_s, ax_t):
+        ax.set_xticks(x, names, rotation=20, fontsize=8)
+    out = run_dir / "benchmark.png"
+    fig.savefig(out, dpi=130, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def _metrics(run_dir: Path) -> dict:
+    path = run_dir / "metrics.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def main(argv: list[str]) -> list[Path]:
+    if len(argv) != 1:
+        fail("usage: python scripts/plot.py RUN_DIR")
+    run_dir = Path(argv[0])
+    if not run_dir.is_dir():
+        fail(f"invalid RUN_DIR={str(run_dir)!r}: not a directory")
+    written = []
+    if (run_dir / "benchmark.json").is_file():
+        written.append(benchmark_plot(run_dir))
+    if (run_dir / ".hydra" / "config.yaml").is_file() and (run_dir / "rollouts.npz").is_file():
+        cfg, domain, rollouts, generator = load_run(run_dir)
+        if scene_for(domain) is not None:
+            written.append(figure1(run_dir, cfg, domain, rollouts, generator))
+        if generator is not None:
+            written.append(mmd_plot(run_dir, rollouts, generator))
+    if not written:
+        fail(f"invalid RUN_DIR={str(run_dir)!r}: no benchmark.json, and no train.py run (.hydra/config.yaml "
+             "+ rollouts.npz) there")
+    for path in written:
+        print(path)
+    return written
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

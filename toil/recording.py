@@ -1,0 +1,431 @@
+"""Rerun recordings of a run (`log=rerun`): what TOIL decided, step by step.
+
+Everything here runs after evaluation, from what the run already holds (the test rollouts,
+the generator, the oracle ledger), so the timed per-step path is untouched: the MMD series
+are recomputed from the stored states with the generator's own (deterministic) selection,
+and checked against the choices the rollout made. With `log=none` this module is not even
+imported; rerun itself is imported only inside the functions that write or read.
+
+What the recording holds (entity paths; `NNN` is the test instance, zero-padded):
+  timelines `step` (sequence) and `sim_time` (duration, s), per test rollout:
+    rollouts/NNN/selected      index of the controller used at each step
+    rollouts/NNN/covered       1 where it passed the MMD test, 0 where none covered (fallback)
+    rollouts/NNN/mmd           MMD(x_t, D_k) against every controller k (K series)
+    rollouts/NNN/threshold     max MMD(D_k), each controller's coverage threshold (K series)
+    rollouts/NNN/selected_mmd  [MMD of the selected controller, its threshold]
+    rollouts/NNN/state, control, duration
+    world/rollouts/NNN/position  where the vehicle is at that step
+  static: rollouts/NNN/info (task, outcome), world/{obstacles,goal,start} and
+    world/rollouts/NNN/{path (segments coloured by controller, paper Fig. 1c), states,
+    anomalies (uncovered states, Fig. 1b), oracle (the oracle's path for that instance)}
+  timeline `oracle_call`, training:
+    training/oracle            one event per oracle call: why, from which state, what came back
+    training/oracle_trajectories  successful calls so far
+    world/training/x0          every state the oracle was called from so far
+    world/training/trajectories/CCCC  the trajectory call CCCC returned
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+ANOMALY_RGB = (230, 0, 200)  # magenta, as in the paper's Fig. 1b
+COVERED_RGB = (40, 90, 230)  # blue
+ORACLE_RGB = (20, 30, 110)  # navy: the oracle's own trajectories (Fig. 1c)
+# the viewer's background is dark: black and navy become white and a light navy there
+START_VIEWER_RGB = (235, 235, 235)
+ORACLE_VIEWER_RGB = (120, 140, 255)
+REASON_RGB = {"initial": START_VIEWER_RGB, "uncovered": ANOMALY_RGB, "online": ORACLE_VIEWER_RGB}
+INSTALL_HINT = 'log=rerun needs rerun-sdk: pip install -e ".[rerun]" (or pip install "rerun-sdk>=0.41,<0.42")'
+
+
+def require_rerun():
+    """Stop with one line saying how to install rerun-sdk when it is missing (before any oracle call).
+
+    Only looks for it: importing rerun starts its runtime threads, which have no business
+    running beside the timed rollouts; `record_run` imports it after evaluation."""
+    import importlib.util
+
+    if importlib.util.find_spec("rerun") is None:
+        from toil.cli import fail
+
+        fail(INSTALL_HINT)
+
+
+def _import_rerun():
+    try:
+        import rerun
+    except ImportError:
+        from toil.cli import fail
+
+        fail(INSTALL_HINT)
+    return rerun
+
+
+def rollout_entity(i: int) -> str:
+    return f"rollouts/{i:03d}"
+
+
+def controller_order(generator) -> np.ndarray:
+    """Controller indices sorted by the condition they were trained for (first component), then index."""
+    conditions = np.array([np.ravel(c.trajectory.condition)[:1] for c in generator.controllers]).reshape(-1)
+    return np.lexsort((np.arange(len(conditions)), conditions))
+
+
+def controller_colors(generator) -> np.ndarray:
+    """(K, 3) uint8, one distinct colour per controller: viridis by rank of its training condition,
+    so neighbouring speeds get neighbouring shades (and no colour is navy or magenta, used above)."""
+    from matplotlib import colormaps
+
+    K = len(generator) if generator is not None else 0
+    if K == 0:
+        return np.zeros((0, 3), dtype=np.uint8)
+    rank = np.empty(K)
+    rank[controller_order(generator)] = np.arange(K)
+    shade = 0.12 + 0.83 * (rank / max(K - 1, 1))
+    return np.round(255 * colormaps["viridis"](shade)[:, :3]).astype(np.uint8)
+
+
+# -- what the generator decided, recomputed after the fact -----------------------------------
+@dataclass(frozen=True)
+class StepDecisions:
+    selected: np.ndarray  # (n,) controller index per real step
+    covered: np.ndarray  # (n,) bool
+    scores: np.ndarray  # (n, K) MMD against every controller
+    thresholds: np.ndarray  # (K,) max MMD of each controller's own data
+
+
+def replay_decisions(generator, rollout) -> StepDecisions:
+    """Algorithm 2 re-run on the states the rollout visited; it must make the same choices."""
+    n = rollout.n_steps
+    picks = [generator.select(generator.feature_row(rollout.states[t], rollout.condition), with_scores=True)
+             for t in range(n)]
+    selected = np.array([p.index for p in picks], dtype=np.int64)
+    covered = np.array([p.covered for p in picks], dtype=bool)
+    mismatch = (selected != rollout.selected[:n]) | (covered != rollout.covered[:n])
+    if mismatch.any():
+        t = int(np.argmax(mismatch))
+        raise RuntimeError(f"replayed selection differs from the rollout at step {t}: controller "
+                           f"{selected[t]} covered={covered[t]} vs {rollout.selected[t]} covered="
+                           f"{rollout.covered[t]}; the recording would not show what the rollout did")
+    scores = np.array([p.scores for p in picks], dtype=float).reshape(n, len(generator))
+    return StepDecisions(selected, covered, scores, np.asarray(generator.selector.thresholds, float))
+
+
+# -- domain scenes: how a state is drawn -------------------------------------------------------
+class AirplaneScene:
+    """The airplane's plane: obstacles, goal, start; paths drawn from the simulator's fine path."""
+
+    state_names = ("x", "y", "theta", "thetadot")
+
+    def __init__(self, domain):
+        self.domain = domain
+
+    def segment_xy(self, state, control, duration, params) -> np.ndarray:
+        """(m, 2) fine path of one held control, so a segment shows the curve actually flown."""
+        _, fine, _ = self.domain.judge_plan(state, np.reshape(control, (1, -1)), [duration], params)
+        return fine[:, :2]
+
+    def plan_xy(self, x0, controls, durations, params) -> np.ndarray:
+        _, fine, _ = self.domain.judge_plan(x0, controls, durations, params)
+        return fine[:, :2]
+
+    def log_world(self, rec, rr):
+        d = self.domain
+        # data stays in the domain's coordinates; the flip only makes +y point up in the 2D view
+        rec.log("world", rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0])), static=True)
+        if len(d.obstacles):
+            rec.log("world/obstacles", rr.Points2D(d.obstacles[:, :2], radii=d.obstacles[:, 2],
+                                                   colors=[(60, 110, 220)], labels="obstacle", show_labels=False),
+                    static=True)
+        rec.log("world/goal", rr.Points2D([d.goal], radii=d.goal_radius, colors=[(220, 40, 40)],
+                                          labels="goal"), static=True)
+        rec.log("world/start", rr.Points2D([d.x0[:2]], radii=0.6, colors=[START_VIEWER_RGB], labels="start"),
+                static=True)
+
+
+def scene_for(domain):
+    """The drawable scene of a domain, or None (then only the scalar series are recorded)."""
+    if domain.name.startswith("airplane") and hasattr(domain, "judge_plan"):
+        return AirplaneScene(domain)
+    return None
+
+
+def rollout_segments(scene, rollout) -> list[np.ndarray]:
+    """One (m, 2) polyline per real step, from state t under control t."""
+    return [scene.segment_xy(rollout.states[t], rollout.controls[t], rollout.durations[t], rollout.params)
+            for t in range(rollout.n_steps)]
+
+
+# -- the oracle's path for a test instance -----------------------------------------------------
+def oracle_references(log_cfg, scene, rollouts, generator) -> list[tuple[str, np.ndarray] | None]:
+    """Per test instance (label, xy): a trajopt run's plan for the same task when `log.oracle_run`
+    names one, else the generator's training trajectory from x0 with the nearest condition."""
+    if scene is None:
+        return [None] * len(rollouts)
+    oracle_run = log_cfg.get("oracle_run") if log_cfg is not None else None
+    if oracle_run:
+        return _trajopt_run_paths(Path(oracle_run), scene, rollouts)
+    if generator is None:
+        return [None] * len(rollouts)
+    initial = [c.trajectory for c in generator.controllers if c.origin.get("reason", "initial") == "initial"]
+    initial = initial or [c.trajectory for c in generator.controllers]
+    refs = []
+    for r in rollouts:
+        gaps = [np.linalg.norm(t.condition - r.condition) for t in initial]
+        t = initial[int(np.argmin(gaps))]
+        label = f"oracle: nearest training trajectory (condition {np.round(t.condition, 2).tolist()})"
+        refs.append((label, scene.plan_xy(t.states[0], t.controls, t.durations, t.params)))
+    return refs
+
+
+def _trajopt_run_paths(run_dir: Path, scene, rollouts):
+    path = run_dir / "rollouts.npz"
+    if not path.is_file():
+        raise FileNotFoundError(f"log.oracle_run={run_dir}: no rollouts.npz there")
+    with np.load(path, allow_pickle=False) as z:
+        params, states, controls, durations, n_steps = (z["params"], z["states"], z["controls"],
+                                                        z["durations"], z["n_steps"])
+    refs = []
+    for r in rollouts:
+        same = np.flatnonzero(np.all(np.isclose(params, r.params), axis=1))
+        if not len(same) or n_steps[same[0]] == 0:
+            refs.append(None)
+            continue
+        j, n = int(same[0]), int(n_steps[same[0]])
+        refs.append(("oracle: online trajopt plan for this task",
+                     scene.plan_xy(states[j, 0], controls[j, :n], durations[j, :n], r.params)))
+    return refs
+
+
+# -- writing -----------------------------------------------------------------------------------
+def _step_times(rollout):
+    """Sequence and cumulative simulated time for the n+1 states of a rollout."""
+    n = rollout.n_steps
+    return np.arange(n + 1), np.concatenate([[0.0], np.cumsum(rollout.durations[:n])])
+
+
+def _send_series(rec, rr, entity, steps, sim_time, values):
+    rec.send_columns(entity, indexes=[rr.TimeColumn("step", sequence=steps),
+                                      rr.TimeColumn("sim_time", duration=sim_time)],
+                     columns=rr.Scalars.columns(scalars=np.asarray(values, float).reshape(len(steps), -1)))
+
+
+def _name_series(rec, rr, entity, names, colors=None, width=None):
+    rec.log(entity, rr.SeriesLines(names=list(names), colors=colors, widths=width), static=True)
+
+
+def log_rollout(rec, rr, i, rollout, decisions, scene, colors, reference):
+    """One test rollout: per-step series on `step`/`sim_time`, and its static 2D picture."""
+    base = rollout_entity(i)
+    n = rollout.n_steps
+    steps, sim_time = _step_times(rollout)
+    info = (f"test instance {i}: params {np.round(rollout.params, 3).tolist()}, condition "
+            f"{np.round(rollout.condition, 3).tolist()}, outcome {rollout.outcome}, {n} steps, "
+            f"control time {1e3 * rollout.control_time_s:.2f} ms")
+    rec.log(f"{base}/info", rr.TextDocument(info), static=True)
+    state_names = scene.state_names if scene else [f"s{j}" for j in range(rollout.states.shape[1])]
+    _name_series(rec, rr, f"{base}/state", state_names)
+    _send_series(rec, rr, f"{base}/state", steps, sim_time, rollout.states[:n + 1])
+    if n == 0:
+        return
+    _send_series(rec, rr, f"{base}/control", steps[:n], sim_time[:n], rollout.controls[:n])
+    _send_series(rec, rr, f"{base}/duration", steps[:n], sim_time[:n], rollout.durations[:n])
+    if decisions is not None:
+        _log_decisions(rec, rr, base, decisions, steps[:n], sim_time[:n], colors)
+    if scene is not None:
+        _log_rollout_picture(rec, rr, i, rollout, decisions, scene, colors, reference)
+
+
+def _log_decisions(rec, rr, base, d: StepDecisions, steps, sim_time, colors):
+    K = len(d.thresholds)
+    names = [f"controller {k}" for k in range(K)]
+    _send_series(rec, rr, f"{base}/selected", steps, sim_time, d.selected)
+    _send_series(rec, rr, f"{base}/covered", steps, sim_time, d.covered.astype(float))
+    _name_series(rec, rr, f"{base}/mmd", names, colors)
+    _send_series(rec, rr, f"{base}/mmd", steps, sim_time, d.scores)
+    _name_series(rec, rr, f"{base}/threshold", [f"threshold {k}" for k in range(K)], colors, width=0.5)
+    _send_series(rec, rr, f"{base}/threshold", steps, sim_time, np.broadcast_to(d.thresholds, d.scores.shape))
+    picked = d.scores[np.arange(len(steps)), d.selected]
+    _name_series(rec, rr, f"{base}/selected_mmd", ["MMD of the selected controller", "its threshold"])
+    _send_series(rec, rr, f"{base}/selected_mmd", steps, sim_time,
+                 np.column_stack([picked, d.thresholds[d.selected]]))
+
+
+def _log_rollout_picture(rec, rr, i, rollout, decisions, scene, colors, reference):
+    world = f"world/{rollout_entity(i)}"
+    n = rollout.n_steps
+    xy = rollout.states[:n + 1, :2]
+    selected = decisions.selected if decisions is not None else np.full(n, -1)
+    seg_colors = [tuple(colors[k]) if k >= 0 else ORACLE_VIEWER_RGB for k in selected]
+    rec.log(f"{world}/path", rr.LineStrips2D(rollout_segments(scene, rollout), colors=seg_colors, radii=0.15,
+                                             labels=[f"controller {k}" for k in selected], show_labels=False),
+            static=True)
+    rec.log(f"{world}/states", rr.Points2D(xy[:n], colors=seg_colors, radii=0.3), static=True)
+    if decisions is not None and not decisions.covered.all():
+        anomalous = ~decisions.covered
+        rec.log(f"{world}/anomalies", rr.Points2D(xy[:n][anomalous], colors=[ANOMALY_RGB], radii=0.7,
+                                                  labels="anomaly: no controller covers", show_labels=False),
+                static=True)
+    if reference is not None:
+        label, ref_xy = reference
+        rec.log(f"{world}/oracle", rr.LineStrips2D([ref_xy], colors=[ORACLE_VIEWER_RGB], radii=0.08, labels=[label],
+                                                   show_labels=False), static=True)
+    steps, sim_time = _step_times(rollout)
+    rec.send_columns(f"{world}/position", indexes=[rr.TimeColumn("step", sequence=steps),
+                                                   rr.TimeColumn("sim_time", duration=sim_time)],
+                     columns=rr.Points2D.columns(positions=xy, radii=np.full(n + 1, 0.9),
+                                                 colors=np.tile(START_VIEWER_RGB, (n + 1, 1))
+                                                 ).partition(np.ones(n + 1, dtype=int)))
+
+
+def _event_text(e: dict) -> str:
+    where = ", ".join(f"{k} {e[k]}" for k in ("task_index", "step", "pass_index") if k in e)
+    verdict = "ok" if e["ok"] else f"failed ({e.get('failure', '?')})"
+    return (f"oracle call {e['call']}: {e['reason']} ({where}) from x0={np.round(e['x0'], 3).tolist()} "
+            f"params={np.round(e['params'], 3).tolist()}: {verdict} in {1e3 * e['time_s']:.1f} ms")
+
+
+def log_training(rec, rr, ledger, generator, scene, colors):
+    """Every oracle call on the `oracle_call` timeline: scrub it to watch the set of controllers grow."""
+    from toil.oracle_store import load_trajectory
+
+    controller_of = {c.trajectory.states.tobytes(): k for k, c in enumerate(generator.controllers)} \
+        if generator is not None else {}
+    x0s, x0_colors, n_ok = [], [], 0
+    for e in ledger.events:
+        rec.set_time("oracle_call", sequence=e["call"])
+        rec.log("training/oracle", rr.TextLog(_event_text(e), level="INFO" if e["ok"] else "WARN"))
+        n_ok += bool(e["ok"])
+        rec.log("training/oracle_trajectories", rr.Scalars(float(n_ok)))
+        if scene is None:
+            continue
+        x0s.append(np.asarray(e["x0"], float)[:2])
+        x0_colors.append(REASON_RGB.get(e["reason"], (128, 128, 128)))
+        rec.log("world/training/x0", rr.Points2D(np.array(x0s), colors=x0_colors, radii=0.5))
+        path = ledger.directory / f"{e['call']:04d}.npz" if ledger.directory is not None else None
+        if e["ok"] and path is not None and path.is_file():
+            traj, _ = load_trajectory(path)
+            k = controller_of.get(traj.states.tobytes())
+            label = f"call {e['call']} ({e['reason']})" + (f" -> controller {k}" if k is not None else "")
+            rec.log(f"world/training/trajectories/{e['call']:04d}",
+                    rr.LineStrips2D([scene.plan_xy(traj.states[0], traj.controls, traj.durations, traj.params)],
+                                    colors=[tuple(colors[k]) if k is not None else ORACLE_VIEWER_RGB],
+                                    radii=0.1, labels=[label], show_labels=False))
+    rec.reset_time()
+
+
+def _blueprint(rrb, n_rollouts: int, has_scene: bool, has_decisions: bool):
+    """Default layout: the scene and the oracle events on the left, one tab of series per rollout."""
+    tabs = []
+    for i in range(n_rollouts):
+        o = f"/{rollout_entity(i)}"
+        views = [rrb.TimeSeriesView(origin=o, contents="$origin/state", name="state"),
+                 rrb.TimeSeriesView(origin=o, contents=["$origin/control", "$origin/duration"],
+                                    name="control, duration")]
+        if has_decisions:
+            views = [rrb.TimeSeriesView(origin=o, contents="$origin/selected", name="selected controller"),
+                     rrb.TimeSeriesView(origin=o, contents="$origin/covered", name="covered (MMD test passed)"),
+                     rrb.TimeSeriesView(origin=o, contents="$origin/selected_mmd",
+                                        name="MMD of the selected controller vs its threshold"),
+                     rrb.TimeSeriesView(origin=o, contents=["$origin/mmd", "$origin/threshold"],
+                                        name="MMD against every controller, thresholds")] + views
+        tabs.append(rrb.Vertical(*views, name=f"test {i}"))
+    left = [rrb.TextLogView(origin="/training", name="oracle calls (timeline oracle_call)")]
+    if has_scene:
+        left.insert(0, rrb.Spatial2DView(origin="/", contents="/world/**", name="scene (x, y)"))
+    return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(*left, row_shares=[3, 1][:len(left)]), rrb.Tabs(*tabs),
+                                        column_shares=[3, 2]), collapse_panels=False)
+
+
+def _viewer_executable() -> str | None:
+    """The `rerun` viewer shipped with rerun-sdk: beside this Python when the venv is not on PATH."""
+    import shutil
+    import sys
+
+    beside = Path(sys.executable).parent / "rerun"
+    return str(beside) if beside.is_file() else shutil.which("rerun")
+
+
+def _no_display() -> bool:
+    import os
+    import sys
+
+    return sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _open_stream(rr, run_dir: Path, path: Path, blueprint, spawn: bool):
+    """A stream to the .rrd file, and also to a freshly spawned viewer when asked."""
+    rec = rr.RecordingStream("toil", recording_id=str(run_dir.resolve()))
+    if spawn and _no_display():
+        log.warning("log.spawn=true: no display here (DISPLAY/WAYLAND_DISPLAY unset); writing %s only, "
+                    "open it with `rerun %s`", path, path)
+        spawn = False
+    if spawn:
+        try:
+            rr.spawn(connect=False, executable_path=_viewer_executable(), recording=rec)
+            rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(path)))
+            rec.send_blueprint(blueprint)
+        except RuntimeError as exc:  # no viewer here (e.g. headless): the file is still written
+            log.warning("log.spawn=true: could not start a rerun viewer (%s); writing %s only",
+                        str(exc).splitlines()[0], path)
+            spawn = False
+    if not spawn:
+        rec.save(str(path), default_blueprint=blueprint)
+    rec.send_recording_name(run_dir.name)
+    return rec
+
+
+def record_run(log_cfg, ctx, rollouts, generator) -> Path:
+    """Write RUN_DIR/<log.file> (and stream to a spawned viewer with log.spawn=true)."""
+    rr = _import_rerun()
+    import rerun.blueprint as rrb
+
+    domain, run_dir = ctx.domain, Path(ctx.run_dir)
+    path = run_dir / log_cfg.get("file", "rollouts.rrd")
+    scene = scene_for(domain)
+    decisions = [replay_decisions(generator, r) for r in rollouts] if generator is not None else [None] * len(rollouts)
+    references = oracle_references(log_cfg, scene, rollouts, generator)
+    colors = controller_colors(generator)
+    blueprint = _blueprint(rrb, len(rollouts), scene is not None, generator is not None)
+
+    rec = _open_stream(rr, run_dir, path, blueprint, spawn=bool(log_cfg.get("spawn", False)))
+    if scene is not None:
+        scene.log_world(rec, rr)
+    for i, r in enumerate(rollouts):
+        log_rollout(rec, rr, i, r, decisions[i], scene, colors, references[i])
+    log_training(rec, rr, ctx.ledger, generator, scene, colors)
+    try:
+        rec.flush(timeout_sec=10.0)  # bounded: a viewer that went away must not hang the run
+    except RuntimeError as exc:
+        log.warning("rerun: %s (the viewer did not take everything; %s is complete)", exc, path)
+    rec.disconnect()
+    log.info("rerun recording -> %s (%.2f MB)", path, path.stat().st_size / 1e6)
+    return path
+
+
+# -- reading back --------------------------------------------------------------------------------
+def read_scalars(path, entity: str, timeline: str = "step") -> tuple[np.ndarray, np.ndarray]:
+    """(index values, (n, k) scalars) of one Scalars entity of an .rrd, sorted by `timeline`
+    (sequence numbers, or seconds for a duration timeline such as `sim_time`)."""
+    from rerun.chunk import RrdReader
+
+    entity = "/" + entity.strip("/")
+    index, values = [], []
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        if str(chunk.entity_path) != entity:
+            continue
+        batch = chunk.to_record_batch()
+        if "Scalars:scalars" not in batch.schema.names or timeline not in batch.schema.names:
+            continue
+        stamps = batch.column(timeline).to_numpy(zero_copy_only=False)
+        index.extend(stamps.astype("int64") / 1e9 if stamps.dtype.kind == "m" else stamps)  # durations in s
+        values.extend(batch.column("Scalars:scalars").to_pylist())
+    order = np.argsort(index, kind="stable")
+    return np.asarray(index)[order], np.asarray(values, dtype=float).reshape(len(index), -1)[order]
