@@ -1,0 +1,22 @@
+# Paper section 5.2: a BarrettHand-like hand (MuJoCo, primitives only) moves a cylinder whose
+# centre of mass alpha = (Cx, Cy, Cz) varies; see docs/manip.md. Lengths in metres.
+_target_: domains.manip.domain.ManipDomain
+radius: 0.035            # observable setting: the cylinder's size is fixed
+length: 0.16
+mass: 0.4                # kg
+goal: [0.2, 0.0]         # where the cylinder's base centre must end (the cylinder starts at [0, 0])
+radius_range: [0.03, 0.04]   # setting=partial: o = (r, l) ~ uniform over these ranges
+length_range: [0.13, 0.17]
+posterior_clip: 0.85     # P(alpha | o) is clipped radially to this x r (a COM on the rim balances the cylinder on its edge)
+dt_range: [0.02, 1.0]    # a knot's duration dt, s
+fixed_com: null          # [cx, cy, cz]: every task uses this COM (must lie inside the cylinder)
+feedback_gain: 1.0       # local controllers shift the palm target by this x the cylinder's planar deviation
+n_threads: 2             # mujoco.rollout threads
+tolerances:              # success and violations (docs/manip.md)
+  goal_tolerance: 0.02   # base centre within this of the goal (m), resting on the table
+  final_tilt: 10.0       # deg, at the end
+  max_tilt: 25.0         # deg, at every physics step ("never tipped")
+  rest_speed: 0.05       # m/s, at the end
+  max_penetration: 0.006 # m, any contact at any step
+  max_table_force: 30.0  # N, hand on table at any step
+  lift_height: 0.01      # m: a rollout "lifted" if the base rose above this (push/lift report)

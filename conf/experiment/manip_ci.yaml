@@ -1,0 +1,17 @@
+# @package _global_
+# The whole hand path in about a minute on 2 cores (tests/test_manip.py runs it): tiny sizes,
+# median-heuristic bandwidth (no validation sweep), one coverage pass, a short CMA-ES.
+defaults:
+  - override /domain: manip
+  - override /learner: rf
+n_train: 3
+n_test: 3
+n_val: 2
+max_steps: 14
+detector:
+  bandwidth: median
+algo:
+  max_passes: 1
+oracle:
+  max_generations: 3
+  popsize: 8

@@ -1,0 +1,305 @@
+"""The manipulation domain (paper section 5.2): a three-finger hand moves a cylinder to a goal.
+
+alpha = (Cx, Cy, Cz), the cylinder's centre of mass in its own frame, whose origin is the
+centre of its base (so Cz is the height above the base and the mean COM is (0, 0, l/2), the
+paper's convention). `params` = (Cx, Cy, Cz, radius, length): what a simulation needs.
+
+Observable setting: radius and length fixed (`radius`, `length`), alpha ~ uniform over the
+cylinder's volume; the policy sees alpha. Partially observable: o = (r, l) ~ uniform over
+`radius_range` x `length_range`, alpha | o ~ N((0, 0, l/2), diag((r/2)^2, (r/2)^2, l^2))
+clipped to the cylinder (radially to `posterior_clip` x r, see sample_posterior); the
+policy sees o.
+
+State (55): MuJoCo qpos (hand 14, cylinder base position 3 + quaternion 4), qvel (hand 14,
+cylinder 6) and the servo targets (14). Control: the desired hand configuration (14) held as
+a linear servo ramp over the knot's duration dt (the paper's u_t = (q_{t+1}, dt_{t+1})).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from domains.manip import judge as judging
+from domains.manip.model import (CTRL, N_HAND, NQ, NV, OBJ_LINVEL, OBJ_POS, OBJ_QUAT, STATE_DIM,
+                                 TIP_SITES, HandGeometry, ModelCache, Simulator, ramp_controls)
+from domains.manip.plans import Scene
+from toil.domain import StepResult, Task
+from toil.errors import ConfigError
+
+HOME = np.array([-0.15, 0.0, 0.35, 0.0, 0.0, 0.0] + [0.0] * 8)
+
+
+def _number(key, value, lo=None, hi=None, strict_lo=True) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(key, value, "expected a number")
+    bad = not math.isfinite(x) or (lo is not None and (x <= lo if strict_lo else x < lo)) or (hi is not None and x > hi)
+    if bad:
+        where = f"{'>' if strict_lo else '>='} {lo}" if lo is not None else ""
+        where += f"{' and ' if where and hi is not None else ''}{f'<= {hi}' if hi is not None else ''}"
+        raise ConfigError(key, value, f"expected a finite number {where}".strip())
+    return x
+
+
+def _pair(key, value, lo=0.0) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(key, value, "expected [lo, hi]")
+    if not (math.isfinite(a) and math.isfinite(b) and lo < a <= b):
+        raise ConfigError(key, value, f"expected [lo, hi] with {lo} < lo <= hi")
+    return a, b
+
+
+class ManipDomain:
+    name = "manip"
+    state_dim = STATE_DIM
+    control_dim = N_HAND
+    param_names = ("com_x", "com_y", "com_z", "radius", "length")
+    observed_param_indices = (0, 1, 2)  # observable setting: the condition is alpha
+
+    def __init__(self, radius=0.035, length=0.16, mass=0.4, goal=(0.2, 0.0),
+                 radius_range=(0.03, 0.04), length_range=(0.13, 0.17), dt_range=(0.02, 1.0),
+                 tolerances=None, hand=None, feedback_gain=1.0, fixed_com=None, n_threads=2,
+                 posterior_clip=0.85):
+        self.radius = _number("domain.radius", radius, 0.0, 0.06)
+        self.length = _number("domain.length", length, 0.0, 0.2)
+        self.mass = _number("domain.mass", mass, 0.0, 5.0)
+        self.radius_range = _pair("domain.radius_range", radius_range)
+        self.length_range = _pair("domain.length_range", length_range)
+        if self.radius_range[1] > 0.06 or self.length_range[1] > 0.2:
+            raise ConfigError("domain.radius_range / length_range", [radius_range, length_range],
+                              "radius at most 0.06 m and length at most 0.2 m (the hand's reach)")
+        self.dt_range = _pair("domain.dt_range", dt_range)
+        self.tol = judging.Tolerances(**dict(tolerances or {}))
+        for key, value in self.tol.__dict__.items():
+            _number(f"domain.tolerances.{key}", value, 0.0)
+        self.hand = HandGeometry(**dict(hand or {}))
+        self.goal = self._validate_goal(goal)
+        self.feedback_gain = _number("domain.feedback_gain", feedback_gain, 0.0, 2.0, strict_lo=False)
+        self.fixed_com = None if fixed_com is None else self.validate_com(fixed_com, self.radius, self.length)
+        self.posterior_clip = _number("domain.posterior_clip", posterior_clip, 0.0, 1.0)
+        self.n_threads = int(_number("domain.n_threads", n_threads, 0.0, 64))
+        self.x0 = np.concatenate([HOME, [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], np.zeros(NV), HOME])
+        self.models = ModelCache(self.mass, self.goal, self.hand)
+        self._sim = None
+        self.ranges = np.asarray(self.model_for(self.nominal_params()).actuator_ctrlrange, float)
+        self._push_geometry = self._measure_push_geometry()
+
+    # -- validation ----------------------------------------------------------------------
+    def _validate_goal(self, goal) -> np.ndarray:
+        try:
+            g = np.asarray([float(v) for v in goal])
+        except (TypeError, ValueError):
+            raise ConfigError("domain.goal", goal, "expected [x, y] on the table")
+        half = self.hand.table_half - 0.1  # keep the hand's reach on the table too
+        if g.shape != (2,) or not np.all(np.isfinite(g)) or np.any(np.abs(g) > half):
+            raise ConfigError("domain.goal", goal, f"is off the table: expected [x, y] with |x|, |y| <= {half:g} m")
+        if np.hypot(*g) <= self.tol.goal_tolerance:
+            raise ConfigError("domain.goal", goal, "is within the goal tolerance of the start already")
+        if g[0] > 0.4 or g[0] < -0.2 or abs(g[1]) > 0.25:
+            raise ConfigError("domain.goal", goal, "outside the palm's reach: x in [-0.2, 0.4], |y| <= 0.25")
+        return g
+
+    @staticmethod
+    def validate_com(com, radius, length) -> np.ndarray:
+        """A COM inside the cylinder (base-centre frame), or a one-line ConfigError."""
+        try:
+            c = np.asarray([float(v) for v in com])
+        except (TypeError, ValueError):
+            raise ConfigError("domain.fixed_com", com, "expected [cx, cy, cz]")
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise ConfigError("domain.fixed_com", com, "expected 3 finite numbers [cx, cy, cz]")
+        if np.hypot(c[0], c[1]) > radius or not 0.0 <= c[2] <= length:
+            raise ConfigError("domain.fixed_com", com, f"is outside the cylinder (radius {radius:g}, length "
+                                                        f"{length:g}: need cx^2 + cy^2 <= r^2, 0 <= cz <= l)")
+        return c
+
+    def nominal_params(self) -> np.ndarray:
+        return np.array([0.0, 0.0, self.length / 2, self.radius, self.length])
+
+    # -- models and simulation -----------------------------------------------------------
+    @property
+    def sim(self) -> Simulator:
+        if self._sim is None:
+            self._sim = Simulator(self.n_threads)
+        return self._sim
+
+    def model_for(self, params):
+        cx, cy, cz, r, l = np.asarray(params, float)
+        return self.models.get(r, l, (cx, cy, cz))
+
+    def scene(self, params) -> Scene:
+        p = np.asarray(params, float)
+        reach, drop, gap = self._push_geometry
+        return Scene(radius=p[3], length=p[4], goal=self.goal, finger_radius=self.hand.finger_radius,
+                     push_reach=reach, push_drop=drop, push_half_gap=gap,
+                     min_tip_height=self.hand.finger_radius + 0.004)
+
+    def _measure_push_geometry(self):
+        """Forward reach, drop and half gap of the two pushing fingertips (forward kinematics)."""
+        import mujoco
+
+        from domains.manip.plans import PUSH_FINGERS
+
+        model = self.model_for(self.nominal_params())
+        data = mujoco.MjData(model)
+        data.qpos[:N_HAND] = np.concatenate([[0.0, 0.0, 0.3, np.pi, 0.0, 0.0], PUSH_FINGERS])
+        mujoco.mj_kinematics(model, data)
+        tips = np.array([data.site(s).xpos for s in TIP_SITES[:2]])
+        return float(tips[:, 0].mean()), float(0.3 - tips[:, 2].mean()), float(abs(tips[0, 1] - tips[1, 1]) / 2)
+
+    def n_substeps(self, duration: float) -> int:
+        return max(1, int(round(float(duration) / self.hand.timestep)))
+
+    def simulate(self, params_list, states, targets, durations):
+        """Execute knot plans: B start states, targets (B, K, 14), durations (B, K) -> fine path.
+
+        Plans of different lengths are padded by holding their last target; returns states
+        (B, T, 55), sensors (B, T, 12), reset flags (B,), and per-plan knot-end step indices."""
+        states = np.atleast_2d(states)
+        targets = np.asarray(targets, float).reshape(len(states), -1, N_HAND)
+        durations = np.asarray(durations, float).reshape(len(states), -1)
+        steps = np.array([[self.n_substeps(dt) for dt in row] for row in durations])
+        T = int(steps.sum(axis=1).max())
+        controls = np.empty((len(states), T, N_HAND))
+        for b in range(len(states)):
+            ramp = ramp_controls(states[b, CTRL], targets[b], steps[b])
+            controls[b, :len(ramp)] = ramp
+            controls[b, len(ramp):] = targets[b, -1]
+        models = [self.model_for(p) for p in np.atleast_2d(params_list)]
+        fine, sensors, reset = self.sim.run(models, states, controls)
+        return fine, sensors, reset, np.cumsum(steps, axis=1) - 1
+
+    def targets_valid(self, targets) -> bool:
+        t = np.atleast_2d(targets)
+        return bool(np.all(np.isfinite(t)) and np.all(t >= self.ranges[:, 0] - 1e-9)
+                    and np.all(t <= self.ranges[:, 1] + 1e-9))
+
+    def judge_fine(self, fine, sensors, reset, knot_ends, params, start_index: int = 0):
+        """(status, index of the knot where the episode ended or -1): the first violation wins,
+        otherwise the first knot end at the goal."""
+        if reset:
+            return "invalid", 0
+        status, where = judging.first_violation(fine, sensors, self.tol, self.hand.table_half)
+        for k, end in enumerate(knot_ends):
+            if status is not None and where <= end:
+                return status, k
+            if judging.at_goal(fine[end], self.goal, self.tol):
+                return "goal", k
+        return None, -1
+
+    # -- the Domain protocol ---------------------------------------------------------------
+    def sample_tasks(self, n: int, rng: np.random.Generator) -> list[Task]:
+        """Observable: alpha uniform over the cylinder's volume (or `fixed_com`)."""
+        r, l = self.radius, self.length
+        tasks = []
+        for _ in range(n):
+            if self.fixed_com is not None:
+                com = self.fixed_com.copy()
+            else:
+                rho, phi = r * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
+                com = np.array([rho * np.cos(phi), rho * np.sin(phi), rng.uniform(0, l)])
+            tasks.append(Task(params=np.concatenate([com, [r, l]]), condition=com))
+        return tasks
+
+    def sample_observation(self, rng: np.random.Generator) -> np.ndarray:
+        """Partial setting: o = (radius, length), uniform over the configured ranges."""
+        return np.array([rng.uniform(*self.radius_range), rng.uniform(*self.length_range)])
+
+    def sample_posterior(self, observation, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n draws of (Cx, Cy, Cz, r, l) given o = (r, l): the paper's clipped normal."""
+        r, l = (float(v) for v in np.asarray(observation, float).reshape(-1)[:2])
+        if not (r > 0 and l > 0):
+            raise ValueError(f"radius and length must be positive, got {r}, {l}")
+        xy = rng.normal(0.0, r / 2, size=(n, 2))
+        rho = np.hypot(xy[:, 0], xy[:, 1])
+        # clipped radially to posterior_clip x r: a COM on the rim itself balances the cylinder on
+        # its edge, where no plan keeps it upright (13.5% of unclipped draws land outside r)
+        limit = self.posterior_clip * r
+        xy *= np.minimum(1.0, limit / np.maximum(rho, 1e-12))[:, None]
+        z = np.clip(rng.normal(l / 2, l, size=n), 0.0, l)
+        return np.column_stack([xy, z, np.full(n, r), np.full(n, l)])
+
+    def features(self, states: np.ndarray, condition: np.ndarray) -> np.ndarray:
+        """Servo targets (14), palm position (3), cylinder position (3), axis tilt (2), cylinder
+        velocity (3), and the condition: 25 + len(condition) columns."""
+        s = np.atleast_2d(states)
+        q = s[:, OBJ_QUAT]
+        axis_xy = np.column_stack([2 * (q[:, 1] * q[:, 3] + q[:, 0] * q[:, 2]),
+                                   2 * (q[:, 2] * q[:, 3] - q[:, 0] * q[:, 1])])
+        cond = np.broadcast_to(np.asarray(condition, float), (len(s), len(condition)))
+        return np.concatenate([s[:, CTRL], s[:, :3], s[:, OBJ_POS], axis_xy, s[:, OBJ_LINVEL], cond], axis=1)
+
+    def state_difference(self, states: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        return np.asarray(states, float) - reference
+
+    def step(self, state, control, duration, params) -> StepResult:
+        control = np.asarray(control, float).reshape(-1)
+        state = np.asarray(state, float)
+        if (not np.isfinite(duration) or duration <= 0 or control.shape != (N_HAND,)
+                or not self.targets_valid(control)):
+            return StepResult(state, "invalid")
+        fine, sensors, reset, ends = self.simulate([params], state[None], control[None, None], [[duration]])
+        status, _ = self.judge_fine(fine[0], sensors[0], reset[0], ends[0], params)
+        return StepResult(fine[0, -1].copy(), status)
+
+    def step_batch(self, states, controls, durations, params, n_substeps: int) -> np.ndarray:
+        """The discrete step map for a batch with a fixed step count (no judging)."""
+        states = np.atleast_2d(states)
+        controls = np.asarray(controls, float).reshape(len(states), N_HAND)
+        n = int(n_substeps)
+        ramps = np.stack([ramp_controls(s[CTRL], c[None], [n]) for s, c in zip(states, controls)])
+        models = [self.model_for(p) for p in np.broadcast_to(np.atleast_2d(params), (len(states), 5))]
+        fine, _, _ = self.sim.run(models, states, ramps)
+        return fine[:, -1]
+
+    def clip_control(self, control, duration, nominal_duration):
+        u = np.clip(np.asarray(control, float), self.ranges[:, 0], self.ranges[:, 1])
+        return u, float(np.clip(duration, *self.dt_range))
+
+    def lqr_weights(self) -> dict:
+        """Diagonals for a TVLQR learner (not used by default: see `feedback_gains`)."""
+        return {"Q": np.ones(STATE_DIM), "R": np.ones(N_HAND + 1), "Qf": np.full(STATE_DIM, 10.0)}
+
+    def feedback_gains(self, trajectory, feedback_params=()) -> np.ndarray:
+        """Gains for w = w* - K [x - x*; p - p*], in place of finite-difference TVLQR.
+
+        Linearizing MuJoCo through making and breaking contacts by finite differences costs
+        2 x (55 + 15 + 3) rollouts per knot and its gains are meaningless across contact
+        events; what a plan needs is to stay registered to the object: shift the palm's
+        target in the plane by the cylinder's deviation from the plan (`feedback_gain`).
+        """
+        K = np.zeros((trajectory.horizon, N_HAND + 1, STATE_DIM + len(feedback_params)))
+        K[:, 0, OBJ_POS.start] = -self.feedback_gain
+        K[:, 1, OBJ_POS.start + 1] = -self.feedback_gain
+        return K
+
+    def judge_plan(self, x0, controls, durations, params):
+        """Judge an open-loop plan: (status, fine path (T, 55), knot states (n + 1, 55)).
+
+        The knots end where the episode ends (a violation or the first knot at the goal)."""
+        controls = np.asarray(controls, float).reshape(len(durations), N_HAND)
+        durations = np.asarray(durations, float)
+        x0 = np.asarray(x0, float)
+        if np.any(~np.isfinite(durations)) or np.any(durations <= 0) or not self.targets_valid(controls):
+            return "invalid", x0[None], x0[None]
+        fine, sensors, reset, ends = self.simulate([params], x0[None], controls[None], durations[None])
+        status, k = self.judge_fine(fine[0], sensors[0], reset[0], ends[0], params)
+        last = len(durations) - 1 if k < 0 else k
+        knots = np.vstack([x0[None], fine[0][ends[0][:last + 1]]])
+        return status, fine[0][:ends[0][last] + 1], knots
+
+    def knot_states(self, x0, controls, durations, params) -> np.ndarray:
+        """The states at every knot of a plan (n + 1, 55), executed to its end without judging."""
+        x0 = np.asarray(x0, float)
+        fine, _, _, ends = self.simulate([params], x0[None], np.asarray(controls)[None], np.asarray(durations)[None])
+        return np.vstack([x0[None], fine[0][ends[0]]])
+
+    # -- reporting -------------------------------------------------------------------------
+    def lifted(self, states: np.ndarray) -> bool:
+        """Whether a rollout lifted the cylinder (its base rose above `lift_height`)."""
+        return bool(np.max(np.asarray(states)[..., OBJ_POS.start + 2]) > self.tol.lift_height)

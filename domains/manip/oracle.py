@@ -1,0 +1,187 @@
+"""The hand's oracle: CMA-ES over push and lift parameterizations, scored by batched MuJoCo.
+
+For each family (push, lift: `families`) it runs CMA-ES (the `cma` package) over that
+family's parameters in [0, 1], starting from a quasi-static initial guess
+(`plans.initial_guess`). Every candidate plan is executed in MuJoCo under every centre of
+mass it must work for (one sample when alpha is known; when the task carries posterior
+samples, those plus `robust_samples` fresh draws from P(alpha | o): the sampled robust
+problem, Eqn. 3) in one `mujoco.rollout` call on `domain.n_threads` threads. A candidate's
+score is its effort (integral of |qdot|^2, angles weighted, plus finger torque^2) averaged
+over samples, plus a failure penalty with shaped terms for every sample it fails on.
+
+Only a plan re-judged by `domain.judge_plan` as reaching the goal under every sample is
+returned (for a known alpha: the true one); otherwise an `OracleFailure`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from domains.manip import judge as judging
+from domains.manip import plans
+from toil.domain import Task
+from toil.errors import ConfigError
+from toil.types import OracleFailure, Trajectory
+
+
+def _positive_int(key, value, lo=1):
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+        raise ConfigError(key, value, f"expected an integer >= {lo}")
+    return value
+
+
+class ManipCMAOracle:
+    def __init__(self, domain, families=("push", "lift"), popsize=10, max_generations=8,
+                 min_generations=2, give_up_generations=4, sigma0=0.15, stop_at_first_success=True,
+                 robust_samples=6,
+                 finger_torque_weight=0.1, failure_penalty=20.0, margin_weight=0.5, seed=0):
+        self.domain = domain
+        families = list(families)
+        bad = [f for f in families if f not in plans.FAMILIES]
+        if not families or bad:
+            raise ConfigError("oracle.families", families, f"expected a non-empty list of {', '.join(plans.FAMILIES)}")
+        self.families = families
+        self.popsize = _positive_int("oracle.popsize", popsize, 2)
+        self.max_generations = _positive_int("oracle.max_generations", max_generations)
+        self.min_generations = _positive_int("oracle.min_generations", min_generations)
+        self.give_up_generations = _positive_int("oracle.give_up_generations", give_up_generations)
+        self.robust_samples = _positive_int("oracle.robust_samples", robust_samples, 0)
+        if not (isinstance(sigma0, (int, float)) and 0 < sigma0 <= 1):
+            raise ConfigError("oracle.sigma0", sigma0, "expected a number in (0, 1] (parameters live in [0, 1])")
+        self.sigma0 = float(sigma0)
+        self.stop_at_first_success = bool(stop_at_first_success)
+        self.finger_torque_weight = float(finger_torque_weight)
+        self.failure_penalty = float(failure_penalty)
+        self.margin_weight = float(margin_weight)
+        self.seed = int(seed)
+        self.n_solves = 0
+        self.build_time_s = 0.0
+
+    # -- which centres of mass a plan must work for ---------------------------------------
+    def samples_for(self, task: Task) -> np.ndarray:
+        """The task's own alpha, or its posterior samples plus `robust_samples` fresh ones."""
+        if task.posterior_samples is None:
+            return np.atleast_2d(task.params)
+        own = np.asarray(task.posterior_samples, float)
+        extra = max(0, self.robust_samples - len(own))
+        if extra == 0:
+            return own
+        # drawn from the observation alone (never from the true alpha), reproducibly
+        key = [self.seed, *np.round(np.asarray(task.condition, float) * 1e6).astype(np.int64).tolist()]
+        fresh = self.domain.sample_posterior(task.condition, extra, np.random.default_rng(np.abs(key)))
+        return np.vstack([own, fresh])
+
+    # -- scoring a batch of candidate plans ------------------------------------------------
+    def _score(self, x0, family, zs, samples):
+        """(scores (P,), success (P,), efforts (P,)) of P candidates, each under every sample."""
+        dom, tol = self.domain, self.domain.tol
+        scene = dom.scene(samples[0])
+        built = [plans.build_plan(family, x0, scene, z) for z in zs]
+        P, S = len(zs), len(samples)
+        targets = np.stack([t for t, _ in built])
+        durations = np.stack([d for _, d in built])
+        valid = np.array([dom.targets_valid(t) for t in targets])
+        reps = np.repeat(np.arange(P), S)
+        fine, sensors, reset, ends = dom.simulate(np.tile(samples, (P, 1)), np.repeat(x0[None], P * S, 0),
+                                                  targets[reps], durations[reps])
+        dt = dom.hand.timestep
+        scores, success, efforts = np.zeros(P), np.ones(P, bool), np.zeros(P)
+        for i in range(P * S):
+            c = reps[i]
+            end = ends[i][-1]
+            path, sens = fine[i, :end + 1], sensors[i, :end + 1]
+            status, _ = dom.judge_fine(path, sens, reset[i], ends[i], samples[i % S])
+            torque = float(np.sum(sens[:, judging.SENS_FINGER] ** 2) * dt)
+            effort = plans.effort(targets[c], durations[c], x0[plans.NQ + plans.NV:]) \
+                + self.finger_torque_weight * torque
+            margins = np.array([judging.goal_distance(path[-1], dom.goal) / tol.goal_tolerance,
+                                judging.tilt_deg(path).max() / tol.max_tilt,
+                                -sens[:, judging.SENS_MIN_DIST].min() / tol.max_penetration,
+                                np.linalg.norm(sens[:, judging.SENS_TABLE_FORCE], axis=1).max() / tol.max_table_force])
+            margins = np.nan_to_num(margins, nan=10.0, posinf=10.0)
+            ok = status == "goal" and valid[c]
+            penalty = self.margin_weight * np.sum(np.maximum(margins - 0.5, 0.0))
+            if not ok:
+                penalty += self.failure_penalty + np.sum(np.minimum(margins, 5.0))
+            scores[c] += (effort + penalty) / S
+            efforts[c] += effort / S
+            success[c] &= ok
+        return scores, success, efforts
+
+    def _search(self, x0, family, samples, rng):
+        """CMA-ES over one family; every successful candidate seen, best score first."""
+        import cma
+
+        scene = self.domain.scene(samples[0])
+        start = plans.initial_guess(family, scene, samples[:, :3], self.domain.hand.table_friction)
+        es = cma.CMAEvolutionStrategy(start, self.sigma0, {
+            "bounds": [0.0, 1.0], "popsize": self.popsize, "seed": int(rng.integers(1, 2 ** 31 - 1)),
+            "verbose": -9, "maxiter": self.max_generations})
+        found, evaluations = [], 0
+        scores, success, efforts = self._score(x0, family, start[None], samples)  # the guess itself
+        evaluations += 1
+        if success[0]:
+            found.append((scores[0], efforts[0], start))
+        for generation in range(self.max_generations):
+            zs = np.array(es.ask())
+            scores, success, efforts = self._score(x0, family, zs, samples)
+            evaluations += len(zs)
+            es.tell(list(zs), scores.tolist())
+            found += [(s, e, z) for s, e, z, ok in zip(scores, efforts, zs, success) if ok]
+            if found and generation + 1 >= self.min_generations:
+                break
+            if not found and generation + 1 >= self.give_up_generations:
+                break  # this family is hopeless here; the next one gets the time
+        found.sort(key=lambda f: f[0])
+        return found, evaluations, generation + 1
+
+    def _verify(self, x0, family, z, samples, params_for_states, robust: bool):
+        """Re-judge one plan under every sample; (targets, durations, knot states) or None."""
+        scene = self.domain.scene(samples[0])
+        targets, durations = plans.build_plan(family, x0, scene, z)
+        for s in samples:
+            if self.domain.judge_plan(x0, targets, durations, s)[0] != "goal":
+                return None
+        if robust:  # every sample keeps the whole plan; the reference states are the mean's
+            return targets, durations, self.domain.knot_states(x0, targets, durations, params_for_states)
+        _, _, knots = self.domain.judge_plan(x0, targets, durations, params_for_states)
+        n = len(knots) - 1  # the episode ends at the first knot at the goal: so does the plan
+        return targets[:n], durations[:n], knots
+
+    def solve(self, x0, task: Task, rng: np.random.Generator | None = None):
+        t0 = time.perf_counter()
+        x0 = np.asarray(x0, float)
+        rng = rng or np.random.default_rng([self.seed, self.n_solves])
+        self.n_solves += 1
+        samples = self.samples_for(task)
+        robust = task.posterior_samples is not None
+        # the reference the local controller tracks: the true alpha, or (robust) the sample mean
+        reference = np.asarray(task.params, float) if not robust else samples.mean(axis=0)
+        best, attempts = None, []
+        for family in self.families:
+            found, evaluations, generations = self._search(x0, family, samples, rng)
+            attempt = {"family": family, "evaluations": evaluations, "generations": generations,
+                       "successful_candidates": len(found)}
+            attempts.append(attempt)
+            for score, effort, z in found[:3]:
+                verified = self._verify(x0, family, z, samples, reference, robust)
+                if verified is not None:
+                    attempt.update(score=float(score), effort=float(effort))
+                    if best is None or score < best[0]:
+                        best = (score, effort, family, z, verified)
+                    break
+            if best is not None and self.stop_at_first_success:
+                break
+        elapsed = time.perf_counter() - t0
+        if best is None:
+            return OracleFailure(reason=f"no plan succeeded under all {len(samples)} centres of mass "
+                                        f"({', '.join(str(a['family']) + ': ' + str(a['evaluations']) + ' evaluated' for a in attempts)})",
+                                 info={"attempts": attempts, "solve_time_s": elapsed})
+        score, effort, family, z, (targets, durations, knots) = best
+        info = {"family": family, "score": float(score), "effort": float(effort),
+                "parameters": plans.FAMILIES[family].physical(z), "z": np.asarray(z), "attempts": attempts,
+                "n_samples": len(samples), "robust": robust, "solve_time_s": elapsed}
+        return Trajectory(states=knots, controls=targets, durations=durations,
+                          params=reference, condition=np.asarray(task.condition, float), info=info)

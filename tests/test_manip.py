@@ -1,0 +1,191 @@
+"""The hand-and-cylinder domain (domains/manip): model, physics, judge, oracle, CLI."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+mujoco = pytest.importorskip("mujoco")
+pytest.importorskip("cma")
+
+from domains.manip import judge as judging  # noqa: E402
+from domains.manip import plans  # noqa: E402
+from domains.manip.domain import ManipDomain  # noqa: E402
+from domains.manip.model import CTRL, N_HAND, OBJ_POS, OBJ_QUAT, STATE_DIM  # noqa: E402
+from toil.errors import ConfigError  # noqa: E402
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def domain():
+    return ManipDomain()
+
+
+def params(com, r=0.035, l=0.16):
+    return np.array([*com, r, l])
+
+
+def push(domain, p, **overrides):
+    """The push family's quasi-static initial guess (with overrides), as a knot plan."""
+    scene = domain.scene(p)
+    z = plans.initial_guess("push", scene, p[None, :3], domain.hand.table_friction)
+    values = {**plans.PUSH.physical(z), **overrides}
+    return plans.push_plan(domain.x0, scene, values)
+
+
+def test_mjcf_compiles_with_the_papers_hand(domain):
+    model = domain.model_for(params([0.01, -0.005, 0.05]))
+    assert (model.nq, model.nv, model.nu) == (21, 20, 14)  # 6 palm + 8 finger joints + free cylinder
+    finger = [model.joint(i).name for i in range(model.njnt) if model.joint(i).name.startswith("f")]
+    assert len(finger) == 8
+    np.testing.assert_allclose(model.body("object").ipos, [0.01, -0.005, 0.05])
+    assert model.body("object").mass[0] == pytest.approx(0.4)
+    hand = [g for g in range(model.ngeom) if model.geom_contype[g] == 2]
+    assert hand and all(model.geom_conaffinity[g] & 2 == 0 for g in hand)  # no hand self-collision
+    assert domain.x0.shape == (STATE_DIM,) and np.all(domain.ranges[:, 0] < domain.ranges[:, 1])
+
+
+def test_com_offset_changes_the_dynamics(domain):
+    """The same push is safe for a low COM and tips a high one offset towards the push.
+
+    Guards the 'simple body' trap: a COM that silently stays at the body frame would give
+    both the same outcome."""
+    low, high = params([0.02, 0.0, 0.01]), params([0.02, 0.0, 0.155])
+    targets, durations = push(domain, low, height_frac=0.35, push_time=0.8, decel=0.5)
+    verdict_low, fine_low, _ = domain.judge_plan(domain.x0, targets, durations, low)
+    verdict_high, fine_high, _ = domain.judge_plan(domain.x0, targets, durations, high)
+    assert verdict_low != verdict_high
+    assert judging.tilt_deg(fine_high).max() > judging.tilt_deg(fine_low).max() + 5
+
+
+def test_tall_push_tips_and_low_slow_push_succeeds(domain):
+    p = params([0.01, 0.0, 0.08])
+    assert domain.judge_plan(domain.x0, *push(domain, p), p)[0] == "goal"
+    assert domain.judge_plan(domain.x0, *push(domain, p, height_frac=0.95), p)[0] == "tipped"
+
+
+def _resting_at(domain, xy, tilt_deg=0.0):
+    x = domain.x0.copy()
+    x[OBJ_POS] = [xy[0], xy[1], 0.0]
+    half = np.radians(tilt_deg) / 2
+    x[OBJ_QUAT] = [np.cos(half), 0.0, np.sin(half), 0.0]
+    return x
+
+
+def test_judge_on_hand_made_cases(domain):
+    tol = domain.tol
+    assert judging.at_goal(_resting_at(domain, domain.goal + [0.01, 0.0]), domain.goal, tol)
+    assert not judging.at_goal(_resting_at(domain, domain.goal + [0.03, 0.0]), domain.goal, tol)
+    assert not judging.at_goal(_resting_at(domain, domain.goal, tilt_deg=15), domain.goal, tol)
+    moving = _resting_at(domain, domain.goal)
+    moving[21 + 14] = 0.2  # cylinder still sliding at 20 cm/s
+    assert not judging.at_goal(moving, domain.goal, tol)
+    path = np.stack([_resting_at(domain, (0, 0))] * 5)
+    quiet = np.zeros((5, 12))
+    assert judging.first_violation(path, quiet, tol, 0.5) == (None, -1)
+    tipped = path.copy()
+    tipped[3] = _resting_at(domain, (0, 0), tilt_deg=30)
+    assert judging.first_violation(tipped, quiet, tol, 0.5) == ("tipped", 3)
+    deep = quiet.copy()
+    deep[2, judging.SENS_MIN_DIST] = -0.01
+    assert judging.first_violation(path, deep, tol, 0.5) == ("collision", 2)
+    pressing = quiet.copy()
+    pressing[1, judging.SENS_TABLE_FORCE] = [0.0, 0.0, 40.0]
+    assert judging.first_violation(path, pressing, tol, 0.5) == ("collision", 1)
+    nan = path.copy()
+    nan[4, 0] = np.nan
+    assert judging.first_violation(nan, quiet, tol, 0.5) == ("invalid", 4)
+
+
+def test_targets_outside_joint_limits_are_invalid(domain):
+    p = params([0.0, 0.0, 0.08])
+    bad = domain.x0[CTRL].copy()
+    bad[7] = 3.0  # f1 proximal beyond its 2.4 rad limit
+    assert domain.step(domain.x0, bad, 0.2, p).status == "invalid"
+    u, dt = domain.clip_control(bad, 5.0, 0.5)
+    assert domain.targets_valid(u) and dt == domain.dt_range[1]
+
+
+def test_knot_by_knot_equals_one_run(domain):
+    """Warm-starting is off, so (qpos, qvel, ctrl) is the whole state: replaying stored
+    controls from stored states reproduces the path exactly."""
+    p = params([0.01, 0.01, 0.1])
+    targets, durations = push(domain, p)
+    verdict, _, knots = domain.judge_plan(domain.x0, targets, durations, p)
+    x = domain.x0
+    for k in range(len(knots) - 1):
+        result = domain.step(x, targets[k], durations[k], p)
+        x = result.next_state
+        np.testing.assert_array_equal(x, knots[k + 1])
+    assert result.status == verdict == "goal"
+
+
+def test_oracle_plan_succeeds_when_replayed_in_a_fresh_model():
+    from domains.manip.oracle import ManipCMAOracle
+
+    domain = ManipDomain()
+    task = domain.sample_tasks(1, np.random.default_rng(3))[0]
+    plan = ManipCMAOracle(domain, max_generations=3).solve(domain.x0, task)
+    assert plan, plan
+    fresh = ManipDomain()  # new compiled models from the stored parameters
+    verdict, _, knots = fresh.judge_plan(fresh.x0, plan.controls, plan.durations, task.params)
+    assert verdict == "goal"
+    np.testing.assert_array_equal(knots, plan.states)
+    assert plan.info["family"] in ("push", "lift")
+
+
+def test_partial_observation_and_posterior(domain):
+    rng = np.random.default_rng(0)
+    o = domain.sample_observation(rng)
+    assert domain.radius_range[0] <= o[0] <= domain.radius_range[1]
+    assert domain.length_range[0] <= o[1] <= domain.length_range[1]
+    s = domain.sample_posterior(o, 4000, rng)
+    assert s.shape == (4000, 5) and np.all(s[:, 3:] == o)
+    assert np.all(np.hypot(s[:, 0], s[:, 1]) <= domain.posterior_clip * o[0] + 1e-12)
+    assert np.all((s[:, 2] >= 0) & (s[:, 2] <= o[1]))
+    assert abs(np.median(s[:, 2]) - o[1] / 2) < 0.01 and abs(s[:, 0].mean()) < 0.002
+
+
+def test_observable_com_is_uniform_over_the_volume(domain):
+    coms = np.stack([t.condition for t in domain.sample_tasks(3000, np.random.default_rng(1))])
+    rho = np.hypot(coms[:, 0], coms[:, 1])
+    assert np.all(rho <= domain.radius) and np.all((coms[:, 2] >= 0) & (coms[:, 2] <= domain.length))
+    assert np.mean(rho < domain.radius / np.sqrt(2)) == pytest.approx(0.5, abs=0.04)  # half the area
+
+
+@pytest.mark.parametrize("kwargs, key", [({"fixed_com": [0.05, 0.0, 0.05]}, "domain.fixed_com"),
+                                         ({"fixed_com": [0.0, 0.0, 0.2]}, "domain.fixed_com"),
+                                         ({"radius": 0.0}, "domain.radius"),
+                                         ({"goal": [0.9, 0.0]}, "domain.goal"),
+                                         ({"length_range": [0.1, 0.05]}, "domain.length_range")])
+def test_bad_input_is_a_config_error(kwargs, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        ManipDomain(**kwargs)
+
+
+@pytest.mark.parametrize("override", ["domain.radius=-0.01", "domain.goal=[2.0,0.0]",
+                                      "domain.fixed_com=[0.1,0,0.05]"])
+def test_bad_input_exits_2_with_one_line(override):
+    out = subprocess.run([sys.executable, "scripts/train.py", "domain=manip", override],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: invalid domain.")
+
+
+@pytest.mark.slow
+def test_tiny_train_run_end_to_end(tmp_path):
+    run_dir = tmp_path / "run"
+    out = subprocess.run([sys.executable, "scripts/train.py", "experiment=manip_ci", f"hydra.run.dir={run_dir}"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    rollouts = np.load(run_dir / "rollouts.npz")
+    domain = ManipDomain()
+    for i in range(len(rollouts["success"])):  # every verdict replays in a fresh model
+        n = int(rollouts["n_steps"][i])
+        verdict, _, _ = domain.judge_plan(domain.x0, rollouts["controls"][i, :n], rollouts["durations"][i, :n],
+                                          rollouts["params"][i])
+        assert (verdict == "goal") == bool(rollouts["success"][i])
+    assert (run_dir / "generator.npz").is_file() and (run_dir / "metrics.json").is_file()
