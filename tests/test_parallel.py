@@ -82,3 +82,21 @@ def test_a_call_that_kills_every_worker_is_a_counted_failure_not_a_hang(tmp_path
     finally:
         backend.close()
     assert not results[0] and "died twice" in results[0].reason
+
+
+@pytest.mark.slow
+def test_joblib_sweep_runs_four_configurations_concurrently_and_aggregates(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    sweep = tmp_path / "sweep"
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "train.py"), "-m", "hydra/launcher=joblib",
+                          "hydra.launcher.n_jobs=4", f"hydra.sweep.dir={sweep}", "learner=tvlqr,rf", "seed=0,1",
+                          "n_train=3", "n_val=2", "n_test=2"], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "Joblib.Parallel(n_jobs=4" in res.stdout + res.stderr
+    runs = sorted(p.parent.name for p in sweep.glob("*/metrics.json"))
+    assert runs == ["0", "1", "2", "3"]
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "aggregate.py"), str(sweep)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "learner=rf" in out.stdout and "learner=tvlqr" in out.stdout
+    assert (sweep / "summary.csv").is_file() and (sweep / "summary.md").is_file()
