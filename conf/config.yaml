@@ -6,7 +6,9 @@ defaults:
   - algo: toil
   - learner: tvlqr        # best measured on the airplane (see README)
   - detector: mmd
-  - oracle: casadi
+  - oracle: ${domain}      # each domain's default: conf/oracle/<domain>.yaml (airplane: casadi, manip: cma)
+  - parallel: serial     # where oracle calls run: serial | processes | ray
+  - log: none           # log=rerun writes RUN_DIR/rollouts.rrd (toil/recording.py)
   - _self_
   - experiment: null   # e.g. experiment=paper (files in conf/experiment/)
 
@@ -17,6 +19,9 @@ n_test: 50
 n_val: 30          # validation tasks for choosing the bandwidth (rollouts only, no oracle calls)
 max_steps: 40      # rollout step budget H (room for mid-rollout replans)
 save_generator: true
+resume: null       # resume=DIR continues an interrupted run (scripts/train.py)
+inject_oracle_failures: 0   # k > 0: every k-th oracle call raises (fault-injection testing)
+benchmark_algos: [trajopt, toil, dagger, supervised, nearest]   # scripts/benchmark.py runs these
 
 hydra:
   run:

@@ -1,5 +1,7 @@
 """Every domain satisfies the same protocol (dm_control-style conformance)."""
 
+import importlib.util
+
 import numpy as np
 import pytest
 
@@ -9,7 +11,12 @@ from toil.domain import Domain, Task
 def all_domains():
     from domains.airplane.domain import AirplaneDomain
 
-    return [AirplaneDomain(obstacles=[[1.5, 20.0, 4.0]])]
+    domains = [AirplaneDomain(obstacles=[[1.5, 20.0, 4.0]])]
+    if importlib.util.find_spec("mujoco") is not None:  # the hand needs the `manip` extra
+        from domains.manip.domain import ManipDomain
+
+        domains.append(ManipDomain())
+    return domains
 
 
 @pytest.mark.parametrize("domain", all_domains(), ids=lambda d: d.name)

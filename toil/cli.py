@@ -94,7 +94,7 @@ def validate_config(cfg: DictConfig):
         _int_at_least(cfg, "setting.n_samples", 1)
     if cfg.algo.name not in ALGORITHMS:
         raise ConfigError("algo", cfg.algo.name, f"valid algorithms are {', '.join(ALGORITHMS)}")
-    bw = cfg.detector.bandwidth
+    bw = cfg.detector.get("bandwidth", "auto")  # detectors without a bandwidth (knn) have none
     if bw not in ("auto", "median"):
         try:
             ok = float(bw) > 0
@@ -102,6 +102,9 @@ def validate_config(cfg: DictConfig):
             ok = False
         if not ok:
             raise ConfigError("detector.bandwidth", bw, "expected 'auto', 'median' or a positive number")
+    from toil.detectors import detector_from_config
+
+    detector_from_config(cfg.detector)  # its own parameters, checked before any oracle call
 
 
 def instantiate_checked(node, **kwargs):

@@ -24,10 +24,24 @@ class StepResult:
 
 @dataclass(frozen=True)
 class Task:
-    """One problem instance: the true dynamics parameters and what the policy conditions on."""
+    """One problem instance: the true dynamics parameters and what the policy conditions on.
+
+    In the partially observable setting `posterior_samples` holds the M draws from
+    P(alpha | o) that a robust oracle optimizes over (Eqn. 3); `params` is the one alpha
+    the instance is simulated with, and only `condition` (= o) reaches the policy.
+    """
 
     params: np.ndarray  # true dynamics parameters used in simulation
     condition: np.ndarray  # what the policy sees: alpha (observable) or the observation (partial)
+    posterior_samples: np.ndarray | None = None  # (M, n_params) for the robust oracle, or None
+
+    def __post_init__(self):
+        samples = self.posterior_samples
+        if samples is not None:
+            samples = np.atleast_2d(np.asarray(samples, dtype=float))
+            if samples.shape[1] != len(np.atleast_1d(self.params)) or len(samples) < 1:
+                raise ValueError(f"posterior_samples must be (M >= 1, {len(self.params)}), got {samples.shape}")
+            object.__setattr__(self, "posterior_samples", samples)
 
 
 @runtime_checkable
@@ -67,7 +81,21 @@ class Domain(Protocol):
 
 
 @runtime_checkable
+class PartiallyObservableDomain(Domain, Protocol):
+    """A domain that also supports `setting=partial`: an observation model and a posterior."""
+
+    def sample_observation(self, rng: np.random.Generator) -> np.ndarray:
+        """One observation o (do,): what the policy will see instead of alpha."""
+
+    def sample_posterior(self, observation: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+        """`n` draws of the full dynamics parameters from P(alpha | o): (n, len(param_names))."""
+
+
+@runtime_checkable
 class Oracle(Protocol):
     def solve(self, x0: np.ndarray, task: Task, rng: np.random.Generator | None = None
               ) -> Trajectory | OracleFailure:
-        """Optimize from state `x0` for `task`; a verified plan or a failure, never a guess."""
+        """Optimize from state `x0` for `task`; a verified plan or a failure, never a guess.
+
+        A task with `posterior_samples` asks for one plan robust to all of them (Eqn. 3).
+        """

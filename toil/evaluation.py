@@ -38,8 +38,12 @@ def rollout_metrics(rollouts: list[Rollout]) -> dict:
     }
 
 
-def save_rollouts(path: Path, domain, rollouts: list[Rollout]):
-    """One row per test instance; the keys are a contract outside tools rely on."""
+def save_rollouts(path: Path, domain, rollouts: list[Rollout], setting: str = "observable"):
+    """One row per test instance; the keys are a contract outside tools rely on.
+
+    `params` and its named columns are the true dynamics parameters each instance was
+    simulated with; in the partial setting `observations (n, do)` is what the policy saw.
+    """
     arrays = {
         "states": np.stack([r.states for r in rollouts]),
         "controls": np.stack([r.controls for r in rollouts]),
@@ -55,6 +59,8 @@ def save_rollouts(path: Path, domain, rollouts: list[Rollout]):
     }
     for i, name in enumerate(domain.param_names):  # airplane: speed (n,), gain (n,)
         arrays[name] = arrays["params"][:, i]
+    if setting == "partial":  # the condition is the observation o (never alpha)
+        arrays["observations"] = arrays["condition"].reshape(len(rollouts), -1)
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     atomic_write_bytes(Path(path), buf.getvalue())

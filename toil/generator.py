@@ -4,31 +4,60 @@ A `LocalController` is one oracle trajectory turned into a policy: the data it c
 (standardized features of its knots, for the MMD test), an optional learned
 feed-forward regressor (x, condition) -> (u, dt), and optional TVLQR feedback gains.
 The `TrajectoryGenerator` picks, at each step, the covering controller with the least
-MMD (Algorithm 2) and applies its control; when none covers, it falls back to the
-least-MMD controller and says so.
+anomaly score (MMD by default, any `toil.detectors` detector; Algorithm 2) and applies its
+control; when none covers, it falls back to the least-score controller and says so.
+
+Two paths give the same answers: the reference path (torch MMD, the domain's own
+methods: any domain, detector and regressor) and the compiled path (toil/compiled.py:
+one numba call per step, or per batch), used when the domain describes its hot path and
+checked against the reference on probe states before it is trusted.
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import torch
 from sklearn.base import clone
 
-from toil.detectors.mmd import StackedMMD
+from toil.detectors.mmd import GaussianMMD, StackedMMD
+from toil.errors import ConfigError
 from toil.learners.tvlqr import tvlqr_gains
 from toil.types import Trajectory
 
+log = logging.getLogger(__name__)
+FIT_ON = ("knots", "tube")
 
 
 @dataclass
 class ControllerSpec:
-    """How each local controller is built (the `learner=` config group)."""
+    """How each local controller is built (the `learner=` config group).
+
+    `fit_on="knots"`: the regressor (if any) is fit to the trajectory's own knots and is the
+    feed-forward term; with `feedback` the TVLQR correction is added online.
+    `fit_on="tube"`: the regressor is fit to TVLQR-labelled states perturbed around every knot
+    (`tube_samples` per knot, state noise `tube_scale` x the trajectory's own spread per
+    state column, condition noise `tube_condition_scale` x |condition|) and is then the whole
+    controller: the gains teach it, they are not applied again online.
+    """
 
     name: str = "tvlqr"
     regressor: object | None = None  # an unfitted estimator prototype (cloned per controller)
     feedback: bool = True
+    fit_on: str = "knots"
+    tube_samples: int = 10
+    tube_scale: float = 0.05
+    tube_condition_scale: float = 0.05
+
+    def __post_init__(self):
+        if self.fit_on not in FIT_ON:
+            raise ConfigError("learner.fit_on", self.fit_on, f"expected one of {', '.join(FIT_ON)}")
+        if self.fit_on == "tube" and (self.regressor is None or not self.feedback):
+            raise ConfigError("learner.fit_on", self.fit_on, "tube needs a regressor and feedback: true "
+                              "(the TVLQR law labels the tube)")
 
 
 class FeatureScaler:
@@ -49,7 +78,7 @@ class FeatureScaler:
 class LocalController:
     trajectory: Trajectory
     features: np.ndarray  # standardized knot features (N+1, d)
-    gains: np.ndarray | None = None  # (N, du+1, dx+n_fb)
+    gains: np.ndarray | None = None  # (N, du+1, dx+n_fb), applied online
     regressor: object | None = None  # fitted; predict(features) -> [u..., dt]
     feedback_params: tuple[int, ...] = ()
     origin: dict = field(default_factory=dict)  # why it was made (initial / coverage, which task)
@@ -67,79 +96,208 @@ class LocalController:
         else:
             w = np.concatenate([traj.controls[j], traj.durations[j:j + 1]])
         if self.gains is not None:
-            dz = domain.state_difference(state, traj.states[j])
-            if self.feedback_params:
-                dz = np.concatenate([dz, np.asarray(condition, float) - traj.condition])
-            w = w - self.gains[j] @ dz
+            w = w - self.gains[j] @ self._deviation(domain, state, condition, j)
         u, dt = domain.clip_control(w[:-1], w[-1], traj.durations[j])
         return u, dt
+
+    def _deviation(self, domain, state, condition, j):
+        dz = domain.state_difference(state, self.trajectory.states[j])
+        if self.feedback_params:
+            dz = np.concatenate([dz, np.asarray(condition, float) - self.trajectory.condition])
+        return dz
 
 
 def build_local_controller(domain, trajectory: Trajectory, scaler: FeatureScaler,
                            spec: ControllerSpec, feedback_params=(), origin=None) -> LocalController:
     """LearnLocalTrajGenerator: fit one controller to one oracle trajectory."""
     feats = scaler.transform(domain.features(trajectory.states, trajectory.condition))
+    gains = tvlqr_gains(domain, trajectory, feedback_params) if spec.feedback else None
     regressor = None
     if spec.regressor is not None:
-        targets = np.column_stack([trajectory.controls, trajectory.durations])
-        regressor = clone(spec.regressor).fit(feats[:-1], targets)
-    gains = tvlqr_gains(domain, trajectory, feedback_params) if spec.feedback else None
-    return LocalController(trajectory=trajectory, features=feats, gains=gains, regressor=regressor,
-                           feedback_params=tuple(feedback_params) if spec.feedback else (),
+        if spec.fit_on == "tube":
+            X, Y = tvlqr_tube(domain, trajectory, scaler, gains, feedback_params, spec)
+        else:
+            X, Y = feats[:-1], np.column_stack([trajectory.controls, trajectory.durations])
+        regressor = clone(spec.regressor).fit(X, Y)
+    online_gains = None if spec.fit_on == "tube" else gains
+    return LocalController(trajectory=trajectory, features=feats, gains=online_gains, regressor=regressor,
+                           feedback_params=tuple(feedback_params) if online_gains is not None else (),
                            origin=dict(origin or {}))
 
 
-@dataclass(frozen=True)
-class Selection:
+def tvlqr_tube(domain, trajectory: Trajectory, scaler: FeatureScaler, gains, feedback_params,
+               spec: ControllerSpec, rng: np.random.Generator | None = None):
+    """(features, [u, dt]) of the TVLQR law at the knots and at states perturbed around them.
+
+    Perturbations are fixed by `rng` (default: seed 0), so a controller is reproducible.
+    """
+    rng = rng or np.random.default_rng(0)
+    traj = trajectory
+    condition = np.asarray(traj.condition, float)
+    state_scale = spec.tube_scale * np.maximum(traj.states.std(axis=0), 1e-3)
+    cond_scale = spec.tube_condition_scale * np.maximum(np.abs(condition), 1e-3)
+    rows, labels = [], []
+    for j in range(traj.horizon):
+        nominal = np.concatenate([traj.controls[j], traj.durations[j:j + 1]])
+        for s in range(spec.tube_samples + 1):  # sample 0 is the knot itself
+            x = traj.states[j] + (0 if s == 0 else rng.normal(0.0, state_scale))
+            c = condition + (0 if s == 0 or not len(feedback_params) else rng.normal(0.0, cond_scale))
+            dz = domain.state_difference(x, traj.states[j])
+            if len(feedback_params):
+                dz = np.concatenate([dz, c - condition])
+            rows.append(scaler.transform(domain.features(x[None], c))[0])
+            labels.append(nominal - gains[j] @ dz)
+    return np.array(rows), np.array(labels)
+
+
+class Selection(NamedTuple):
     index: int  # controller used
-    covered: bool  # whether it passed the MMD test (False: fallback to least MMD)
+    covered: bool  # whether it passed the anomaly test (False: fallback to the least score)
     knot: int  # its knot nearest to the query
-    scores: np.ndarray | None  # MMD against every controller (K,), when asked for
+    scores: np.ndarray | None  # score against every controller (K,), when asked for
+
+
+class BatchSelection(NamedTuple):
+    index: np.ndarray  # (B,) int
+    covered: np.ndarray  # (B,) bool
+    knot: np.ndarray  # (B,) int
+
+
+_UNBUILT = object()
 
 
 class TrajectoryGenerator:
-    """Pi: a set of local controllers and the MMD rule that picks one per step."""
+    """Pi: a set of local controllers and the anomaly test that picks one per step.
 
-    def __init__(self, domain, scaler: FeatureScaler, bandwidth: float, spec: ControllerSpec,
-                 feedback_params=()):
+    `detector` is an unfitted prototype (default `GaussianMMD(bandwidth)`); `bandwidth`, when
+    given, sets the prototype's bandwidth. `compiled=False` forces the reference path.
+    """
+
+    def __init__(self, domain, scaler: FeatureScaler, bandwidth: float | None, spec: ControllerSpec,
+                 feedback_params=(), detector=None, compiled: bool = True):
         self.domain = domain
         self.scaler = scaler
-        self.bandwidth = float(bandwidth)
         self.spec = spec
         self.feedback_params = tuple(feedback_params)
+        detector = GaussianMMD(bandwidth if bandwidth is not None else 0.1) if detector is None else clone(detector)
+        if bandwidth is not None and "bandwidth" in detector.get_params():
+            detector.set_params(bandwidth=float(bandwidth))
+        self.detector = detector
+        self.compiled = compiled
         self.controllers: list[LocalController] = []
-        self._selector: StackedMMD | None = None
+        self._selector = None
+        self._policy = _UNBUILT
 
     # -- building ---------------------------------------------------------------------------
     def add(self, controller: LocalController):
         self.controllers.append(controller)
         self._selector = None
+        self._policy = _UNBUILT
+
+    @property
+    def tunes_bandwidth(self) -> bool:
+        """Whether the detector has a kernel bandwidth to choose (the MMD family)."""
+        return "bandwidth" in self.detector.get_params()
+
+    @property
+    def bandwidth(self) -> float:
+        """The detector's length scale: the MMD bandwidth, or (k-NN) the median coverage radius."""
+        if self.tunes_bandwidth:
+            return float(self.detector.bandwidth)
+        return float(np.median(self.selector.thresholds)) if self.controllers else 0.0
 
     def with_bandwidth(self, bandwidth: float) -> "TrajectoryGenerator":
-        other = TrajectoryGenerator(self.domain, self.scaler, bandwidth, self.spec, self.feedback_params)
+        if not self.tunes_bandwidth:
+            raise ValueError(f"detector {type(self.detector).__name__} has no bandwidth")
+        return self._copy(bandwidth)
+
+    def with_compiled(self, compiled: bool) -> "TrajectoryGenerator":
+        other = self._copy(None)
+        other.compiled = compiled
+        return other
+
+    def _copy(self, bandwidth):
+        other = TrajectoryGenerator(self.domain, self.scaler, bandwidth, self.spec, self.feedback_params,
+                                    self.detector, self.compiled)
         other.controllers = list(self.controllers)
         return other
 
     @property
-    def selector(self) -> StackedMMD:
+    def selector(self):
+        """The detector stacked over every controller's features (StackedMMD for the default)."""
         if self._selector is None:
-            self._selector = StackedMMD([c.features for c in self.controllers], self.bandwidth)
-            valid = self._selector.weights > 0
-            self._pad = torch.where(valid, 0.0, float("inf")).to(self._selector.data.dtype)
+            self._selector = self.detector.stack([c.features for c in self.controllers])
+            self._policy = _UNBUILT
         return self._selector
 
     def __len__(self):
         return len(self.controllers)
+
+    # -- the compiled hot path ----------------------------------------------------------------
+    @property
+    def compiled_policy(self):
+        """The numba kernels for these controllers, or None where the reference path must run."""
+        selector = self.selector
+        if self._policy is _UNBUILT:
+            self._policy = self._build_compiled_policy() if self.compiled else None
+            self._selector = selector
+        return self._policy
+
+    def _build_compiled_policy(self):
+        from toil.compiled import CompiledPolicy, NotCompilable, find_hot_path_spec
+
+        spec = find_hot_path_spec(self.domain)
+        if spec is None or not self.controllers:
+            return None
+        try:
+            policy = CompiledPolicy(self, spec)
+        except NotCompilable as exc:
+            log.info("reference hot path: %s", exc)
+            return None
+        problem = check_compiled_policy(self, policy, spec)
+        if problem:
+            log.warning("compiled hot path disagrees with the reference (%s); using the reference path", problem)
+            return None
+        return policy
+
+    def prepare(self):
+        """Build (and JIT-compile) the hot path now, so no timed step pays for it."""
+        policy = self.compiled_policy
+        if policy is not None:
+            c = self.controllers[0].trajectory
+            policy.act(np.asarray(c.states[0], float), np.asarray(c.condition, float))
+        return self
 
     # -- Algorithm 2 + one control (the per-step hot path) -----------------------------------
     def feature_row(self, state, condition) -> np.ndarray:
         return self.scaler.transform(self.domain.features(np.asarray(state)[None], condition))[0]
 
     def select(self, feature_row: np.ndarray, with_scores: bool = False) -> Selection:
+        policy = None if with_scores else self.compiled_policy
+        if policy is None:
+            return self.select_reference(feature_row, with_scores)
+        k, covered, knot = policy.select_row(np.asarray(feature_row, float))
+        return Selection(k, covered, knot, None)
+
+    def select_reference(self, feature_row: np.ndarray, with_scores: bool = False) -> Selection:
+        """Algorithm 2 in torch (MMD) or numpy (other detectors), every controller scored."""
         sel = self.selector
+        if isinstance(sel, StackedMMD):
+            return self._select_mmd_torch(sel, feature_row, with_scores)
+        scores = sel.score(np.asarray(feature_row, float)[None])[0]
+        covered_mask = scores <= sel.thresholds + 1e-12
+        covered = bool(covered_mask.any())
+        k = int(np.argmin(np.where(covered_mask, scores, np.inf) if covered else scores))
+        knot = int(np.argmin(((self.controllers[k].features - feature_row) ** 2).sum(-1)))
+        return Selection(k, covered, knot, scores.copy() if with_scores else None)
+
+    def _select_mmd_torch(self, sel, feature_row, with_scores):
+        if getattr(self, "_pad_for", None) is not sel:
+            self._pad = torch.where(sel.weights > 0, 0.0, float("inf")).to(sel.data.dtype)
+            self._pad_for = sel
         K, n_max, _ = sel.data.shape
         with torch.inference_mode():
-            q = torch.from_numpy(feature_row)
+            q = torch.from_numpy(np.asarray(feature_row, float))
             d2 = ((sel.data_flat - q) ** 2).sum(-1).view(K, n_max)
             mean_k = (torch.exp(-sel.gamma * d2) * sel.weights).sum(-1)
             scores = torch.sqrt(torch.clamp(1.0 - 2.0 * mean_k + sel.gram_terms, min=0.0))
@@ -152,11 +310,37 @@ class TrajectoryGenerator:
 
     def act(self, state, condition, with_scores: bool = False):
         """(control, duration, selection) for one state: SelectLocalTrajGenerator + predict."""
+        policy = None if with_scores else self.compiled_policy
+        if policy is None:
+            return self.act_reference(state, condition, with_scores)
+        u, dt, k, covered, knot = policy.act(np.asarray(state, float), np.asarray(condition, float))
+        return u, dt, Selection(k, covered, knot, None)
+
+    def act_reference(self, state, condition, with_scores: bool = False):
+        """The same step through the domain's own methods and the reference selection."""
         row = self.feature_row(state, condition)
-        selection = self.select(row, with_scores)
+        selection = self.select_reference(row, with_scores)
         controller = self.controllers[selection.index]
         u, dt = controller.control(self.domain, np.asarray(state, float), condition, selection.knot, row)
         return u, dt, selection
+
+    def act_batch(self, states, conditions):
+        """B steps at once: (controls (B, du), durations (B,), BatchSelection).
+
+        One kernel call for the whole batch on the compiled path; each row equals `act` on it.
+        """
+        X = np.ascontiguousarray(states, dtype=float)
+        C = np.ascontiguousarray(conditions, dtype=float).reshape(len(X), -1)
+        policy = self.compiled_policy
+        if policy is not None:
+            U, DT, index, covered, knots = policy.act_batch(X, C)
+            return U, DT, BatchSelection(index, covered, knots)
+        steps = [self.act_reference(x, c) for x, c in zip(X, C)]
+        U = np.array([np.asarray(s[0], float).reshape(-1) for s in steps]).reshape(len(X), -1)
+        DT = np.array([s[1] for s in steps], dtype=float)
+        return U, DT, BatchSelection(np.array([s[2].index for s in steps], np.int64),
+                                     np.array([s[2].covered for s in steps], bool),
+                                     np.array([s[2].knot for s in steps], np.int64))
 
     # -- safe persistence: arrays + JSON, no pickle ------------------------------------------
     def save(self, path):
@@ -169,3 +353,38 @@ class TrajectoryGenerator:
         from toil.persistence import load_generator
 
         return load_generator(path, domain)
+
+
+def check_compiled_policy(generator: TrajectoryGenerator, policy, spec, n_probes: int = 16) -> str | None:
+    """Compare the kernels' promises and results with the domain's methods and the reference
+    path on probe states near the controllers' knots; a description of the first mismatch."""
+    domain, rng = generator.domain, np.random.default_rng(12345)
+    du = generator.controllers[0].trajectory.controls.shape[1]
+    for p in range(n_probes):
+        c = generator.controllers[int(rng.integers(len(generator)))]
+        t = c.trajectory
+        state = t.states[int(rng.integers(t.n_knots))] + rng.normal(0.0, 0.3, t.states.shape[1])
+        state[list(spec.wrap_columns)] += rng.choice([0.0, 7.0, -7.0])  # angles beyond one turn
+        cond = np.asarray(t.condition, float) + rng.normal(0.0, 0.5, len(t.condition))
+        raw = np.concatenate([state, cond])
+        if not np.array_equal(np.asarray(domain.features(state[None], cond), float).reshape(-1), raw):
+            return "features are not [state, condition]"
+        diff = state - t.states[0]
+        diff[list(spec.wrap_columns)] = (diff[list(spec.wrap_columns)] + np.pi) % (2 * np.pi) - np.pi
+        if not np.allclose(domain.state_difference(state, t.states[0]), diff, rtol=0, atol=1e-12):
+            return "state_difference differs"
+        w = rng.normal(0.0, 2.0 * max(np.abs(spec.control_high).max(), 1.0), du)
+        nominal = float(t.durations[0])
+        dt = nominal * rng.uniform(0.0, 2.5)
+        u_ref, dt_ref = domain.clip_control(w, dt, nominal)
+        lo, hi = spec.duration_clip
+        if not (np.allclose(u_ref, np.clip(w, spec.control_low, spec.control_high), rtol=0, atol=1e-12)
+                and abs(dt_ref - min(max(dt, lo * nominal), hi * nominal)) <= 1e-12):
+            return "clip_control differs"
+        u_ref, dt_ref, sel_ref = generator.act_reference(state, cond)
+        u, dt, k, covered, knot = policy.act(state, cond)
+        if (k, bool(covered), knot) != (sel_ref.index, sel_ref.covered, sel_ref.knot):
+            return f"probe {p}: selection {(k, covered, knot)} vs {tuple(sel_ref[:3])}"
+        if not (np.allclose(u, u_ref, rtol=0, atol=1e-9) and abs(dt - dt_ref) <= 1e-9):
+            return f"probe {p}: control {u, dt} vs {u_ref, dt_ref}"
+    return None

@@ -1,8 +1,11 @@
 """Saving and loading a trained generator without executing code from the file.
 
 The file is a numpy `.npz` of plain arrays (loaded with `allow_pickle=False`) plus one
-JSON string: format name and version, the learner spec, and a SHA-256 of every array,
-so a truncated, tampered or incompatible file fails with a clear `GeneratorFileError`.
+JSON string: format name and version, the learner spec, the detector (by name, from a
+fixed list: nothing named in a file is imported), and a SHA-256 of every array, so a
+truncated, tampered or incompatible file fails with a clear `GeneratorFileError`.
+Regressors are stored as their arrays: a forest's flattened trees, an MLP ensemble's
+weights. Version 1 files (MMD only, no MLP) still load.
 """
 
 from __future__ import annotations
@@ -15,15 +18,20 @@ from pathlib import Path
 
 import numpy as np
 
+from toil.detectors import DETECTORS, detector_kind
 from toil.errors import GeneratorFileError
 from toil.generator import ControllerSpec, FeatureScaler, LocalController, TrajectoryGenerator
 from toil.learners.forest import RandomForest
+from toil.learners.mlp import MLPEnsemble
 from toil.oracle_store import _jsonable, atomic_write_bytes
 from toil.types import Trajectory
 
 FORMAT = "toil-generator"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 _FOREST_KEYS = ("feature", "threshold", "left", "right", "value", "depth")
+REGRESSORS = {"random_forest": RandomForest, "mlp_ensemble": MLPEnsemble}
+_SPEC_FIELDS = ("name", "feedback", "fit_on", "tube_samples", "tube_scale", "tube_condition_scale")
 
 
 def _digest(arrays: dict[str, np.ndarray]) -> str:
@@ -37,13 +45,39 @@ def _digest(arrays: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
+def _regressor_kind(regressor) -> str:
+    for kind, cls in REGRESSORS.items():
+        if type(regressor) is cls:
+            return kind
+    raise TypeError(f"cannot save a regressor of type {type(regressor).__name__}")
+
+
 def _regressor_meta(regressor):
     if regressor is None:
         return None
+    return {"kind": _regressor_kind(regressor), "params": regressor.get_params(),
+            "n_outputs": regressor.n_outputs_, "n_features": regressor.n_features_in_}
+
+
+def _regressor_arrays(regressor) -> dict[str, np.ndarray]:
     if isinstance(regressor, RandomForest):
-        return {"kind": "random_forest", "params": regressor.get_params(), "n_outputs": regressor.n_outputs_,
-                "n_features": regressor.n_features_in_}
-    raise TypeError(f"cannot save a regressor of type {type(regressor).__name__}")
+        return {f"forest_{key}": regressor.arrays_[key] for key in _FOREST_KEYS}
+    return {f"mlp_{key}": a for key, a in regressor.to_arrays().items()}
+
+
+def _rebuild_regressor(cm, arrays, k):
+    kind = cm["kind"]
+    if kind not in REGRESSORS:
+        raise ValueError(f"unknown regressor kind {kind!r}")
+    regressor = REGRESSORS[kind](**cm["params"])
+    if kind == "random_forest":
+        regressor.arrays_ = {key: arrays[f"c{k}_forest_{key}"] for key in _FOREST_KEYS}
+        regressor.n_outputs_ = cm["n_outputs"]
+        regressor.n_features_in_ = cm["n_features"]
+        return regressor
+    prefix = f"c{k}_mlp_"
+    return regressor.set_arrays({key[len(prefix):]: a for key, a in arrays.items() if key.startswith(prefix)},
+                                cm["n_outputs"])
 
 
 def save_generator(generator: TrajectoryGenerator, path):
@@ -57,16 +91,17 @@ def save_generator(generator: TrajectoryGenerator, path):
         if c.gains is not None:
             arrays[f"c{k}_gains"] = c.gains
         if c.regressor is not None:
-            for key in _FOREST_KEYS:
-                arrays[f"c{k}_forest_{key}"] = c.regressor.arrays_[key]
+            for key, a in _regressor_arrays(c.regressor).items():
+                arrays[f"c{k}_{key}"] = a
         controllers.append({"regressor": _regressor_meta(c.regressor), "has_gains": c.gains is not None,
                             "feedback_params": list(c.feedback_params), "origin": c.origin})
     spec = generator.spec
     meta = {"format": FORMAT, "version": FORMAT_VERSION, "domain": generator.domain.name,
             "bandwidth": generator.bandwidth, "feedback_params": list(generator.feedback_params),
-            "spec": {"name": spec.name, "feedback": spec.feedback,
+            "detector": {"kind": detector_kind(generator.detector), "params": generator.detector.get_params()},
+            "spec": {**{f: getattr(spec, f) for f in _SPEC_FIELDS},
                      "regressor": None if spec.regressor is None else
-                     {"kind": "random_forest", "params": spec.regressor.get_params()}},
+                     {"kind": _regressor_kind(spec.regressor), "params": spec.regressor.get_params()}},
             "controllers": controllers, "sha256": _digest(arrays)}
     buf = io.BytesIO()
     np.savez_compressed(buf, meta=np.array(json.dumps(_jsonable(meta))), **arrays)
@@ -88,9 +123,9 @@ def load_generator(path, domain) -> TrajectoryGenerator:
         raise GeneratorFileError(f"{path}: missing or unreadable metadata ({exc})")
     if meta.get("format") != FORMAT:
         raise GeneratorFileError(f"{path}: not a TOIL generator (format={meta.get('format')!r})")
-    if meta.get("version") != FORMAT_VERSION:
+    if meta.get("version") not in READABLE_VERSIONS:
         raise GeneratorFileError(f"{path}: generator format version {meta.get('version')!r}; this TOIL "
-                                 f"reads version {FORMAT_VERSION} only, retrain with this version")
+                                 f"reads versions {READABLE_VERSIONS} only, retrain with this version")
     if meta.get("sha256") != _digest(arrays):
         raise GeneratorFileError(f"{path}: checksum mismatch, the file was modified after it was saved")
     if meta.get("domain") != domain.name:
@@ -105,20 +140,20 @@ def _rebuild(meta, arrays, domain) -> TrajectoryGenerator:
     scaler = FeatureScaler()
     scaler.mean_, scaler.scale_ = arrays["scaler_mean"], arrays["scaler_scale"]
     spec_meta = meta["spec"]
-    prototype = RandomForest(**spec_meta["regressor"]["params"]) if spec_meta["regressor"] else None
-    spec = ControllerSpec(name=spec_meta["name"], regressor=prototype, feedback=spec_meta["feedback"])
-    generator = TrajectoryGenerator(domain, scaler, meta["bandwidth"], spec, tuple(meta["feedback_params"]))
+    reg_meta = spec_meta["regressor"]
+    if reg_meta and reg_meta.get("kind", "random_forest") not in REGRESSORS:
+        raise ValueError(f"unknown regressor kind {reg_meta['kind']!r}")
+    prototype = REGRESSORS[reg_meta.get("kind", "random_forest")](**reg_meta["params"]) if reg_meta else None
+    spec = ControllerSpec(**{f: spec_meta[f] for f in _SPEC_FIELDS if f in spec_meta}, regressor=prototype)
+    det_meta = meta.get("detector") or {"kind": "mmd", "params": {"bandwidth": meta["bandwidth"]}}  # version 1
+    if det_meta["kind"] not in DETECTORS:
+        raise ValueError(f"unknown detector kind {det_meta['kind']!r}")
+    detector = DETECTORS[det_meta["kind"]](**det_meta["params"])
+    generator = TrajectoryGenerator(domain, scaler, None, spec, tuple(meta["feedback_params"]), detector=detector)
     for k, cm in enumerate(meta["controllers"]):
         traj = Trajectory(**{n: arrays[f"c{k}_{n}"] for n in
                              ("states", "controls", "durations", "params", "condition")})
-        regressor = None
-        if cm["regressor"] is not None:
-            if cm["regressor"]["kind"] != "random_forest":
-                raise ValueError(f"unknown regressor kind {cm['regressor']['kind']!r}")
-            regressor = RandomForest(**cm["regressor"]["params"])
-            regressor.arrays_ = {key: arrays[f"c{k}_forest_{key}"] for key in _FOREST_KEYS}
-            regressor.n_outputs_ = cm["regressor"]["n_outputs"]
-            regressor.n_features_in_ = cm["regressor"]["n_features"]
+        regressor = None if cm["regressor"] is None else _rebuild_regressor(cm["regressor"], arrays, k)
         generator.add(LocalController(
             trajectory=traj, features=arrays[f"c{k}_features"],
             gains=arrays[f"c{k}_gains"] if cm["has_gains"] else None, regressor=regressor,

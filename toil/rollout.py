@@ -2,6 +2,8 @@
 
 Only the policy call is timed (`control_time_s`); simulation and judging are not.
 Every verdict comes from the domain's simulator applied to the executed controls.
+`rollout_batch` runs B instances in lock step with one `act_batch` call per step for all
+of them; each instance's record equals what `rollout` gives it alone.
 """
 
 from __future__ import annotations
@@ -60,9 +62,59 @@ def rollout(domain, policy: Policy, task: Task, max_steps: int, x0=None,
 
 
 def generator_policy(generator, record_scores: bool = False) -> Policy:
-    def policy(state, condition, step):
-        return generator.act(state, condition, with_scores=record_scores)
-    return policy
+    generator.prepare()  # compile the hot path here, not inside the first timed step
+    act = generator.act
+    if record_scores:
+        def policy(state, condition, step):
+            return act(state, condition, with_scores=True)
+        return policy
+    return lambda state, condition, step: act(state, condition)
+
+
+def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None) -> list[Rollout]:
+    """Roll out every task at once: per step, one `generator.act_batch` for the active ones.
+
+    The simulation is the domain's own `step`, per instance (so verdicts are exactly the
+    single-instance simulator's), or `domain.step_many` where a domain offers a batched one.
+    Each rollout's `control_time_s` is its share (1 / active) of each batched call.
+    """
+    generator.prepare()
+    B, H, du = len(tasks), int(max_steps), domain.control_dim
+    x = np.repeat(np.asarray(domain.x0 if x0 is None else x0, dtype=float)[None], B, axis=0)
+    conds = np.array([np.asarray(t.condition, float) for t in tasks]).reshape(B, -1)
+    states = np.repeat(x[:, None], H + 1, axis=1)
+    controls, durations = np.zeros((B, H, du)), np.zeros((B, H))
+    selected, covered = np.full((B, H), -1, dtype=np.int64), np.zeros((B, H), dtype=bool)
+    outcome, n_steps, control_time = ["timeout"] * B, np.zeros(B, np.int64), np.zeros(B)
+    active = np.arange(B)
+    step_many = getattr(domain, "step_many", None)
+    for t in range(H):
+        if not len(active):
+            break
+        t0 = time.perf_counter()
+        U, DT, sel = generator.act_batch(x[active], conds[active])
+        control_time[active] += (time.perf_counter() - t0) / len(active)
+        if step_many is not None:
+            results = step_many(x[active], U, DT, [tasks[i].params for i in active])
+        else:
+            results = [domain.step(x[i], U[r], DT[r], tasks[i].params) for r, i in enumerate(active)]
+        still = []
+        for r, (i, result) in enumerate(zip(active, results)):
+            controls[i, t], durations[i, t] = U[r], DT[r]
+            selected[i, t], covered[i, t] = sel.index[r], sel.covered[r]
+            x[i] = result.next_state
+            states[i, t + 1:] = x[i]
+            n_steps[i] = t + 1
+            if result.status is not None:
+                outcome[i] = result.status
+            else:
+                still.append(i)
+        active = np.array(still, dtype=np.int64)
+    return [Rollout(states=states[i], controls=controls[i], durations=durations[i], selected=selected[i],
+                    covered=covered[i], success=outcome[i] == "goal", outcome=outcome[i],
+                    n_steps=int(n_steps[i]), control_time_s=float(control_time[i]),
+                    params=np.asarray(tasks[i].params), condition=np.asarray(tasks[i].condition))
+            for i in range(B)]
 
 
 def plan_policy(controls: np.ndarray, durations: np.ndarray) -> Policy:

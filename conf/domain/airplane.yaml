@@ -17,3 +17,8 @@ dt_clip: [0.5, 1.5]             # feedback may scale a knot's duration within th
 lqr_q: [1.0, 1.0, 10.0, 1.0]
 lqr_r: [1.0, 10.0]              # [u, dt]
 lqr_qf: [100.0, 100.0, 10.0, 1.0]
+# setting=partial: the policy observes the mass m; the hidden parameter is the control gain
+mass_range: [0.5, 2.0]          # o = m ~ U(mass_range), relative to a unit-mass airframe
+partial_speed: 15.0             # speed is fixed (known) in the partial setting
+gain_scale: 1.0                 # median gain of a unit-mass airframe
+gain_log_std: 0.25              # gain | m ~ LogNormal(median gain_scale / m, this log-std)

@@ -12,3 +12,8 @@ n_retries: 2            # extra initial guesses (paths bent left / right) after 
 retry_bulge: 8.0
 max_iter: 1000
 max_cpu_time: 10.0      # seconds per IPOPT solve
+# partial setting: the M-sample robust NLP (Eqn. 3) is built once, up front (null: on first use)
+robust_samples: ${oc.select:setting.n_samples,null}
+robust_goal_softness: 0.1   # m^2: soft-min temperature of each sample's goal distance
+robust_goal_window: 8       # each sample must pass the goal disk within the last intervals
+robust_max_iter: 400        # IPOPT iterations of a robust solve (a hard one fails fast)

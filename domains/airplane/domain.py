@@ -2,6 +2,20 @@
 
 Geometry is configuration; the constructor validates it so a bad layout stops before
 any oracle call with a one-line `ConfigError`.
+
+Observable setting: the dynamics parameter is the speed, `v ~ U(speed_range)`, gain fixed.
+Partially observable setting: the policy observes the mass `m ~ U(mass_range)`; the hidden
+parameter is the control gain (angular acceleration per unit control), speed fixed at
+`partial_speed`. A control deflection produces a moment whose effectiveness varies from
+airframe to airframe (control-surface efficiency, centre of gravity, air density), and
+the moment of inertia grows with the mass, so
+    gain | m  ~  LogNormal(median = gain_scale / m, log-std = gain_log_std):
+positive, mean proportional to 1/m (the paper's N(1/m, 1) without its negative gains),
+and the spread is multiplicative. One shared control sequence then turns a heavier or
+lighter airframe through proportionally smaller or larger angles (heading = gain x
+integral of u), so a plan that weaves through the obstacles and ends straight on the
+goal axis can stay valid for all samples; uncertain speed, by contrast, scales every
+sample's path length differently for a shared duration (see docs/airplane.md).
 """
 
 from __future__ import annotations
@@ -37,7 +51,7 @@ def _positive(key: str, value) -> float:
 
 
 class AirplaneDomain:
-    """Observable setting: the speed `v` is the dynamics parameter, the gain is fixed."""
+    """Airplane: speed is alpha when observable; the gain is alpha, mass is o, when partial."""
 
     name = "airplane"
     state_dim = 4
@@ -48,7 +62,8 @@ class AirplaneDomain:
     def __init__(self, start=(0.0, 0.0, 0.0, 0.0), goal=(0.0, 100.0), goal_radius=2.0,
                  obstacles=(), speed_range=(5.0, 30.0), gain=1.0, u_max=3.0,
                  thetadot_max=1.5, max_substep=0.05, dt_clip=(0.5, 1.5),
-                 lqr_q=(1.0, 1.0, 10.0, 1.0), lqr_r=(1.0, 10.0), lqr_qf=(100.0, 100.0, 10.0, 1.0)):
+                 lqr_q=(1.0, 1.0, 10.0, 1.0), lqr_r=(1.0, 10.0), lqr_qf=(100.0, 100.0, 10.0, 1.0),
+                 mass_range=(0.5, 2.0), partial_speed=15.0, gain_scale=1.0, gain_log_std=0.25):
         start = _vector("domain.start", start, (2, 3, 4))
         self.x0 = np.concatenate([start, np.zeros(4 - len(start))])
         self.goal = _vector("domain.goal", goal, (2,))
@@ -68,6 +83,11 @@ class AirplaneDomain:
         self._lqr = {"Q": _vector("domain.lqr_q", lqr_q, (4,)), "R": _vector("domain.lqr_r", lqr_r, (2,)),
                      "Qf": _vector("domain.lqr_qf", lqr_qf, (4,))}
         self._check_geometry()
+        # partially observable setting (setting=partial): observe the mass, hidden gain
+        self.mass_range = self._validate_range("domain.mass_range", mass_range)
+        self.partial_speed = _positive("domain.partial_speed", partial_speed)
+        self.gain_scale = _positive("domain.gain_scale", gain_scale)
+        self.gain_log_std = self._validate_spread("domain.gain_log_std", gain_log_std)
 
     # -- validation -------------------------------------------------------------------
     @staticmethod
@@ -98,6 +118,16 @@ class AirplaneDomain:
             raise ConfigError(key, value, "expected [lo, hi] with 0 < lo < hi (a non-empty range)")
         return float(lo), float(hi)
 
+    @staticmethod
+    def _validate_spread(key: str, value) -> float:
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            raise ConfigError(key, value, "expected a number in [0, 1]")
+        if not (math.isfinite(number) and 0 <= number <= 1):
+            raise ConfigError(key, value, "expected a number in [0, 1] (log-std of the gain)")
+        return number
+
     def _check_geometry(self):
         start = self.x0[:2]
         for i, (x, y, r) in enumerate(self.obstacles.tolist()):
@@ -115,6 +145,18 @@ class AirplaneDomain:
     def sample_tasks(self, n: int, rng: np.random.Generator) -> list[Task]:
         speeds = rng.uniform(*self.speed_range, size=n)
         return [Task(params=np.array([v, self.gain]), condition=np.array([v])) for v in speeds]
+
+    def sample_observation(self, rng: np.random.Generator) -> np.ndarray:
+        """Partial setting: the observed mass m ~ U(mass_range), shape (1,)."""
+        return np.array([rng.uniform(*self.mass_range)])
+
+    def sample_posterior(self, observation, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n draws of [speed, gain] given o = [m]: speed fixed, gain ~ LogNormal(gain_scale / m)."""
+        mass = float(np.asarray(observation, dtype=float).reshape(-1)[0])
+        if not mass > 0:
+            raise ValueError(f"mass must be positive, got {mass}")
+        gains = self.gain_scale / mass * np.exp(self.gain_log_std * rng.standard_normal(n))
+        return np.column_stack([np.full(n, self.partial_speed), gains])
 
     def features(self, states: np.ndarray, condition: np.ndarray) -> np.ndarray:
         states = np.atleast_2d(states)

@@ -9,6 +9,12 @@ Cost (well-behaved across speeds, see docs/airplane.md):
 The u^2 term scales like v^3, so it is normalised; the clearance reward is a mean over
 knots (not an integral over a free T, which would reward long looping paths) and
 saturates, so it cannot pull a path arbitrarily far from the obstacles.
+
+A task with `posterior_samples` (setting=partial) gets the robust problem of Eqn. 3
+instead: one shared control sequence and knot durations, one state trajectory per
+sample, every constraint per sample, the cost averaged over samples. It is built once
+per sample count M and warm-started from the nominal (mean-parameter) solution; the plan
+must pass re-simulation under every sample, else the call is an `OracleFailure`.
 """
 
 from __future__ import annotations
@@ -30,9 +36,12 @@ class AirplaneOracle:
                  obstacle_margin: float = 0.5, goal_fraction: float = 0.5, w_clear: float = 0.1,
                  clear_saturation: float = 5.0, v_ref: float = 15.0,
                  time_bounds: tuple[float, float] = (0.9, 1.6), n_retries: int = 2,
-                 retry_bulge: float = 8.0, max_iter: int = 1000, max_cpu_time: float = 10.0):
+                 retry_bulge: float = 8.0, max_iter: int = 1000, max_cpu_time: float = 10.0,
+                 robust_samples: int | None = None, robust_goal_softness: float = 0.1,
+                 robust_goal_window: int = 8, robust_max_iter: int = 400):
         for key, value, lo in (("n_knots", n_knots, 3), ("substeps", substeps, 1), ("n_retries", n_retries, 0),
-                               ("max_iter", max_iter, 1)):
+                               ("max_iter", max_iter, 1), ("robust_goal_window", robust_goal_window, 1),
+                               ("robust_max_iter", robust_max_iter, 1)):
             if isinstance(value, bool) or not isinstance(value, int) or value < lo:
                 raise ConfigError(f"oracle.{key}", value, f"expected an integer >= {lo}")
         for key, value in (("obstacle_margin", obstacle_margin), ("w_clear", w_clear)):
@@ -43,6 +52,12 @@ class AirplaneOracle:
                 raise ConfigError(f"oracle.{key}", value, "expected a positive number")
         if not (isinstance(goal_fraction, (int, float)) and 0 < goal_fraction <= 1):
             raise ConfigError("oracle.goal_fraction", goal_fraction, "expected a number in (0, 1]")
+        if robust_samples is not None and (isinstance(robust_samples, bool) or not isinstance(robust_samples, int)
+                                           or robust_samples < 1):
+            raise ConfigError("oracle.robust_samples", robust_samples, "expected null or an integer >= 1")
+        if not (isinstance(robust_goal_softness, (int, float)) and math.isfinite(robust_goal_softness)
+                and robust_goal_softness > 0):
+            raise ConfigError("oracle.robust_goal_softness", robust_goal_softness, "expected a positive number")
         if len(time_bounds) != 2 or not 0 < time_bounds[0] < time_bounds[1]:
             raise ConfigError("oracle.time_bounds", list(time_bounds), "expected [lo, hi] with 0 < lo < hi")
         self.domain = domain
@@ -58,27 +73,33 @@ class AirplaneOracle:
         self.retry_bulge = float(retry_bulge)
         self.max_iter = int(max_iter)
         self.max_cpu_time = float(max_cpu_time)
+        self.robust_goal_softness = float(robust_goal_softness)
+        self.robust_goal_window = min(int(robust_goal_window), self.n_intervals)
+        self.robust_max_iter = int(robust_max_iter)
         t0 = time.perf_counter()
         self._build()
         self.build_time_s = time.perf_counter() - t0
         self.n_solves = 0
+        self._robust: dict[int, dict] = {}  # M -> the M-sample NLP (Eqn. 3)
+        self.robust_build_time_s: float | None = None
+        if robust_samples is not None:  # partial setting: build the M-sample NLP before any solve
+            self.robust_problem(int(robust_samples))
 
     # -- NLP construction (once) --------------------------------------------------------
-    def _build(self):
+    def _sample_block(self, xs, us, T, v, gain):
+        """One state trajectory under one parameter sample: shooting constraints and cost terms.
+
+        Returns (g, lbg, ubg, clearance rewards per knot, effort, substep positions).
+        """
         d, N, M = self.domain, self.n_intervals, self.substeps
-        p = ca.SX.sym("p", 2)  # speed, gain
-        v, gain = p[0], p[1]
-        T = ca.SX.sym("T")
         h = T / N / M
-        xs = [ca.SX.sym(f"x{k}", 4) for k in range(N + 1)]
-        us = [ca.SX.sym(f"u{k}") for k in range(N)]
 
         def f(x, u):
             return ca.vertcat(-v * ca.sin(x[2]), v * ca.cos(x[2]), x[3], gain * u)
 
         obstacles = d.obstacles
         g, lbg, ubg = [], [], []
-        clear_terms, effort = [], 0
+        clear_terms, effort, points = [], 0, []
         for k in range(N):
             x = xs[k]
             for _ in range(M):
@@ -87,6 +108,7 @@ class AirplaneOracle:
                 k3 = f(x + 0.5 * h * k2, us[k])
                 k4 = f(x + h * k3, us[k])
                 x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                points.append(x[:2])
                 for ox, oy, r in obstacles:  # clearance at every substep, not only knots
                     g.append((x[0] - ox) ** 2 + (x[1] - oy) ** 2)
                     lbg.append((r + self.obstacle_margin) ** 2)
@@ -100,25 +122,89 @@ class AirplaneOracle:
                         for ox, oy, r in obstacles]
                 softmin = -0.5 * ca.log(sum(ca.exp(-2.0 * di) for di in dist))
                 clear_terms.append(self.clear_saturation * ca.tanh(softmin / self.clear_saturation))
+        return g, lbg, ubg, clear_terms, effort, points
+
+    def _sample_cost(self, v, effort, clear_terms):
+        cost = (self.v_ref / v) ** 3 * effort
+        if clear_terms:
+            cost -= self.w_clear * sum(clear_terms) / len(clear_terms)
+        return cost
+
+    def _ipopt_options(self, max_iter: int | None = None) -> dict:
+        return {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.max_iter": max_iter or self.max_iter, "ipopt.max_cpu_time": self.max_cpu_time,
+                "ipopt.tol": 1e-6}
+
+    def _build(self):
+        d, N = self.domain, self.n_intervals
+        p = ca.SX.sym("p", 2)  # speed, gain
+        v, gain = p[0], p[1]
+        T = ca.SX.sym("T")
+        xs = [ca.SX.sym(f"x{k}", 4) for k in range(N + 1)]
+        us = [ca.SX.sym(f"u{k}") for k in range(N)]
+        g, lbg, ubg, clear_terms, effort, _ = self._sample_block(xs, us, T, v, gain)
         gx, gy = d.goal
         g.append((xs[N][0] - gx) ** 2 + (xs[N][1] - gy) ** 2)
         lbg.append(0.0)
         ubg.append((self.goal_fraction * d.goal_radius) ** 2)
-        cost = (self.v_ref / v) ** 3 * effort
-        if clear_terms:
-            cost -= self.w_clear * sum(clear_terms) / len(clear_terms)
+        cost = self._sample_cost(v, effort, clear_terms)
         # stage-ordered variables: T, x0, u0, x1, u1, ..., xN
         w = [T]
         for k in range(N):
             w += [xs[k], us[k]]
         w.append(xs[N])
         nlp = {"x": ca.vertcat(*w), "p": p, "f": cost, "g": ca.vertcat(*g)}
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                "ipopt.max_iter": self.max_iter, "ipopt.max_cpu_time": self.max_cpu_time,
-                "ipopt.tol": 1e-6}
-        self._solver = ca.nlpsol("airplane", "ipopt", nlp, opts)
+        self._solver = ca.nlpsol("airplane", "ipopt", nlp, self._ipopt_options())
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         self._n_w = 1 + 5 * N + 4
+
+    def _build_robust(self, n_samples: int) -> dict:
+        """Eqn. 3 for `n_samples` parameter samples: shared T and controls, one state
+        trajectory per sample, every constraint per sample, the cost averaged.
+
+        Each sample must pass through the goal disk (a smooth soft-min of the squared goal
+        distance over the NLP substeps of its last `robust_goal_window` intervals), not end
+        there at the shared T:
+        samples with different gains weave differently, so they cover different distances
+        along the goal axis in the same time and arrive at different times.
+        """
+        t0 = time.perf_counter()
+        d, N, S = self.domain, self.n_intervals, int(n_samples)
+        p = ca.SX.sym("p", 2 * S)  # [speed_1, gain_1, ..., speed_S, gain_S]
+        T = ca.SX.sym("T")
+        us = [ca.SX.sym(f"u{k}") for k in range(N)]
+        xs = [[ca.SX.sym(f"x{i}_{k}", 4) for k in range(N + 1)] for i in range(S)]
+        g, lbg, ubg, cost = [], [], [], 0
+        tau = self.robust_goal_softness
+        for i in range(S):
+            v, gain = p[2 * i], p[2 * i + 1]
+            gi, lbgi, ubgi, clear_terms, effort, points = self._sample_block(xs[i], us, T, v, gain)
+            g += gi
+            lbg += lbgi
+            ubg += ubgi
+            cost += self._sample_cost(v, effort, clear_terms) / S
+            window = points[-self.robust_goal_window * self.substeps:]  # the last intervals only
+            a = ca.vertcat(*[ca.sumsqr(q - d.goal) for q in window]) / tau
+            a_min = ca.mmin(a)  # shift for a stable log-sum-exp (its derivative cancels)
+            g.append(tau * (a_min - ca.log(ca.sum1(ca.exp(a_min - a)))))
+            lbg.append(0.0)
+            ubg.append((self.goal_fraction * d.goal_radius) ** 2)
+        w = [T]  # stage-ordered: T, (x0^1..x0^S, u0), (x1^1..x1^S, u1), ..., xN^1..xN^S
+        for k in range(N):
+            w += [xs[i][k] for i in range(S)] + [us[k]]
+        w += [xs[i][N] for i in range(S)]
+        nlp = {"x": ca.vertcat(*w), "p": p, "f": cost, "g": ca.vertcat(*g)}
+        solver = ca.nlpsol(f"airplane_robust{S}", "ipopt", nlp, self._ipopt_options(self.robust_max_iter))
+        build_time = time.perf_counter() - t0
+        self.robust_build_time_s = (self.robust_build_time_s or 0.0) + build_time
+        return {"solver": solver, "lbg": np.array(lbg), "ubg": np.array(ubg), "n_samples": S,
+                "build_time_s": build_time}
+
+    def robust_problem(self, n_samples: int) -> dict:
+        """The M-sample NLP, built on first use and reused for every later robust solve."""
+        if n_samples not in self._robust:
+            self._robust[n_samples] = self._build_robust(n_samples)
+        return self._robust[n_samples]
 
     def _pack(self, T, X, U) -> np.ndarray:
         w = [np.atleast_1d(T)]
@@ -177,27 +263,37 @@ class AirplaneOracle:
         return self._pack(T, X, np.zeros(N))
 
     # -- solve ----------------------------------------------------------------------------
+    def _bulges(self) -> list[float]:
+        """Initial-guess bends: straight first, then alternating sides, growing."""
+        bulges = [0.0]
+        for i in range(self.n_retries):
+            bulges.append(self.retry_bulge * (1 + i // 2) * (1 if i % 2 == 0 else -1))
+        return bulges
+
+    def _solve_nominal_nlp(self, x0, params, T_range, lbx, ubx, bulge):
+        """One IPOPT solve of the single-sample NLP: (attempt record, solution or None)."""
+        t0 = time.perf_counter()
+        sol = self._solver(x0=self.initial_guess(x0, float(params[0]), T_range, bulge), lbx=lbx, ubx=ubx,
+                           lbg=self._lbg, ubg=self._ubg, p=params)
+        self.n_solves += 1
+        stats = self._solver.stats()
+        attempt = {"bulge": bulge, "status": stats["return_status"], "iterations": stats.get("iter_count"),
+                   "solve_time_s": time.perf_counter() - t0}
+        return attempt, (sol if stats["success"] else None)
+
     def solve(self, x0, task: Task, rng: np.random.Generator | None = None):
         x0 = np.asarray(x0, dtype=float)
+        if task.posterior_samples is not None:
+            return self.solve_robust(x0, task)
         params = np.asarray(task.params, dtype=float)
         v = float(params[0])
         T_range = self._time_range(x0, v)
         lbx, ubx = self._bounds(x0, T_range)
-        bulges = [0.0]
-        for i in range(self.n_retries):
-            bulges.append(self.retry_bulge * (1 + i // 2) * (1 if i % 2 == 0 else -1))
         attempts, t_start = [], time.perf_counter()
-        for bulge in bulges:
-            t0 = time.perf_counter()
-            sol = self._solver(x0=self.initial_guess(x0, v, T_range, bulge), lbx=lbx, ubx=ubx,
-                               lbg=self._lbg, ubg=self._ubg, p=params)
-            self.n_solves += 1
-            stats = self._solver.stats()
-            status = stats["return_status"]
-            attempt = {"bulge": bulge, "status": status, "iterations": stats.get("iter_count"),
-                       "solve_time_s": time.perf_counter() - t0}
+        for bulge in self._bulges():
+            attempt, sol = self._solve_nominal_nlp(x0, params, T_range, lbx, ubx, bulge)
             attempts.append(attempt)
-            if not stats["success"]:
+            if sol is None:
                 continue
             T, X, U = self._unpack(np.asarray(sol["x"]).ravel())
             U = np.clip(U, -self.domain.u_max, self.domain.u_max)
@@ -206,10 +302,122 @@ class AirplaneOracle:
             attempt["verdict"] = verdict
             if verdict != "goal":
                 continue
-            info = {"status": status, "cost": float(sol["f"]), "attempts": attempts,
+            info = {"status": attempt["status"], "cost": float(sol["f"]), "attempts": attempts,
                     "solve_time_s": time.perf_counter() - t_start}
             return Trajectory(states=knots, controls=U[:, None], durations=durations,
                               params=params, condition=np.asarray(task.condition, float), info=info)
         reason = attempts[-1].get("verdict") or attempts[-1]["status"]
         return OracleFailure(reason=f"no verified plan after {len(attempts)} attempts (last: {reason})",
                              info={"attempts": attempts, "solve_time_s": time.perf_counter() - t_start})
+
+    # -- robust solve (Eqn. 3) ------------------------------------------------------------
+    def _robust_bounds(self, x0, T_range, n_samples: int):
+        d = self.domain
+        free = (np.array([-np.inf, -np.inf, -np.inf, -d.thetadot_max]),
+                np.array([np.inf, np.inf, np.inf, d.thetadot_max]))
+        lbx, ubx = [np.array([T_range[0]])], [np.array([T_range[1]])]
+        for k in range(self.n_intervals + 1):
+            lo, hi = (x0, x0) if k == 0 else free  # every sample starts at x0
+            lbx += [lo] * n_samples
+            ubx += [hi] * n_samples
+            if k < self.n_intervals:
+                lbx.append(np.array([-d.u_max]))
+                ubx.append(np.array([d.u_max]))
+        return np.concatenate(lbx), np.concatenate(ubx)
+
+    def _pack_robust(self, T, sample_states, U) -> np.ndarray:
+        """sample_states (S, N+1, 4) and shared U (N,) into the stage-ordered vector."""
+        w = [np.atleast_1d(T)]
+        for k in range(self.n_intervals):
+            w += [sample_states[:, k].ravel(), np.atleast_1d(U[k])]
+        w.append(sample_states[:, -1].ravel())
+        return np.concatenate(w)
+
+    def _unpack_robust(self, w, n_samples: int):
+        N, S = self.n_intervals, n_samples
+        body = w[1:1 + (4 * S + 1) * N].reshape(N, 4 * S + 1)
+        X = np.concatenate([body[:, :4 * S].reshape(N, S, 4), w[1 + (4 * S + 1) * N:].reshape(1, S, 4)])
+        return float(w[0]), X.transpose(1, 0, 2), body[:, 4 * S]
+
+    def _robust_warm_start(self, x0, nominal_sol, samples) -> np.ndarray:
+        """The nominal solution's T and controls; each sample's states simulated under them."""
+        T, _, U = self._unpack(np.asarray(nominal_sol["x"]).ravel())
+        U = np.clip(U, -self.domain.u_max, self.domain.u_max)
+        durations = np.full(self.n_intervals, T / self.n_intervals)
+        states = np.stack([self.domain.judge_plan(x0, U[:, None], durations, s)[2] for s in samples])
+        if states.shape[1] != self.n_intervals + 1:  # judge_plan rejected the plan: copy x0
+            states = np.repeat(np.asarray(x0, float)[None, None], len(samples), 0).repeat(self.n_intervals + 1, 1)
+        return self._pack_robust(T, states, U)
+
+    def _verify_on_samples(self, x0, U, durations, samples) -> list:
+        """Re-simulate the shared plan under every sample with the fine simulator."""
+        return [self.domain.judge_plan(x0, U[:, None], durations, s) for s in samples]
+
+    def solve_robust(self, x0, task: Task):
+        """Eqn. 3: one control sequence (and knot durations) for all posterior samples.
+
+        Warm-started from the nominal solution (the single-sample NLP at the samples'
+        mean parameters). The plan is accepted only if, re-simulated with the fine
+        simulator, it reaches the goal without collision under every sample. The
+        returned states are the plan simulated under `task.params`, the parameters the
+        task is simulated with (one of the samples in `setting=partial`), so a local
+        controller fit to it tracks what the plan really does there; every sample's
+        states are in `info["sample_states"]`.
+        """
+        x0 = np.asarray(x0, dtype=float)
+        samples = np.asarray(task.posterior_samples, dtype=float)
+        params = np.asarray(task.params, dtype=float)
+        problem = self.robust_problem(len(samples))
+        nominal = samples.mean(axis=0)
+        nominal_T = self._time_range(x0, float(nominal[0]))
+        lbx_nom, ubx_nom = self._bounds(x0, nominal_T)
+        ranges = [self._time_range(x0, float(v)) for v in samples[:, 0]]
+        lbx, ubx = self._robust_bounds(x0, (max(r[0] for r in ranges), max(r[1] for r in ranges)), len(samples))
+        attempts, t_start = [], time.perf_counter()
+        for bulge in self._bulges():
+            nominal_attempt, nominal_sol = self._solve_nominal_nlp(x0, nominal, nominal_T, lbx_nom, ubx_nom, bulge)
+            attempt = {"bulge": bulge, "nominal_status": nominal_attempt["status"],
+                       "nominal_solve_time_s": nominal_attempt["solve_time_s"]}
+            attempts.append(attempt)
+            if nominal_sol is None:
+                attempt["status"] = "nominal: " + nominal_attempt["status"]
+                continue
+            sol = self._robust_nlp(problem, self._robust_warm_start(x0, nominal_sol, samples), lbx, ubx,
+                                   samples, attempt)
+            if sol is None:
+                continue
+            T, _, U = self._unpack_robust(np.asarray(sol["x"]).ravel(), len(samples))
+            U = np.clip(U, -self.domain.u_max, self.domain.u_max)
+            durations = np.full(self.n_intervals, T / self.n_intervals)
+            checks = self._verify_on_samples(x0, U, durations, samples)
+            attempt["sample_verdicts"] = [c[0] for c in checks]
+            failed = [i for i, c in enumerate(checks) if c[0] != "goal"]
+            if failed:
+                attempt["status"] = (f"shared controls fail on sample {failed[0]} "
+                                     f"({checks[failed[0]][0] or 'no goal'}) when re-simulated")
+                continue
+            verdict, _, knots = self.domain.judge_plan(x0, U[:, None], durations, params)
+            info = {"status": attempt["status"], "cost": float(sol["f"]), "attempts": attempts, "robust": True,
+                    "verdict": verdict, "posterior_samples": samples,
+                    "sample_states": np.stack([c[2] for c in checks]),
+                    "solve_time_s": time.perf_counter() - t_start}
+            return Trajectory(states=knots, controls=U[:, None], durations=durations, params=params,
+                              condition=np.asarray(task.condition, float), info=info)
+        return OracleFailure(reason=f"no robust plan for {len(samples)} samples after {len(attempts)} attempts "
+                                    f"(last: {attempts[-1]['status']})",
+                             info={"attempts": attempts, "robust": True, "posterior_samples": samples,
+                                   "solve_time_s": time.perf_counter() - t_start})
+
+    def _robust_nlp(self, problem, warm_start, lbx, ubx, samples, attempt):
+        """One IPOPT solve of the M-sample NLP; None (and the reason in `attempt`) if it fails."""
+        t0 = time.perf_counter()
+        solver = problem["solver"]
+        sol = solver(x0=warm_start, lbx=lbx, ubx=ubx, lbg=problem["lbg"], ubg=problem["ubg"], p=samples.ravel())
+        self.n_solves += 1
+        stats = solver.stats()
+        attempt.update(status=stats["return_status"], iterations=stats.get("iter_count"),
+                       robust_solve_time_s=time.perf_counter() - t0)
+        if not stats["success"]:
+            attempt["status"] = "robust solve did not converge: " + stats["return_status"]
+            return None
+        return sol

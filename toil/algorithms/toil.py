@@ -19,12 +19,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from toil.detectors import detector_from_config
 from toil.detectors.mmd import median_heuristic
 from toil.errors import ConfigError
 from toil.generator import (ControllerSpec, FeatureScaler, TrajectoryGenerator,
                             build_local_controller)
 from toil.oracle_store import CallSpec, OracleLedger
 from toil.rollout import generator_policy, rollout
+from toil.settings import local_trajectories  # a robust plan: one local trajectory per sample
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +51,7 @@ def initial_controllers(domain, ledger: OracleLedger, spec: ControllerSpec, task
     trajectories = []
     for i, traj in enumerate(results):
         if traj:
-            trajectories.append((i, traj))
+            trajectories += [(i, t) for t in local_trajectories(traj)]
         else:
             report.initial_failures += 1
             log.warning("initial oracle call for task %d failed: %s", i, traj.reason)
@@ -104,9 +106,10 @@ def coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: Co
                     traj = ledger.solve(state, task, "uncovered", task_index=i, step=step,
                                         pass_index=pass_index)
                     if traj:
-                        generator.add(build_local_controller(
-                            domain, traj, generator.scaler, spec, generator.feedback_params,
-                            origin={"reason": "uncovered", "task": i, "step": step}))
+                        for part in local_trajectories(traj):
+                            generator.add(build_local_controller(
+                                domain, part, generator.scaler, spec, generator.feedback_params,
+                                origin={"reason": "uncovered", "task": i, "step": step}))
                         sel = generator.select(row)
                     else:
                         given_up.append(row)
@@ -156,9 +159,10 @@ def batched_coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, 
                                      for i, task, state, _, step in found])
         for (i, _, _, row, step), traj in zip(found, results):
             if traj:
-                generator.add(build_local_controller(domain, traj, generator.scaler, spec,
-                                                     generator.feedback_params,
-                                                     origin={"reason": "uncovered", "task": i, "step": step}))
+                for part in local_trajectories(traj):
+                    generator.add(build_local_controller(domain, part, generator.scaler, spec,
+                                                         generator.feedback_params,
+                                                         origin={"reason": "uncovered", "task": i, "step": step}))
             else:
                 given_up.append(row)
     else:
@@ -179,11 +183,15 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
         raise ConfigError("algo.max_passes", max_passes, "expected a non-negative integer")
     report = ToilReport()
     scaler, controllers = initial_controllers(domain, ledger, spec, train_tasks, feedback_params, report)
-    generator = TrajectoryGenerator(domain, scaler, 1.0, spec, feedback_params)
+    generator = TrajectoryGenerator(domain, scaler, None, spec, feedback_params,
+                                    detector=detector_from_config(detector_cfg))
     for c in controllers:
         generator.add(c)
-    report.bandwidth = choose_bandwidth(generator, detector_cfg, val_tasks, max_steps, report)
-    generator = generator.with_bandwidth(report.bandwidth)
+    if generator.tunes_bandwidth:  # MMD: a bandwidth by rule or by validation rollouts
+        report.bandwidth = choose_bandwidth(generator, detector_cfg, val_tasks, max_steps, report)
+        generator = generator.with_bandwidth(report.bandwidth)
+    else:  # a detector with no bandwidth (k-NN): its own length scale, for the report
+        report.bandwidth = generator.bandwidth
     log.info("bandwidth %.4g (median heuristic %.4g)", report.bandwidth, report.median_bandwidth)
     t0 = time.perf_counter()
     loop = {"sequential": coverage_loop, "batched": batched_coverage_loop}.get(coverage)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from sklearn.base import BaseEstimator
 
 from toil.errors import ConfigError
 
@@ -45,11 +46,20 @@ def median_heuristic(X: np.ndarray, max_points: int = 2000, rng: np.random.Gener
     return float(np.median(d)) if len(d) else 1.0
 
 
-class GaussianMMD:
-    """Anomaly detector for one data set, scikit-learn style: `fit(D)` returns self."""
+class GaussianMMD(BaseEstimator):
+    """Anomaly detector for one data set, scikit-learn style: `fit(D)` returns self.
+
+    `stack(datasets)` gives the same test for K data sets at once (`StackedMMD`), which is
+    what a `TrajectoryGenerator` selects with.
+    """
+
+    kind = "mmd"  # the compiled selection kernel's name for this score
 
     def __init__(self, bandwidth: float = 0.1):
         self.bandwidth = bandwidth
+
+    def stack(self, datasets: list[np.ndarray]) -> "StackedMMD":
+        return StackedMMD(datasets, self.bandwidth)
 
     def fit(self, D, y=None):
         h = _check_bandwidth(self.bandwidth)
@@ -87,6 +97,8 @@ class StackedMMD:
     Data sets may have different sizes; they are padded and weighted (1/n_k, 0 on padding).
     """
 
+    kind = "mmd"
+
     def __init__(self, datasets: list[np.ndarray], bandwidth: float):
         self.bandwidth = _check_bandwidth(bandwidth)
         self.gamma = 1.0 / (2.0 * self.bandwidth ** 2)
@@ -95,9 +107,11 @@ class StackedMMD:
         n_max = max(len(D) for D in datasets)
         data = np.zeros((K, n_max, d))
         weights = np.zeros((K, n_max))
+        self.sizes = np.array([len(D) for D in datasets], dtype=np.int64)
         for k, D in enumerate(datasets):
             data[k, :len(D)] = D
             weights[k, :len(D)] = 1.0 / len(D)
+        self.data_np = data  # the same arrays in numpy, for the compiled selection kernel
         self.data = _tensor(data)
         self.weights = _tensor(weights)
         self.data_flat = self.data.reshape(K * n_max, d)
@@ -124,3 +138,7 @@ class StackedMMD:
     def score(self, Q) -> np.ndarray:
         Q = _tensor(Q)
         return self.score_tensor(Q[None] if Q.ndim == 1 else Q).numpy()
+
+    def kernel_terms(self) -> tuple[float, np.ndarray]:
+        """(gamma, cached Gram term per set): what the compiled kernel needs beyond the data."""
+        return self.gamma, self.gram_terms.numpy()

@@ -41,7 +41,14 @@ def linearize_step(domain, state, control, duration, params, feedback_params=(),
 
 
 def tvlqr_gains(domain, trajectory: Trajectory, feedback_params=()) -> np.ndarray:
-    """Gains K_k (N, du + 1, dx + n_fb): w_k = w_k* - K_k [x - x_k*; p - p*]."""
+    """Gains K_k (N, du + 1, dx + n_fb): w_k = w_k* - K_k [x - x_k*; p - p*].
+
+    A domain whose simulator is too costly or too non-smooth to linearize by finite
+    differences (MuJoCo through contacts) supplies its own law as `feedback_gains`.
+    """
+    own_law = getattr(domain, "feedback_gains", None)
+    if own_law is not None:
+        return np.asarray(own_law(trajectory, tuple(feedback_params)), float)
     weights = domain.lqr_weights()
     n_fb = len(feedback_params)
     Q = np.diag(np.concatenate([weights["Q"], np.zeros(n_fb)]))

@@ -1,0 +1,5 @@
+# k-nearest-neighbour distance: covered when the k-th nearest knot of a controller is no
+# farther than that controller's own widest leave-one-out k-NN gap. No bandwidth to choose.
+_target_: toil.detectors.KNNDistance
+name: knn
+n_neighbors: 1

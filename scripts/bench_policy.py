@@ -1,0 +1,245 @@
+#!/usr/bin/env python
+"""Online speed, side by side in one run: oracles vs generators, per-step latency, batches.
+
+    python scripts/bench_policy.py [--out DIR] [--n-test 50] [--ks 10,50,200] [--batches 1,64,1024]
+
+On the airplane (observable, default layout and seeds) it prints:
+  1. per test trajectory, on the same test instances: the online oracle's solve time for each
+     oracle configuration (casadi cold as shipped; casadi_warm, warm-started from the nearest
+     of the training solutions) and the generator's generation time for each learner (tvlqr,
+     rf, mlp; compiled hot path, and the reference path for comparison), with the ratios;
+  2. per-step latency (median, p99) split into selection and regression, K in --ks;
+  3. batched throughput (control queries per second of `act_batch`), B in --batches.
+Everything runs on one thread (torch.set_num_threads(1); the kernels are single-threaded).
+Oracle trajectories are solved once and cached under DIR/cache (delete it to re-solve).
+Generators use the training speeds of `seed=0` and the bandwidth `auto` picks there (0.1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # runnable from a checkout
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+LEARNERS = ("tvlqr", "rf", "mlp")
+BANDWIDTH = 0.1
+
+
+def compose_config(overrides=()):
+    from hydra import compose, initialize_config_dir
+
+    from toil.cli import CONF_DIR
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+def cached_trajectories(directory: Path, oracle, domain, tasks) -> list:
+    """One oracle trajectory per task from x0, solved once and kept as oracle/NNNN.npz files."""
+    from toil.oracle_store import load_trajectory, save_trajectory
+
+    directory.mkdir(parents=True, exist_ok=True)
+    out = []
+    for i, task in enumerate(tasks):
+        path = directory / f"{i:04d}.npz"
+        if path.is_file():
+            traj, _ = load_trajectory(path)
+        else:
+            traj = oracle.solve(domain.x0, task)
+            if not traj:
+                continue
+            save_trajectory(path, traj)
+        out.append(traj)
+    return out
+
+
+def build_generator(domain, trajectories, spec):
+    from toil.generator import FeatureScaler, TrajectoryGenerator, build_local_controller
+
+    scaler = FeatureScaler().fit(np.vstack([domain.features(t.states, t.condition) for t in trajectories]))
+    fb = tuple(domain.observed_param_indices) if spec.feedback else ()
+    gen = TrajectoryGenerator(domain, scaler, BANDWIDTH, spec, fb)
+    for t in trajectories:
+        gen.add(build_local_controller(domain, t, scaler, spec, fb))
+    return gen.prepare()
+
+
+def learner_spec(name: str, **regressor_overrides):
+    from toil.cli import instantiate_checked
+
+    cfg = compose_config([f"learner={name}"] + [f"learner.regressor.{k}={v}" for k, v in regressor_overrides.items()])
+    return instantiate_checked(cfg.learner)
+
+
+def time_oracle(oracle, domain, tasks) -> tuple[np.ndarray, int]:
+    times, ok = [], 0
+    for task in tasks:
+        t0 = time.perf_counter()
+        ok += bool(oracle.solve(domain.x0, task))
+        times.append(time.perf_counter() - t0)
+    return np.array(times), ok
+
+
+def pct(a, q):
+    return float(np.percentile(a, q))
+
+
+def visited_queries(gen, tasks, max_steps, limit=1000):
+    from toil.rollout import generator_policy, rollout
+
+    policy = generator_policy(gen)
+    X, C = [], []
+    for task in tasks:
+        r = rollout(gen.domain, policy, task, max_steps)
+        X += list(r.states[:r.n_steps])
+        C += [np.asarray(task.condition, float)] * r.n_steps
+    return np.array(X[:limit]), np.array(C[:limit])
+
+
+def step_latency(gen, X, C) -> dict:
+    """Per call, in µs: selection (features + Alg. 2 + knot), regression (feed-forward +
+    feedback + clip), and the whole public `act` (what a rollout times)."""
+    policy = gen.compiled_policy
+    sel_t, reg_t, act_t = [], [], []
+    clock = time.perf_counter_ns
+    for _ in range(2):  # the first pass warms caches
+        sel_t.clear(), reg_t.clear(), act_t.clear()
+        for x, c in zip(X, C):
+            t0 = clock()
+            k, _, knot = policy.select(x, c)
+            t1 = clock()
+            policy.control(x, c, k, knot)
+            t2 = clock()
+            gen.act(x, c)
+            t3 = clock()
+            sel_t.append(t1 - t0), reg_t.append(t2 - t1), act_t.append(t3 - t2)
+    out = {}
+    for name, values in (("selection", sel_t), ("regression", reg_t), ("step", act_t)):
+        v = np.array(values) / 1e3
+        out[name] = {"median_us": pct(v, 50), "p99_us": pct(v, 99)}
+    return out
+
+
+def reference_step_latency(gen, X, C, n=200) -> dict:
+    ref = gen.with_compiled(False)
+    v = []
+    for x, c in list(zip(X, C))[:n]:
+        t0 = time.perf_counter_ns()
+        ref.act(x, c)
+        v.append((time.perf_counter_ns() - t0) / 1e3)
+    return {"median_us": pct(v, 50), "p99_us": pct(v, 99)}
+
+
+def throughput(gen, X, C, B, min_time=0.3) -> float:
+    reps = int(np.ceil(B / len(X)))
+    Xb, Cb = np.tile(X, (reps, 1))[:B], np.tile(C, (reps, 1))[:B]
+    gen.act_batch(Xb, Cb)
+    n, t0 = 0, time.perf_counter()
+    while True:
+        gen.act_batch(Xb, Cb)
+        n += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= min_time and n >= 3:
+            return n * B / elapsed
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("outputs/bench_policy"))
+    parser.add_argument("--n-test", type=int, default=50)
+    parser.add_argument("--ks", default="10,50,200")
+    parser.add_argument("--batches", default="1,64,1024")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    from toil.cli import build_domain, instantiate_checked, make_tasks
+    from toil.rollout import generator_policy, rollout
+
+    cfg = compose_config([f"n_test={args.n_test}"])
+    domain = build_domain(cfg)
+    cold = instantiate_checked(cfg.oracle, domain=domain)
+    train_tasks, _, test_tasks = make_tasks(domain, cfg)
+    ks = [int(k) for k in args.ks.split(",")]
+    batches = [int(b) for b in args.batches.split(",")]
+    results = {"machine_note": "2-core CPU, one thread", "n_test": len(test_tasks)}
+    t_start = time.perf_counter()
+
+    # 1. oracles and generators on the same test instances -------------------------------------
+    train = cached_trajectories(args.out / "cache" / f"train_seed{cfg.seed}", cold, domain, train_tasks)
+    cold_times, cold_ok = time_oracle(cold, domain, test_tasks)
+    warm = instantiate_checked(compose_config(["oracle=casadi_warm", "oracle.remember=false"]).oracle, domain=domain)
+    for t in train:  # the same offline data the generators get
+        warm.remember_trajectory(t)
+    warm_times, warm_ok = time_oracle(warm, domain, test_tasks)
+    rows = [("online oracle: casadi (cold, as shipped)", cold_times, cold_ok / len(test_tasks)),
+            (f"online oracle: casadi_warm ({warm.n_stored} stored solutions)", warm_times,
+             warm_ok / len(test_tasks))]
+    generators = {}
+    for name in LEARNERS:
+        gen = build_generator(domain, train, learner_spec(name))
+        generators[name] = gen
+        for label, g in ((f"TOIL {name} (compiled)", gen), (f"TOIL {name} (reference path)", gen.with_compiled(False))):
+            policy = generator_policy(g)
+            runs = [rollout(domain, policy, task, cfg.max_steps) for task in test_tasks]
+            rows.append((label, np.array([r.control_time_s for r in runs]), float(np.mean([r.success for r in runs]))))
+    cold_med, warm_med = np.median(cold_times), np.median(warm_times)
+    print(f"\n## Online generation per trajectory, {len(test_tasks)} test speeds (test_seed={cfg.test_seed}), "
+          f"{len(train)} controllers, bandwidth {BANDWIDTH}")
+    print("| method | median ms | mean ms | p99 ms | success | x vs casadi (median) | x vs casadi_warm (median) |")
+    print("|---|---|---|---|---|---|---|")
+    results["generation"] = []
+    for label, times, success in rows:
+        med = float(np.median(times))
+        print(f"| {label} | {1e3 * med:.3f} | {1e3 * times.mean():.3f} | {1e3 * pct(times, 99):.3f} | {success:.2f} "
+              f"| {cold_med / med:.0f}x | {warm_med / med:.1f}x |")
+        results["generation"].append({"method": label, "median_s": med, "mean_s": float(times.mean()),
+                                      "success": success, "speedup_vs_casadi": float(cold_med / med),
+                                      "speedup_vs_casadi_warm": float(warm_med / med)})
+
+    # 2. per-step latency vs K -----------------------------------------------------------------------
+    many_tasks = domain.sample_tasks(max(ks), np.random.default_rng([cfg.seed, 7]))
+    many = cached_trajectories(args.out / "cache" / f"k{max(ks)}_seed{cfg.seed}", cold, domain, many_tasks)
+    print(f"\n## Per-step latency (µs, one thread), states visited on the {len(test_tasks)} test rollouts")
+    print("| K | learner | selection median | selection p99 | regression median | regression p99 "
+          "| step median | step p99 | reference step median |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    results["latency"] = []
+    for K in ks:
+        for name in LEARNERS:
+            # the architecture, not the fit, sets the latency: MLPs for this table train briefly
+            spec = learner_spec(name, max_iter=30) if name == "mlp" else learner_spec(name)
+            gen = build_generator(domain, many[:K], spec)
+            X, C = visited_queries(gen, test_tasks, cfg.max_steps)
+            lat = step_latency(gen, X, C)
+            ref = reference_step_latency(gen, X, C)
+            print(f"| {len(gen)} | {name} | {lat['selection']['median_us']:.1f} | {lat['selection']['p99_us']:.1f} "
+                  f"| {lat['regression']['median_us']:.1f} | {lat['regression']['p99_us']:.1f} "
+                  f"| {lat['step']['median_us']:.1f} | {lat['step']['p99_us']:.1f} | {ref['median_us']:.0f} |")
+            results["latency"].append({"K": len(gen), "learner": name, **lat, "reference_step": ref})
+
+    # 3. batched throughput ------------------------------------------------------------------------
+    print(f"\n## Batched throughput (control queries / s of act_batch, one thread), {len(train)} controllers")
+    print("| learner | " + " | ".join(f"B = {b}" for b in batches) + " |")
+    print("|---|" + "---|" * len(batches))
+    results["throughput"] = []
+    for name, gen in generators.items():
+        X, C = visited_queries(gen, test_tasks, cfg.max_steps)
+        qps = [throughput(gen, X, C, b) for b in batches]
+        print(f"| {name} | " + " | ".join(f"{q:,.0f}" for q in qps) + " |")
+        results["throughput"].append({"learner": name, **{f"B{b}": q for b, q in zip(batches, qps)}})
+
+    results["bench_time_s"] = time.perf_counter() - t_start
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "bench_policy.json").write_text(json.dumps(results, indent=2) + "\n")
+    print(f"\n({results['bench_time_s']:.0f} s; numbers in {args.out / 'bench_policy.json'})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,151 @@
+"""The compiled hot path (toil/compiled.py) gives what the reference path gives."""
+
+import numpy as np
+import pytest
+
+from toil.detectors import KNNDistance
+from toil.generator import ControllerSpec, FeatureScaler, TrajectoryGenerator, build_local_controller
+from toil.learners.forest import RandomForest
+from toil.learners.mlp import MLPEnsemble
+from toil.rollout import generator_policy, rollout, rollout_batch
+
+SPECS = {"tvlqr": ControllerSpec("tvlqr", None, True),
+         "rf": ControllerSpec("rf", RandomForest(5, bootstrap=False), True),
+         "rf_paper": ControllerSpec("rf_paper", RandomForest(5, bootstrap=True), False),
+         "mlp": ControllerSpec("mlp", MLPEnsemble(3, hidden=8, depth=2, max_iter=60), True),
+         "mlp_tube": ControllerSpec("mlp", MLPEnsemble(3, hidden=8, depth=1, max_iter=60), True, fit_on="tube",
+                                    tube_samples=3)}
+DETECTORS = {"mmd": None, "knn": KNNDistance(1), "knn3": KNNDistance(3)}
+
+
+def make_generator(domain, trajectories, spec, detector=None, bandwidth=0.1):
+    trajs = [t for t in trajectories if t]
+    scaler = FeatureScaler().fit(np.vstack([domain.features(t.states, t.condition) for t in trajs]))
+    fb = (0,) if spec.feedback else ()
+    gen = TrajectoryGenerator(domain, scaler, None if detector is not None else bandwidth, spec, fb,
+                              detector=detector)
+    for t in trajs:
+        gen.add(build_local_controller(domain, t, scaler, spec, fb))
+    return gen
+
+
+def probe_states(gen, n, seed=0):
+    """States on, near and far from the controllers' knots, at nearby and far conditions."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        c = gen.controllers[rng.integers(len(gen))].trajectory
+        state = c.states[rng.integers(c.n_knots)].copy()
+        cond = c.condition.copy()
+        if i % 4:
+            state += rng.normal(0, [0.3, 0.3, 0.1, 0.1][: len(state)]) * (1 + 10 * (i % 4 == 3))
+            cond += rng.normal(0, 1.0 if i % 4 == 3 else 0.3, len(cond))
+        out.append((state, cond))
+    return out
+
+
+@pytest.fixture(scope="module", params=sorted(SPECS))
+def learner(request):
+    return request.param
+
+
+@pytest.mark.parametrize("detector", sorted(DETECTORS))
+def test_compiled_act_equals_reference_act(airplane, small_trajectories, learner, detector):
+    gen = make_generator(airplane, small_trajectories, SPECS[learner], DETECTORS[detector])
+    assert gen.compiled_policy is not None  # the airplane opts in (domains/airplane/hot_path.py)
+    n_uncovered = 0
+    for state, cond in probe_states(gen, 120):
+        u, dt, sel = gen.act(state, cond)
+        u_ref, dt_ref, ref = gen.act_reference(state, cond, with_scores=True)
+        assert (sel.index, sel.covered, sel.knot) == (ref.index, ref.covered, ref.knot)
+        np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-12)
+        assert abs(dt - dt_ref) <= 1e-12
+        fast_select = gen.select(gen.feature_row(state, cond))
+        assert tuple(fast_select[:3]) == tuple(ref[:3])
+        n_uncovered += not ref.covered
+    assert 0 < n_uncovered < 120  # both branches of the selection were exercised
+
+
+def test_pruning_never_changes_the_pick_even_when_every_controller_is_far(airplane, small_trajectories):
+    gen = make_generator(airplane, small_trajectories, SPECS["tvlqr"])
+    for state, cond in probe_states(gen, 40, seed=3):
+        for shift in (0.0, 3.0, 40.0):  # far in speed: bounds prune, far in state: nothing covers
+            u, dt, sel = gen.act(state + shift, cond + shift)
+            u_ref, dt_ref, ref = gen.act_reference(state + shift, cond + shift)
+            assert tuple(sel[:3]) == tuple(ref[:3]) and abs(dt - dt_ref) <= 1e-12
+
+
+def test_act_batch_rows_equal_single_acts(airplane, small_trajectories, learner):
+    gen = make_generator(airplane, small_trajectories, SPECS[learner])
+    probes = probe_states(gen, 50, seed=1)
+    X, C = np.array([p[0] for p in probes]), np.array([p[1] for p in probes])
+    for g in (gen, gen.with_compiled(False)):
+        U, DT, sel = g.act_batch(X, C)
+        for r, (x, c) in enumerate(probes):
+            u, dt, s = g.act(x, c)
+            np.testing.assert_array_equal(U[r], u)
+            assert DT[r] == dt and (sel.index[r], sel.covered[r], sel.knot[r]) == tuple(s[:3])
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_rollout_batch_equals_one_by_one(airplane, small_trajectories, compiled):
+    gen = make_generator(airplane, small_trajectories, SPECS["rf"]).with_compiled(compiled)
+    tasks = airplane.sample_tasks(7, np.random.default_rng(9))
+    single = [rollout(airplane, generator_policy(gen), t, 30) for t in tasks]
+    batch = rollout_batch(airplane, gen, tasks, 30)
+    for a, b in zip(single, batch):
+        for key in ("states", "controls", "durations", "selected", "covered"):
+            np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+        assert (a.outcome, a.n_steps, a.success) == (b.outcome, b.n_steps, b.success)
+    assert any(r.success for r in single)
+
+
+def test_fast_and_reference_rollouts_have_the_same_verdicts(airplane, small_trajectories):
+    gen = make_generator(airplane, small_trajectories, SPECS["tvlqr"])
+    tasks = airplane.sample_tasks(6, np.random.default_rng(4))
+    fast = [rollout(airplane, generator_policy(gen), t, 30) for t in tasks]
+    ref = [rollout(airplane, generator_policy(gen.with_compiled(False)), t, 30) for t in tasks]
+    for a, b in zip(fast, ref):
+        assert a.outcome == b.outcome and np.array_equal(a.selected, b.selected)
+        np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-9)
+
+
+def test_a_domain_without_a_spec_or_breaking_its_promise_uses_the_reference_path(airplane, small_trajectories):
+    from domains.airplane.domain import AirplaneDomain
+
+    class Unlisted(AirplaneDomain):  # its module has no hot_path.py
+        pass
+
+    class Liar(AirplaneDomain):  # promises the airplane's clip, clips differently
+        def hot_path_spec(self):
+            from domains.airplane.hot_path import hot_path_spec
+            return hot_path_spec(self)
+
+        def clip_control(self, control, duration, nominal_duration):
+            return np.clip(control, -1.0, 1.0), float(duration)
+
+    for cls in (Unlisted, Liar):
+        domain = cls(obstacles=[list(o) for o in airplane.obstacles])
+        gen = make_generator(domain, small_trajectories, SPECS["tvlqr"])
+        assert gen.compiled_policy is None
+        x, c = probe_states(gen, 1)[0]
+        u, dt, sel = gen.act(x, c)
+        u_ref, dt_ref, ref = gen.act_reference(x, c)
+        assert sel.index == ref.index and dt == dt_ref
+
+
+@pytest.mark.parametrize("detector", ["mmd", "knn"])
+def test_save_load_round_trip_mlp_and_knn(airplane, small_trajectories, tmp_path, detector):
+    gen = make_generator(airplane, small_trajectories, SPECS["mlp"], DETECTORS[detector])
+    path = tmp_path / "g.npz"
+    gen.save(path)
+    with np.load(path, allow_pickle=False) as z:
+        assert all(z[k].dtype != object for k in z.files)
+    loaded = TrajectoryGenerator.load(path, airplane)
+    assert type(loaded.detector) is type(gen.detector) and loaded.detector.get_params() == gen.detector.get_params()
+    assert loaded.spec.regressor.get_params() == gen.spec.regressor.get_params() and loaded.spec.fit_on == gen.spec.fit_on
+    for state, cond in probe_states(gen, 30, seed=2):
+        for a, b in ((gen.act(state, cond), loaded.act(state, cond)),
+                     (gen.act_reference(state, cond), loaded.act_reference(state, cond))):
+            np.testing.assert_array_equal(a[0], b[0])
+            assert a[1] == b[1] and tuple(a[2][:3]) == tuple(b[2][:3])
