@@ -105,6 +105,14 @@ def validate_config(cfg: DictConfig):
     from toil.detectors import detector_from_config
 
     detector_from_config(cfg.detector)  # its own parameters, checked before any oracle call
+    from toil.algorithms.toil import bandwidth_candidate
+    from toil.generator import FeatureScaler, SelectionRule
+
+    SelectionRule.from_config(cfg.detector)  # sticky / progress / knot_query: booleans or null
+    weight = cfg.detector.get("condition_weight", None)
+    FeatureScaler(1.0 if weight is None else weight)  # a positive number or null
+    for c in cfg.detector.get("candidates", None) or []:
+        bandwidth_candidate(c, 1.0)
 
 
 def instantiate_checked(node, **kwargs):

@@ -61,13 +61,32 @@ class ControllerSpec:
 
 
 class FeatureScaler:
-    """Standardization with statistics of all training data (never per controller)."""
+    """Standardization with statistics of all training data (never per controller).
+
+    `condition_weight` w (`detector.condition_weight`, default 1: the paper's kernel) multiplies
+    the last `n_condition` standardized columns (the condition: dynamics parameter or
+    observation) by w, i.e. their scale is divided by w. In a Gaussian kernel that is a separate
+    bandwidth h / w for the condition group; with 55-D states and a 3-D condition, w > 1 lets the
+    condition decide which plan is nearest. It lives in `scale_`, so the compiled path and saved
+    generators need nothing else.
+    """
+
+    def __init__(self, condition_weight: float = 1.0, n_condition: int = 0):
+        try:
+            w = float(condition_weight)
+        except (TypeError, ValueError):
+            w = float("nan")
+        if not (np.isfinite(w) and w > 0):
+            raise ConfigError("detector.condition_weight", condition_weight, "expected a positive number")
+        self.condition_weight, self.n_condition = w, int(n_condition)
 
     def fit(self, X):
         X = np.asarray(X, dtype=float)
         self.mean_ = X.mean(axis=0)
         scale = X.std(axis=0)
         self.scale_ = np.where(scale > 1e-12, scale, 1.0)  # a constant column stays as it is
+        if self.n_condition and self.condition_weight != 1.0:
+            self.scale_[-self.n_condition:] /= self.condition_weight
         return self
 
     def transform(self, X):
@@ -150,6 +169,59 @@ def tvlqr_tube(domain, trajectory: Trajectory, scaler: FeatureScaler, gains, fee
     return np.array(rows), np.array(labels)
 
 
+@dataclass(frozen=True)
+class SelectionRule:
+    """Variants of Algorithm 2's per-step choice (`detector.sticky`, `detector.progress`).
+
+    Default (both False) is the paper's rule: at every step the covering controller with the
+    least score, else the least-score one, at its knot nearest the state.
+    `sticky`: keep the controller used at the previous step while it still covers the state;
+    when it does not, pick the least-score covering one; when none covers, keep the current one
+    (covered=False) instead of jumping to the least-score one. `progress`: while a controller is
+    kept, its knot advances by one per step along its plan (up to its last knot) instead of
+    being looked up by state, so a reached target is not issued again. `knot_query`: a learned
+    feed-forward (forest, MLP) is queried at its knot's own feature row (the condition columns
+    the current ones) instead of the current state's, so it advances with the knot; a forest fit
+    to its plan's knots then returns that knot's control and the state enters through the
+    feedback gains only. All need the per-rollout `SelectionMemory` (reset at step 0); without
+    one the rule is the paper's.
+    """
+
+    sticky: bool = False
+    progress: bool = False
+    knot_query: bool = False
+
+    @property
+    def stateful(self) -> bool:
+        return bool(self.sticky or self.progress or self.knot_query)
+
+    @staticmethod
+    def from_config(cfg) -> "SelectionRule":
+        out = {}
+        for key in ("sticky", "progress", "knot_query"):
+            value = cfg.get(key, None) if cfg is not None else None
+            value = False if value is None else value  # null: the paper's rule
+            if not isinstance(value, bool):
+                raise ConfigError(f"detector.{key}", value, "expected true or false")
+            out[key] = value
+        return SelectionRule(**out)
+
+
+class SelectionMemory:
+    """One rollout's selection state: the controller used at the last step and its knot."""
+
+    __slots__ = ("index", "knot")
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self):
+        self.index, self.knot = -1, -1
+
+    def commit(self, selection):
+        self.index, self.knot = int(selection.index), int(selection.knot)
+
+
 class Selection(NamedTuple):
     index: int  # controller used
     covered: bool  # whether it passed the anomaly test (False: fallback to the least score)
@@ -174,8 +246,9 @@ class TrajectoryGenerator:
     """
 
     def __init__(self, domain, scaler: FeatureScaler, bandwidth: float | None, spec: ControllerSpec,
-                 feedback_params=(), detector=None, compiled: bool = True):
+                 feedback_params=(), detector=None, compiled: bool = True, rule: SelectionRule | None = None):
         self.domain = domain
+        self.rule = rule or SelectionRule()
         self.scaler = scaler
         self.spec = spec
         self.feedback_params = tuple(feedback_params)
@@ -218,7 +291,7 @@ class TrajectoryGenerator:
 
     def _copy(self, bandwidth):
         other = TrajectoryGenerator(self.domain, self.scaler, bandwidth, self.spec, self.feedback_params,
-                                    self.detector, self.compiled)
+                                    self.detector, self.compiled, self.rule)
         other.controllers = list(self.controllers)
         return other
 
@@ -232,6 +305,18 @@ class TrajectoryGenerator:
 
     def __len__(self):
         return len(self.controllers)
+
+    def with_rule(self, rule: SelectionRule) -> "TrajectoryGenerator":
+        other = self._copy(None)
+        other.rule = rule
+        return other
+
+    def new_memory(self) -> SelectionMemory:
+        """Selection state for one rollout (only a stateful `rule` reads it)."""
+        return SelectionMemory()
+
+    def _stateful(self, memory) -> bool:
+        return memory is not None and self.rule.stateful
 
     # -- the compiled hot path ----------------------------------------------------------------
     @property
@@ -272,15 +357,57 @@ class TrajectoryGenerator:
     def feature_row(self, state, condition) -> np.ndarray:
         return self.scaler.transform(self.domain.features(np.asarray(state)[None], condition))[0]
 
-    def select(self, feature_row: np.ndarray, with_scores: bool = False) -> Selection:
-        policy = None if with_scores else self.compiled_policy
+    def select(self, feature_row: np.ndarray, with_scores: bool = False, memory=None) -> Selection:
+        """The selection for one feature row; `memory` (a rollout's `SelectionMemory`) is read,
+        not updated: the caller commits the selection it acts on (`act` does)."""
+        policy = None if with_scores or self._stateful(memory) else self.compiled_policy
         if policy is None:
-            return self.select_reference(feature_row, with_scores)
+            return self.select_reference(feature_row, with_scores, memory)
         k, covered, knot = policy.select_row(np.asarray(feature_row, float))
         return Selection(k, covered, knot, None)
 
-    def select_reference(self, feature_row: np.ndarray, with_scores: bool = False) -> Selection:
-        """Algorithm 2 in torch (MMD) or numpy (other detectors), every controller scored."""
+    def select_reference(self, feature_row: np.ndarray, with_scores: bool = False, memory=None) -> Selection:
+        """Algorithm 2 in torch (MMD) or numpy (other detectors), every controller scored;
+        with a stateful rule and a memory, the rule's variant (`SelectionRule`)."""
+        if self._stateful(memory):
+            return self._select_with_rule(np.asarray(feature_row, float), with_scores, memory)
+        return self._select_paper(feature_row, with_scores)
+
+    def _select_with_rule(self, row, with_scores, memory) -> Selection:
+        thresholds, prev = self.selector.thresholds, memory.index
+        keep = self.rule.sticky and 0 <= prev < len(self.controllers)
+        if keep and not with_scores and self._covers(prev, row):
+            base = None  # the current controller still covers: keep it, no other is scored
+            k, covered = prev, True
+        else:
+            base = self._select_paper(row, True)
+            scores = base.scores
+            k, covered = base.index, base.covered
+            if keep and scores[prev] <= thresholds[prev] + 1e-12:
+                k, covered = prev, True  # the current controller still covers: keep it
+            elif keep and not base.covered:
+                k, covered = prev, False  # none covers: keep the current one, not the least score
+        if self.rule.progress and k == prev:
+            knot = min(memory.knot + 1, len(self.controllers[k].features) - 1)  # advance along its plan
+        elif base is not None and k == base.index:
+            knot = base.knot
+        else:
+            knot = int(np.argmin(((self.controllers[k].features - row) ** 2).sum(-1)))
+        return Selection(k, covered, knot, base.scores if with_scores else None)
+
+    def _covers(self, k, row) -> bool:
+        """Whether controller k alone covers `row` (the detector's own score, numpy)."""
+        sel = self.selector
+        if isinstance(sel, StackedMMD):
+            d2 = ((self.controllers[k].features - row) ** 2).sum(-1)
+            gamma, gram = sel.kernel_terms()
+            v = 1.0 - 2.0 * float(np.mean(np.exp(-gamma * d2))) + float(gram[k])
+            score = np.sqrt(v) if v > 0.0 else 0.0
+        else:
+            score = sel.score(np.asarray(row, float)[None])[0][k]
+        return bool(score <= sel.thresholds[k] + 1e-12)
+
+    def _select_paper(self, feature_row: np.ndarray, with_scores: bool = False) -> Selection:
         sel = self.selector
         if isinstance(sel, StackedMMD):
             return self._select_mmd_torch(sel, feature_row, with_scores)
@@ -308,34 +435,51 @@ class TrajectoryGenerator:
             knot = int(torch.argmin(d2[k] + self._pad[k]))
         return Selection(k, covered, knot, scores.numpy().copy() if with_scores else None)
 
-    def act(self, state, condition, with_scores: bool = False):
-        """(control, duration, selection) for one state: SelectLocalTrajGenerator + predict."""
-        policy = None if with_scores else self.compiled_policy
+    def act(self, state, condition, with_scores: bool = False, memory=None):
+        """(control, duration, selection) for one state: SelectLocalTrajGenerator + predict.
+
+        `memory`: the rollout's `SelectionMemory`, read and updated when the rule is stateful
+        (sticky / progress); such steps run on the reference path (the kernels are stateless)."""
+        policy = None if with_scores or self._stateful(memory) else self.compiled_policy
         if policy is None:
-            return self.act_reference(state, condition, with_scores)
+            return self.act_reference(state, condition, with_scores, memory)
         u, dt, k, covered, knot = policy.act(np.asarray(state, float), np.asarray(condition, float))
         return u, dt, Selection(k, covered, knot, None)
 
-    def act_reference(self, state, condition, with_scores: bool = False):
+    def act_reference(self, state, condition, with_scores: bool = False, memory=None):
         """The same step through the domain's own methods and the reference selection."""
         row = self.feature_row(state, condition)
-        selection = self.select_reference(row, with_scores)
-        controller = self.controllers[selection.index]
-        u, dt = controller.control(self.domain, np.asarray(state, float), condition, selection.knot, row)
+        selection = self.select_reference(row, with_scores, memory)
+        u, dt = self.control(selection, state, condition, row, memory)
+        if memory is not None:
+            memory.commit(selection)
         return u, dt, selection
 
-    def act_batch(self, states, conditions):
+    def control(self, selection, state, condition, row, memory=None):
+        """The selected controller's (control, duration) at `state` (reference path)."""
+        controller = self.controllers[selection.index]
+        query = row
+        if self._stateful(memory) and self.rule.knot_query and controller.regressor is not None:
+            query = controller.features[min(selection.knot, len(controller.features) - 1)].copy()
+            n_c = len(np.atleast_1d(condition))
+            query[len(query) - n_c:] = row[len(row) - n_c:]
+        return controller.control(self.domain, np.asarray(state, float), condition, selection.knot, query)
+
+    def act_batch(self, states, conditions, memories=None):
         """B steps at once: (controls (B, du), durations (B,), BatchSelection).
 
         One kernel call for the whole batch on the compiled path; each row equals `act` on it.
+        `memories`: one `SelectionMemory` per row (a stateful rule: row by row, reference path).
         """
         X = np.ascontiguousarray(states, dtype=float)
         C = np.ascontiguousarray(conditions, dtype=float).reshape(len(X), -1)
-        policy = self.compiled_policy
+        stateful = memories is not None and self.rule.stateful
+        policy = None if stateful else self.compiled_policy
         if policy is not None:
             U, DT, index, covered, knots = policy.act_batch(X, C)
             return U, DT, BatchSelection(index, covered, knots)
-        steps = [self.act_reference(x, c) for x, c in zip(X, C)]
+        memories = memories if stateful else [None] * len(X)
+        steps = [self.act_reference(x, c, memory=m) for x, c, m in zip(X, C, memories)]
         U = np.array([np.asarray(s[0], float).reshape(-1) for s in steps]).reshape(len(X), -1)
         DT = np.array([s[1] for s in steps], dtype=float)
         return U, DT, BatchSelection(np.array([s[2].index for s in steps], np.int64),

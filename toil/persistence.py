@@ -20,7 +20,7 @@ import numpy as np
 
 from toil.detectors import DETECTORS, detector_kind
 from toil.errors import GeneratorFileError
-from toil.generator import ControllerSpec, FeatureScaler, LocalController, TrajectoryGenerator
+from toil.generator import ControllerSpec, FeatureScaler, LocalController, SelectionRule, TrajectoryGenerator
 from toil.learners.forest import RandomForest
 from toil.learners.mlp import MLPEnsemble
 from toil.oracle_store import _jsonable, atomic_write_bytes
@@ -99,6 +99,8 @@ def save_generator(generator: TrajectoryGenerator, path):
     meta = {"format": FORMAT, "version": FORMAT_VERSION, "domain": generator.domain.name,
             "bandwidth": generator.bandwidth, "feedback_params": list(generator.feedback_params),
             "detector": {"kind": detector_kind(generator.detector), "params": generator.detector.get_params()},
+            "selection": {"sticky": generator.rule.sticky, "progress": generator.rule.progress,
+                          "knot_query": generator.rule.knot_query},
             "spec": {**{f: getattr(spec, f) for f in _SPEC_FIELDS},
                      "regressor": None if spec.regressor is None else
                      {"kind": _regressor_kind(spec.regressor), "params": spec.regressor.get_params()}},
@@ -149,7 +151,10 @@ def _rebuild(meta, arrays, domain) -> TrajectoryGenerator:
     if det_meta["kind"] not in DETECTORS:
         raise ValueError(f"unknown detector kind {det_meta['kind']!r}")
     detector = DETECTORS[det_meta["kind"]](**det_meta["params"])
-    generator = TrajectoryGenerator(domain, scaler, None, spec, tuple(meta["feedback_params"]), detector=detector)
+    rule = SelectionRule(**{k: bool(v) for k, v in (meta.get("selection") or {}).items()
+                            if k in ("sticky", "progress", "knot_query")})  # absent: the paper's rule
+    generator = TrajectoryGenerator(domain, scaler, None, spec, tuple(meta["feedback_params"]), detector=detector,
+                                    rule=rule)
     for k, cm in enumerate(meta["controllers"]):
         traj = Trajectory(**{n: arrays[f"c{k}_{n}"] for n in
                              ("states", "controls", "durations", "params", "condition")})

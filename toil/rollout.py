@@ -62,8 +62,18 @@ def rollout(domain, policy: Policy, task: Task, max_steps: int, x0=None,
 
 
 def generator_policy(generator, record_scores: bool = False) -> Policy:
+    """The generator as a policy. With a stateful selection rule (sticky / progress) the policy
+    holds one rollout's `SelectionMemory`, reset at step 0: a new rollout starts afresh."""
     generator.prepare()  # compile the hot path here, not inside the first timed step
     act = generator.act
+    if getattr(generator, "rule", None) is not None and generator.rule.stateful:
+        memory = generator.new_memory()
+
+        def stateful_policy(state, condition, step):
+            if step == 0:
+                memory.reset()
+            return act(state, condition, with_scores=record_scores, memory=memory)
+        return stateful_policy
     if record_scores:
         def policy(state, condition, step):
             return act(state, condition, with_scores=True)
@@ -88,11 +98,16 @@ def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None)
     outcome, n_steps, control_time = ["timeout"] * B, np.zeros(B, np.int64), np.zeros(B)
     active = np.arange(B)
     step_many = getattr(domain, "step_many", None)
+    rule = getattr(generator, "rule", None)
+    memories = [generator.new_memory() for _ in range(B)] if rule is not None and rule.stateful else None
     for t in range(H):
         if not len(active):
             break
         t0 = time.perf_counter()
-        U, DT, sel = generator.act_batch(x[active], conds[active])
+        if memories is None:
+            U, DT, sel = generator.act_batch(x[active], conds[active])
+        else:  # each instance's own selection state
+            U, DT, sel = generator.act_batch(x[active], conds[active], [memories[i] for i in active])
         control_time[active] += (time.perf_counter() - t0) / len(active)
         if step_many is not None:
             results = step_many(x[active], U, DT, [tasks[i].params for i in active])

@@ -3,3 +3,8 @@
 _target_: toil.detectors.KNNDistance
 name: knn
 n_neighbors: 1
+# selection variants, as in mmd.yaml (null: the domain's choice, else the paper's)
+condition_weight: null
+sticky: null
+progress: null
+knot_query: null

@@ -3,3 +3,14 @@ _target_: toil.detectors.GaussianMMD
 name: mmd
 bandwidth: auto      # auto (validation rollouts) | median (the paper-style heuristic) | a number
 candidates: [0.05, 0.1, 0.2, 0.4, median]   # tried by `auto`
+# Variants of the selection rule (docs/architecture.md "Selection variants"). null: the domain's
+# own choice (`selection_defaults()`: the hand has one, docs/manip.md), else the paper's
+# (condition_weight 1, the rest false). condition_weight: the condition's standardized columns
+# (dynamics parameter / observation) are multiplied by this (a bandwidth h / w for that group).
+# sticky: keep the current controller while it covers, and when none covers. progress: a kept
+# controller's knot advances along its plan (no nearest-knot look-up). knot_query: a learned
+# feed-forward is queried at its knot's feature row, so it advances with the knot.
+condition_weight: null
+sticky: null
+progress: null
+knot_query: null

@@ -64,7 +64,7 @@ class ManipDomain:
     def __init__(self, radius=0.035, length=0.16, mass=0.4, goal=(0.2, 0.0),
                  radius_range=(0.03, 0.04), length_range=(0.13, 0.17), dt_range=(0.02, 1.0),
                  tolerances=None, hand=None, feedback_gain=1.0, fixed_com=None, n_threads=2,
-                 posterior_clip=0.85):
+                 posterior_clip=0.85, selection=None):
         self.radius = _number("domain.radius", radius, 0.0, 0.06)
         self.length = _number("domain.length", length, 0.0, 0.2)
         self.mass = _number("domain.mass", mass, 0.0, 5.0)
@@ -83,6 +83,7 @@ class ManipDomain:
         self.fixed_com = None if fixed_com is None else self.validate_com(fixed_com, self.radius, self.length)
         self.posterior_clip = _number("domain.posterior_clip", posterior_clip, 0.0, 1.0)
         self.n_threads = int(_number("domain.n_threads", n_threads, 0.0, 64))
+        self.selection = self._validate_selection(selection)
         self.x0 = np.concatenate([HOME, [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], np.zeros(NV), HOME])
         self.models = ModelCache(self.mass, self.goal, self.hand)
         self._sim = None
@@ -103,6 +104,26 @@ class ManipDomain:
         if g[0] > 0.4 or g[0] < -0.2 or abs(g[1]) > 0.25:
             raise ConfigError("domain.goal", goal, "outside the palm's reach: x in [-0.2, 0.4], |y| <= 0.25")
         return g
+
+    SELECTION = {"condition_weight": 5.0, "sticky": True, "progress": True, "knot_query": True}
+
+    def _validate_selection(self, selection) -> dict:
+        """TOIL's selection variant for the hand (`domain.selection`, docs/manip.md); a
+        `detector.<key>` set on the command line wins over it."""
+        out = dict(self.SELECTION)
+        for key, value in dict(selection or {}).items():
+            if key not in out:
+                raise ConfigError(f"domain.selection.{key}", value, f"expected one of {', '.join(out)}")
+            if key == "condition_weight":
+                out[key] = _number("domain.selection.condition_weight", value, 0.0)
+            elif not isinstance(value, bool):
+                raise ConfigError(f"domain.selection.{key}", value, "expected true or false")
+            else:
+                out[key] = value
+        return out
+
+    def selection_defaults(self) -> dict:
+        return dict(self.selection)
 
     @staticmethod
     def validate_com(com, radius, length) -> np.ndarray:

@@ -103,7 +103,9 @@ def ramp_controls(start: np.ndarray, targets: np.ndarray, n_steps: np.ndarray) -
     segments, previous = [], np.asarray(start, float)
     for target, n in zip(np.atleast_2d(targets), n_steps):
         frac = (np.arange(1, n + 1) / n)[:, None]
-        segments.append(previous + frac * (target - previous))
+        segment = previous + frac * (target - previous)
+        segment[-1] = target  # exactly: the next knot (or a knot-by-knot replay from this state) starts here
+        segments.append(segment)
         previous = np.asarray(target, float)
     return np.concatenate(segments) if segments else np.zeros((0, N_HAND))
 

@@ -22,7 +22,7 @@ import numpy as np
 from toil.detectors import detector_from_config
 from toil.detectors.mmd import median_heuristic
 from toil.errors import ConfigError
-from toil.generator import (ControllerSpec, FeatureScaler, TrajectoryGenerator,
+from toil.generator import (ControllerSpec, FeatureScaler, SelectionRule, TrajectoryGenerator,
                             build_local_controller)
 from toil.oracle_store import CallSpec, OracleLedger
 from toil.rollout import generator_policy, rollout
@@ -44,7 +44,7 @@ class ToilReport:
 
 
 def initial_controllers(domain, ledger: OracleLedger, spec: ControllerSpec, tasks, feedback_params,
-                        report: ToilReport):
+                        report: ToilReport, condition_weight: float = 1.0):
     """Phase 1: one oracle trajectory from x0 per training task, and the feature scaler."""
     results = ledger.solve_many([CallSpec(domain.x0, task, "initial", {"task_index": i})
                                  for i, task in enumerate(tasks)])  # independent: solved concurrently
@@ -58,7 +58,7 @@ def initial_controllers(domain, ledger: OracleLedger, spec: ControllerSpec, task
     if not trajectories:
         raise RuntimeError("the oracle failed on every training task; nothing to learn from")
     all_features = np.vstack([domain.features(t.states, t.condition) for _, t in trajectories])
-    scaler = FeatureScaler().fit(all_features)
+    scaler = FeatureScaler(condition_weight, len(trajectories[0][1].condition)).fit(all_features)
     controllers = [build_local_controller(domain, t, scaler, spec, feedback_params,
                                           origin={"reason": "initial", "task": i})
                    for i, t in trajectories]
@@ -75,7 +75,7 @@ def choose_bandwidth(generator: TrajectoryGenerator, detector_cfg, val_tasks, ma
         return report.median_bandwidth
     if choice != "auto":
         return float(choice)
-    candidates = [report.median_bandwidth if c == "median" else float(c)
+    candidates = [bandwidth_candidate(c, report.median_bandwidth)
                   for c in detector_cfg.get("candidates", [0.05, 0.1, 0.2, 0.4, "median"])]
     candidates = sorted(set(candidates))
     results = []
@@ -91,6 +91,39 @@ def choose_bandwidth(generator: TrajectoryGenerator, detector_cfg, val_tasks, ma
     return tied[(len(tied) - 1) // 2]  # the middle of the best plateau: robust to either edge
 
 
+SELECTION_KEYS = {"condition_weight": 1.0, "sticky": False, "progress": False, "knot_query": False}
+
+
+def selection_config(detector_cfg, domain) -> dict:
+    """The selection variant's keys: `detector.<key>` where set, else the domain's own choice
+    (`domain.selection_defaults()`, e.g. the hand's), else the paper's (SELECTION_KEYS)."""
+    own = getattr(domain, "selection_defaults", None)
+    own = dict(own() or {}) if callable(own) else {}
+    out = {}
+    for key, paper in SELECTION_KEYS.items():
+        value = detector_cfg.get(key, None)
+        out[key] = own.get(key, paper) if value is None else value
+    return out
+
+
+def bandwidth_candidate(value, median: float) -> float:
+    """A candidate bandwidth: a number, 'median', or a multiple of it ('0.5*median', 'median*2')."""
+    text = str(value).replace(" ", "")
+    try:
+        if text == "median":
+            h = median
+        elif "median" in text:
+            factor = text.replace("*median", "").replace("median*", "")
+            h = float(factor) * median
+        else:
+            h = float(value)
+    except (TypeError, ValueError):
+        h = float("nan")
+    if not (np.isfinite(h) and h > 0):
+        raise ConfigError("detector.candidates", value, "expected a positive number, 'median' or 'F*median'")
+    return h
+
+
 def coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: ControllerSpec,
                   tasks, max_steps: int, max_passes: int, report: ToilReport):
     """Phase 3: call the oracle from every state no controller covers, until none is left."""
@@ -99,9 +132,11 @@ def coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: Co
     for pass_index in range(max_passes):
         calls_before = ledger.calls
         for i, task in enumerate(tasks):
-            def policy(state, condition, step, task=task, i=i):
+            memory = generator.new_memory()  # the selection rule's state, for this rollout
+
+            def policy(state, condition, step, task=task, i=i, memory=memory):
                 row = generator.feature_row(state, condition)
-                sel = generator.select(row)
+                sel = generator.select(row, memory=memory)
                 if not sel.covered and not _near(row, given_up, generator.bandwidth):
                     traj = ledger.solve(state, task, "uncovered", task_index=i, step=step,
                                         pass_index=pass_index)
@@ -110,11 +145,11 @@ def coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: Co
                             generator.add(build_local_controller(
                                 domain, part, generator.scaler, spec, generator.feedback_params,
                                 origin={"reason": "uncovered", "task": i, "step": step}))
-                        sel = generator.select(row)
+                        sel = generator.select(row, memory=memory)
                     else:
                         given_up.append(row)
-                ctrl = generator.controllers[sel.index]
-                u, dt = ctrl.control(domain, np.asarray(state, float), condition, sel.knot, row)
+                u, dt = generator.control(sel, state, condition, row, memory)
+                memory.commit(sel)
                 return u, dt, sel
             rollout(domain, policy, task, max_steps)
         report.passes = pass_index + 1
@@ -141,14 +176,16 @@ def batched_coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, 
     for pass_index in range(max_passes):
         found = []
         for i, task in enumerate(tasks):
-            def policy(state, condition, step, i=i, task=task):
+            memory = generator.new_memory()
+
+            def policy(state, condition, step, i=i, task=task, memory=memory):
                 row = generator.feature_row(state, condition)
-                sel = generator.select(row)
+                sel = generator.select(row, memory=memory)
                 if not sel.covered and not _near(row, given_up, generator.bandwidth):
                     found.append((i, task, np.asarray(state, float), row, step))
                     return None, None, None  # stop this rollout at its first uncovered state
-                ctrl = generator.controllers[sel.index]
-                u, dt = ctrl.control(domain, np.asarray(state, float), condition, sel.knot, row)
+                u, dt = generator.control(sel, state, condition, row, memory)
+                memory.commit(sel)
                 return u, dt, sel
             rollout(domain, policy, task, max_steps)
         report.passes = pass_index + 1
@@ -182,9 +219,13 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
     if max_passes < 0:
         raise ConfigError("algo.max_passes", max_passes, "expected a non-negative integer")
     report = ToilReport()
-    scaler, controllers = initial_controllers(domain, ledger, spec, train_tasks, feedback_params, report)
+    variant = selection_config(detector_cfg, domain)
+    rule = SelectionRule.from_config(variant)
+    scaler, controllers = initial_controllers(domain, ledger, spec, train_tasks, feedback_params, report,
+                                              condition_weight=variant["condition_weight"])
     generator = TrajectoryGenerator(domain, scaler, None, spec, feedback_params,
-                                    detector=detector_from_config(detector_cfg))
+                                    detector=detector_from_config(detector_cfg), rule=rule)
+    log.info("selection: %s", variant)
     for c in controllers:
         generator.add(c)
     if generator.tunes_bandwidth:  # MMD: a bandwidth by rule or by validation rollouts

@@ -1,0 +1,178 @@
+"""Selection variants (SelectionRule: sticky, progress, knot_query; condition_weight; bandwidth
+candidates as multiples of the median): the paper's rule stays the default, the variants keep
+the reference and batched paths identical and reset per rollout."""
+
+import numpy as np
+import pytest
+
+from toil.algorithms.toil import bandwidth_candidate, selection_config
+from toil.errors import ConfigError
+from toil.generator import (ControllerSpec, FeatureScaler, LocalController, SelectionMemory, SelectionRule,
+                            TrajectoryGenerator, build_local_controller)
+from toil.learners.forest import RandomForest
+from toil.rollout import generator_policy, rollout, rollout_batch
+
+STICKY = SelectionRule(sticky=True, progress=True)
+
+
+def airplane_generator(domain, trajectories, spec, rule=SelectionRule(), condition_weight=1.0, bandwidth=0.1):
+    trajs = [t for t in trajectories if t]
+    feats = np.vstack([domain.features(t.states, t.condition) for t in trajs])
+    scaler = FeatureScaler(condition_weight, len(trajs[0].condition)).fit(feats)
+    fb = (0,) if spec.feedback else ()
+    gen = TrajectoryGenerator(domain, scaler, bandwidth, spec, fb, rule=rule)
+    for t in trajs:
+        gen.add(build_local_controller(domain, t, scaler, spec, fb))
+    return gen
+
+
+def synthetic_generator(rule):
+    """Three hand-made controllers on a line: a narrow one (knots 0, 0.1, 0.2), a wide one around it
+    (-0.4, 0.1, 0.6) and a far one (3.0, 3.1, 3.2)."""
+    gen = TrajectoryGenerator(None, FeatureScaler(), 0.3, ControllerSpec(), rule=rule)
+    for knots in ([0.0, 0.1, 0.2], [-0.4, 0.1, 0.6], [3.0, 3.1, 3.2]):
+        gen.add(LocalController(trajectory=None, features=np.array(knots)[:, None]))
+    return gen
+
+
+def memory_at(index, knot):
+    m = SelectionMemory()
+    m.index, m.knot = index, knot
+    return m
+
+
+def test_sticky_keeps_a_covering_controller_the_paper_rule_would_leave():
+    paper, sticky = synthetic_generator(SelectionRule()), synthetic_generator(SelectionRule(sticky=True))
+    row = np.array([0.1])
+    s = paper.select_reference(row, with_scores=True).scores
+    assert np.all(s[:2] <= paper.selector.thresholds[:2]) and s[0] < s[1]  # both cover, 0 scores less
+    assert paper.select_reference(row, memory=memory_at(1, 0)).index == 0  # the paper's rule ignores memory
+    kept = sticky.select_reference(row, memory=memory_at(1, 0))
+    assert (kept.index, kept.covered) == (1, True)
+    assert sticky.select_reference(row, memory=SelectionMemory()).index == 0  # a fresh rollout: the paper's pick
+
+
+def test_sticky_keeps_the_current_controller_when_none_covers():
+    paper, sticky = synthetic_generator(SelectionRule()), synthetic_generator(SelectionRule(sticky=True))
+    row = np.array([-3.0])  # covered by none, least score: the wide controller
+    fallback = paper.select_reference(row)
+    assert (fallback.index, fallback.covered) == (1, False)
+    kept = sticky.select_reference(row, memory=memory_at(2, 2))
+    assert (kept.index, kept.covered) == (2, False)
+    # the current one no longer covers but others do: the least-score covering one, at its nearest knot
+    switched = sticky.select_reference(np.array([0.05]), memory=memory_at(2, 2))
+    assert (switched.index, switched.covered, switched.knot) == (0, True, 0)
+
+
+def test_progress_advances_the_knot_of_a_kept_controller_and_stops_at_its_last():
+    gen = synthetic_generator(SelectionRule(sticky=True, progress=True))
+    row = np.array([3.0])  # nearest knot 0 of controller 2
+    assert gen.select_reference(row, memory=memory_at(2, 0)).knot == 1
+    assert gen.select_reference(row, memory=memory_at(2, 1)).knot == 2
+    assert gen.select_reference(row, memory=memory_at(2, 2)).knot == 2
+    assert gen.select_reference(row, memory=SelectionMemory()).knot == 0  # newly selected: nearest knot
+    no_progress = synthetic_generator(SelectionRule(sticky=True))
+    assert no_progress.select_reference(row, memory=memory_at(2, 1)).knot == 0
+
+
+def test_select_does_not_update_memory_and_act_commits(airplane, small_trajectories):
+    gen = airplane_generator(airplane, small_trajectories, ControllerSpec("tvlqr", None, True), STICKY)
+    m = SelectionMemory()
+    x, c = airplane.x0, small_trajectories[0].condition
+    gen.select(gen.feature_row(x, c), memory=m)
+    assert (m.index, m.knot) == (-1, -1)
+    _, _, sel = gen.act(x, c, memory=m)
+    assert (m.index, m.knot) == (sel.index, sel.knot)
+
+
+def test_default_rule_is_the_papers_and_keeps_the_compiled_path(airplane, small_trajectories):
+    spec = ControllerSpec("tvlqr", None, True)
+    gen = airplane_generator(airplane, small_trajectories, spec)
+    assert not gen.rule.stateful and gen.compiled_policy is not None
+    assert selection_config({}, airplane) == {"condition_weight": 1.0, "sticky": False, "progress": False,
+                                              "knot_query": False}
+    task = airplane.sample_tasks(1, np.random.default_rng(3))[0]
+    a = rollout(airplane, generator_policy(gen), task, 40)
+    b = rollout(airplane, generator_policy(gen.with_compiled(False)), task, 40)
+    np.testing.assert_array_equal(a.selected, b.selected)
+    np.testing.assert_allclose(a.controls, b.controls, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("learner", ["tvlqr", "rf"])
+def test_stateful_rule_falls_back_to_the_reference_path_identically(airplane, small_trajectories, learner):
+    spec = {"tvlqr": ControllerSpec("tvlqr", None, True),
+            "rf": ControllerSpec("rf", RandomForest(5, bootstrap=False), True)}[learner]
+    rule = SelectionRule(sticky=True, progress=True, knot_query=True)
+    gen = airplane_generator(airplane, small_trajectories, spec, rule, condition_weight=3.0)
+    ref = gen.with_compiled(False)
+    tasks = airplane.sample_tasks(3, np.random.default_rng(5))
+    for task in tasks:
+        a, b = rollout(airplane, generator_policy(gen), task, 40), rollout(airplane, generator_policy(ref), task, 40)
+        np.testing.assert_array_equal(a.selected, b.selected)
+        np.testing.assert_array_equal(a.controls, b.controls)
+        assert a.outcome == b.outcome
+
+
+def test_selection_state_is_reset_per_rollout_and_batches_equal_one_by_one(airplane, small_trajectories):
+    gen = airplane_generator(airplane, small_trajectories, ControllerSpec("tvlqr", None, True), STICKY,
+                             condition_weight=3.0)
+    tasks = airplane.sample_tasks(3, np.random.default_rng(7))
+    policy = generator_policy(gen)  # one policy reused across rollouts, as evaluate_generator does
+    reused = [rollout(airplane, policy, t, 40) for t in tasks]
+    fresh = [rollout(airplane, generator_policy(gen), t, 40) for t in tasks]
+    batched = rollout_batch(airplane, gen, tasks, 40)
+    for r, f, b in zip(reused, fresh, batched):
+        np.testing.assert_array_equal(r.selected, f.selected)
+        np.testing.assert_array_equal(r.controls, f.controls)
+        np.testing.assert_array_equal(b.selected, f.selected)
+        np.testing.assert_array_equal(b.controls, f.controls)
+        assert b.outcome == f.outcome
+
+
+def test_condition_weight_scales_the_condition_columns_and_compiled_agrees(airplane, small_trajectories):
+    spec = ControllerSpec("tvlqr", None, True)
+    plain = airplane_generator(airplane, small_trajectories, spec)
+    heavy = airplane_generator(airplane, small_trajectories, spec, condition_weight=4.0)
+    n_c = len(small_trajectories[0].condition)
+    np.testing.assert_allclose(heavy.scaler.scale_[-n_c:] * 4.0, plain.scaler.scale_[-n_c:])
+    np.testing.assert_array_equal(heavy.scaler.scale_[:-n_c], plain.scaler.scale_[:-n_c])
+    assert heavy.compiled_policy is not None  # the weight lives in the scaler: the kernels need nothing else
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        t = small_trajectories[int(rng.integers(len(small_trajectories)))]
+        x = t.states[int(rng.integers(t.n_knots))] + rng.normal(0, 0.2, t.states.shape[1])
+        c = t.condition + rng.normal(0, 0.3, n_c)
+        u, dt, sel = heavy.act(x, c)
+        u_ref, dt_ref, ref = heavy.act_reference(x, c)
+        assert (sel.index, sel.covered, sel.knot) == (ref.index, ref.covered, ref.knot)
+        np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-9)
+    with pytest.raises(ConfigError):
+        FeatureScaler(0.0)
+
+
+def test_bandwidth_candidates_as_multiples_of_the_median_and_config_precedence(airplane):
+    assert bandwidth_candidate("median", 2.0) == 2.0
+    assert bandwidth_candidate("0.5*median", 2.0) == 1.0
+    assert bandwidth_candidate("median*3", 2.0) == 6.0
+    assert bandwidth_candidate(0.2, 2.0) == 0.2
+    for bad in ("twice", "-1*median", 0):
+        with pytest.raises(ConfigError):
+            bandwidth_candidate(bad, 2.0)
+
+    class WithDefaults:
+        def selection_defaults(self):
+            return {"condition_weight": 5.0, "sticky": True}
+
+    got = selection_config({"sticky": False, "progress": None}, WithDefaults())
+    assert got == {"condition_weight": 5.0, "sticky": False, "progress": False, "knot_query": False}
+    with pytest.raises(ConfigError):
+        SelectionRule.from_config({"sticky": "yes"})
+
+
+def test_save_load_keeps_the_rule(airplane, small_trajectories, tmp_path):
+    gen = airplane_generator(airplane, small_trajectories, ControllerSpec("tvlqr", None, True), STICKY,
+                             condition_weight=2.0)
+    gen.save(tmp_path / "g.npz")
+    back = TrajectoryGenerator.load(tmp_path / "g.npz", airplane)
+    assert back.rule == gen.rule
+    np.testing.assert_array_equal(back.scaler.scale_, gen.scaler.scale_)
