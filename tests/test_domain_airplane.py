@@ -77,3 +77,12 @@ def test_bad_geometry_is_a_config_error_naming_the_key(kwargs, key):
 def test_state_difference_wraps_heading(airplane):
     diff = airplane.state_difference(np.array([0, 0, np.pi - 0.1, 0]), np.array([0, 0, -np.pi + 0.1, 0]))
     assert diff[2] == pytest.approx(-0.2)
+
+
+def test_a_graze_between_substep_points_is_a_collision():
+    # at 30 m/s the 0.05 s substep points are 1.5 m apart; this obstacle lies between two of them
+    d = AirplaneDomain(obstacles=[[0.1, 0.75, 0.2]], goal=(0.0, 50.0))
+    assert d.step(d.x0, np.zeros(1), 0.1, np.array([30.0, 1.0])).status == "collision"
+    assert d.judge_plan(d.x0, np.zeros((1, 1)), np.array([0.1]), np.array([30.0, 1.0]))[0] == "collision"
+    clear = AirplaneDomain(obstacles=[[0.3, 0.75, 0.2]], goal=(0.0, 50.0))
+    assert clear.step(clear.x0, np.zeros(1), 0.1, np.array([30.0, 1.0])).status is None

@@ -58,6 +58,7 @@ class AirplaneDomain:
     control_dim = 1
     param_names = ("speed", "gain")
     observed_param_indices = (0,)  # observable setting: the condition is the speed, params[0]
+    JUDGE_REFINE = 10  # judged positions per simulator substep (5 ms apart at the 0.05 s bound)
 
     def __init__(self, start=(0.0, 0.0, 0.0, 0.0), goal=(0.0, 100.0), goal_radius=2.0,
                  obstacles=(), speed_range=(5.0, 30.0), gain=1.0, u_max=3.0,
@@ -202,14 +203,35 @@ class AirplaneDomain:
         i = int(np.argmax(event))
         return ("collision" if inside_obstacle[i] else "goal"), i
 
+    def dense_positions(self, points: np.ndarray, speed: float, h) -> np.ndarray:
+        """Positions between consecutive simulator points, `JUDGE_REFINE` per interval.
+
+        Cubic Hermite interpolation with the exact velocity (-v sin(theta), v cos(theta)) at
+        both ends (error below 1e-6 m at 0.05 s substeps), so a path that grazes an obstacle
+        edge between two substep points (0.75 m apart at 15 m/s) is still seen. Each interval
+        ends exactly on the next simulator point; `h` is the interval's duration (scalar or
+        one per interval). Returns ((len(points) - 1) * JUDGE_REFINE, 2).
+        """
+        p, theta = points[:, :2], points[:, 2]
+        m = speed * np.column_stack([-np.sin(theta), np.cos(theta)])
+        h = np.broadcast_to(np.asarray(h, dtype=float), (len(p) - 1,))[:, None, None]
+        s = (np.arange(self.JUDGE_REFINE) + 1.0) / self.JUDGE_REFINE
+        h00, h10 = 2 * s ** 3 - 3 * s ** 2 + 1, s ** 3 - 2 * s ** 2 + s
+        h01, h11 = -2 * s ** 3 + 3 * s ** 2, s ** 3 - s ** 2
+        dense = (h00[None, :, None] * p[:-1, None] + h10[None, :, None] * h * m[:-1, None]
+                 + h01[None, :, None] * p[1:, None] + h11[None, :, None] * h * m[1:, None])
+        return dense.reshape(-1, 2)
+
     def step(self, state, control, duration, params) -> StepResult:
         control = np.asarray(control, dtype=float).reshape(-1)
         if (not np.isfinite(duration) or duration <= 0 or not np.all(np.isfinite(control))
                 or np.any(np.abs(control) > self.u_max + 1e-9)):
             return StepResult(np.asarray(state, dtype=float), "invalid")
-        points = dynamics.integrate(state, control[0], duration, params[0], params[1],
-                                    self.n_substeps(duration))[:, 0]
-        status, _ = self.judge_points(points[1:])
+        n_sub = self.n_substeps(duration)
+        points = dynamics.integrate(state, control[0], duration, params[0], params[1], n_sub)[:, 0]
+        if not np.all(np.isfinite(points)):
+            return StepResult(points[-1], "invalid")
+        status, _ = self.judge_points(self.dense_positions(points, params[0], duration / n_sub))
         return StepResult(points[-1], status)
 
     def judge_plan(self, x0, controls, durations, params) -> tuple[str | None, np.ndarray, np.ndarray]:
@@ -219,5 +241,9 @@ class AirplaneDomain:
             return "invalid", np.atleast_2d(x0), np.atleast_2d(x0)
         fine, knots = dynamics.simulate_path(x0, controls, durations, params[0], params[1],
                                              self.max_substep)
-        status, _ = self.judge_points(fine)
+        if not np.all(np.isfinite(fine)):
+            return "invalid", fine, knots
+        n_sub = np.array([self.n_substeps(dt) for dt in durations])
+        h = np.repeat(np.asarray(durations, dtype=float) / n_sub, n_sub)  # one per fine interval
+        status, _ = self.judge_points(np.vstack([fine[:1, :2], self.dense_positions(fine, params[0], h)]))
         return status, fine, knots
