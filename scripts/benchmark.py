@@ -61,7 +61,7 @@ def run_algorithm(algo: str, overrides: list[str], run_dir: Path) -> dict:
     metrics["simulation_time_s"] = max(evaluation_wall / len(rollouts) - metrics["generation_time_s"], 0.0)
     calls = metrics["oracle_calls"] + metrics.get("online_oracle_calls", 0)
     metrics["oracle_time_per_call_s"] = ctx.ledger.solve_time_s / calls if calls else None
-    save_rollouts(sub / "rollouts.npz", ctx.domain, rollouts)
+    save_rollouts(sub / "rollouts.npz", ctx.domain, rollouts, cfg.setting.name)
     save_json(sub / "metrics.json", metrics)
     print(f"  {algo:<11} success {metrics['success_rate']:.2f}  generation "
           f"{1e3 * metrics['generation_time_s']:.3f} ms  training {metrics['training_time_s']:.1f} s  "
