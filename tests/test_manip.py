@@ -189,3 +189,19 @@ def test_tiny_train_run_end_to_end(tmp_path):
                                           rollouts["params"][i])
         assert (verdict == "goal") == bool(rollouts["success"][i])
     assert (run_dir / "generator.npz").is_file() and (run_dir / "metrics.json").is_file()
+
+
+def test_oracle_plan_does_not_depend_on_earlier_solves():
+    """The same call gives the same plan in a fresh worker as after other calls (parallel=...)."""
+    from domains.manip.oracle import ManipCMAOracle
+
+    domain = ManipDomain()
+    first, second = domain.sample_tasks(2, np.random.default_rng(4))
+    busy = ManipCMAOracle(domain, max_generations=2, popsize=6)
+    busy.solve(domain.x0, first)
+    after = busy.solve(domain.x0, second)
+    fresh = ManipCMAOracle(domain, max_generations=2, popsize=6).solve(domain.x0, second)
+    assert bool(after) == bool(fresh)
+    if after:
+        np.testing.assert_array_equal(after.controls, fresh.controls)
+        np.testing.assert_array_equal(after.durations, fresh.durations)

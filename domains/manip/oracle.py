@@ -32,6 +32,15 @@ def _positive_int(key, value, lo=1):
     return value
 
 
+def _request_key(x0, task) -> list[int]:
+    import hashlib
+
+    data = np.concatenate([np.asarray(x0, float).ravel(), np.asarray(task.params, float).ravel(),
+                           np.asarray(task.condition, float).ravel()])
+    digest = hashlib.sha256(np.ascontiguousarray(data).tobytes()).digest()
+    return [int.from_bytes(digest[i:i + 4], "little") for i in range(0, 16, 4)]
+
+
 class ManipCMAOracle:
     def __init__(self, domain, families=("push", "lift"), popsize=10, max_generations=8,
                  min_generations=2, give_up_generations=4, sigma0=0.15, stop_at_first_success=True,
@@ -153,7 +162,9 @@ class ManipCMAOracle:
     def solve(self, x0, task: Task, rng: np.random.Generator | None = None):
         t0 = time.perf_counter()
         x0 = np.asarray(x0, float)
-        rng = rng or np.random.default_rng([self.seed, self.n_solves])
+        # the search's randomness comes from the question itself (start state and task), not from
+        # how many solves this instance made: the same call gives the same plan in any worker
+        rng = rng or np.random.default_rng([self.seed, *_request_key(x0, task)])
         self.n_solves += 1
         samples = self.samples_for(task)
         robust = task.posterior_samples is not None
