@@ -159,7 +159,9 @@ def test_observable_com_is_uniform_over_the_volume(domain):
                                          ({"fixed_com": [0.0, 0.0, 0.2]}, "domain.fixed_com"),
                                          ({"radius": 0.0}, "domain.radius"),
                                          ({"goal": [0.9, 0.0]}, "domain.goal"),
-                                         ({"length_range": [0.1, 0.05]}, "domain.length_range")])
+                                         ({"length_range": [0.1, 0.05]}, "domain.length_range"),
+                                         ({"bandwidth_candidates": ["wide"]}, "domain.bandwidth_candidates"),
+                                         ({"bandwidth_candidates": [-0.5]}, "domain.bandwidth_candidates")])
 def test_bad_input_is_a_config_error(kwargs, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         ManipDomain(**kwargs)
@@ -205,3 +207,15 @@ def test_oracle_plan_does_not_depend_on_earlier_solves():
     if after:
         np.testing.assert_array_equal(after.controls, fresh.controls)
         np.testing.assert_array_equal(after.durations, fresh.durations)
+
+
+def test_bandwidth_candidates_come_from_the_config_else_the_domain():
+    from types import SimpleNamespace
+
+    from toil.algorithms.toil import DEFAULT_CANDIDATES, list_bandwidth_candidates
+
+    hand = SimpleNamespace(bandwidth_candidates=["0.5*median", "median"])
+    assert list_bandwidth_candidates({"candidates": None}, hand, 2.0) == [1.0, 2.0]
+    assert list_bandwidth_candidates({"candidates": [0.3]}, hand, 2.0) == [0.3]  # the config wins
+    assert list_bandwidth_candidates({"candidates": None}, SimpleNamespace(), 2.0) == sorted(
+        {2.0 if c == "median" else c for c in DEFAULT_CANDIDATES})

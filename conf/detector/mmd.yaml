@@ -2,7 +2,7 @@
 _target_: toil.detectors.GaussianMMD
 name: mmd
 bandwidth: auto      # auto (validation rollouts) | median (the paper-style heuristic) | a number
-candidates: [0.05, 0.1, 0.2, 0.4, median]   # tried by `auto`
+candidates: null     # tried by `auto`; null: the domain's bandwidth_candidates if it has them, else [0.05, 0.1, 0.2, 0.4, median]
 # Variants of the selection rule (docs/architecture.md "Selection variants"). null: the domain's
 # own choice (`selection_defaults()`: the hand has one, docs/manip.md), else the paper's
 # (condition_weight 1, the rest false). condition_weight: the condition's standardized columns

@@ -20,6 +20,7 @@ tolerances:              # success and violations (docs/manip.md)
   max_penetration: 0.006 # m, any contact at any step
   max_table_force: 30.0  # N, hand on table at any step
   lift_height: 0.01      # m: a rollout "lifted" if the base rose above this (push/lift report)
+bandwidth_candidates: [0.125*median, 0.25*median, 0.5*median]   # what detector.bandwidth=auto tries here (the airplane's list picked the median: 17/50)
 selection:               # TOIL's selection variant here (detector.<key>=... wins; docs/manip.md has the measurements)
   condition_weight: 5.0  # alpha's 3 standardized columns x 5 against the 25 state columns (paper: 1)
   sticky: true           # keep the current controller while it covers, and when none covers (paper: false)

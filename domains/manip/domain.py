@@ -64,7 +64,7 @@ class ManipDomain:
     def __init__(self, radius=0.035, length=0.16, mass=0.4, goal=(0.2, 0.0),
                  radius_range=(0.03, 0.04), length_range=(0.13, 0.17), dt_range=(0.02, 1.0),
                  tolerances=None, hand=None, feedback_gain=1.0, fixed_com=None, n_threads=2,
-                 posterior_clip=0.85, selection=None):
+                 posterior_clip=0.85, selection=None, bandwidth_candidates=None):
         self.radius = _number("domain.radius", radius, 0.0, 0.06)
         self.length = _number("domain.length", length, 0.0, 0.2)
         self.mass = _number("domain.mass", mass, 0.0, 5.0)
@@ -84,6 +84,7 @@ class ManipDomain:
         self.posterior_clip = _number("domain.posterior_clip", posterior_clip, 0.0, 1.0)
         self.n_threads = int(_number("domain.n_threads", n_threads, 0.0, 64))
         self.selection = self._validate_selection(selection)
+        self.bandwidth_candidates = self._validate_candidates(bandwidth_candidates)
         self.x0 = np.concatenate([HOME, [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], np.zeros(NV), HOME])
         self.models = ModelCache(self.mass, self.goal, self.hand)
         self._sim = None
@@ -121,6 +122,24 @@ class ManipDomain:
             else:
                 out[key] = value
         return out
+
+    @staticmethod
+    def _validate_candidates(candidates):
+        """The MMD bandwidths `detector.bandwidth=auto` tries here when `detector.candidates` is
+        null: multiples of the median heuristic suit this 28-D feature space (docs/manip.md)."""
+        if candidates is None:
+            return None
+        from toil.algorithms.toil import bandwidth_candidate
+
+        out = []
+        for c in list(candidates):
+            try:
+                bandwidth_candidate(c, 1.0)
+            except ConfigError:
+                raise ConfigError("domain.bandwidth_candidates", list(candidates),
+                                  "expected positive numbers, 'median' or 'F*median'") from None
+            out.append(c)
+        return out or None
 
     def selection_defaults(self) -> dict:
         return dict(self.selection)

@@ -65,6 +65,16 @@ def initial_controllers(domain, ledger: OracleLedger, spec: ControllerSpec, task
     return scaler, controllers
 
 
+DEFAULT_CANDIDATES = (0.05, 0.1, 0.2, 0.4, "median")
+
+
+def list_bandwidth_candidates(detector_cfg, domain, median: float) -> list[float]:
+    """What `auto` tries: `detector.candidates`, else the domain's `bandwidth_candidates`, else ours."""
+    listed = (detector_cfg.get("candidates", None) or getattr(domain, "bandwidth_candidates", None)
+              or DEFAULT_CANDIDATES)
+    return sorted({bandwidth_candidate(c, median) for c in listed})
+
+
 def choose_bandwidth(generator: TrajectoryGenerator, detector_cfg, val_tasks, max_steps,
                      report: ToilReport) -> float:
     """Phase 2: the bandwidth rule (number | 'median' | 'auto' by validation rollouts)."""
@@ -75,9 +85,7 @@ def choose_bandwidth(generator: TrajectoryGenerator, detector_cfg, val_tasks, ma
         return report.median_bandwidth
     if choice != "auto":
         return float(choice)
-    candidates = [bandwidth_candidate(c, report.median_bandwidth)
-                  for c in detector_cfg.get("candidates", [0.05, 0.1, 0.2, 0.4, "median"])]
-    candidates = sorted(set(candidates))
+    candidates = list_bandwidth_candidates(detector_cfg, generator.domain, report.median_bandwidth)
     results = []
     for h in candidates:
         gen_h = generator.with_bandwidth(h)
