@@ -150,29 +150,24 @@ class OracleLedger:
         from toil.parallel import OracleRequest
 
         first = self.calls
-        results: list = [None] * len(specs)
-        replayed_events = {}
-        todo = []
-        for i, spec in enumerate(specs):
-            if first + i in self._saved:
-                results[i], replayed_events[i] = self._replay(first + i, spec)
-            else:
-                todo.append(i)
-        t0 = time.perf_counter()
+        todo = [i for i in range(len(specs)) if first + i not in self._saved]
         backend = self._local if local else self.backend
-        computed = backend.solve_many([OracleRequest(first + i, np.asarray(specs[i].x0, float),
-                                                          specs[i].task, specs[i].n_knots) for i in todo])
-        elapsed = time.perf_counter() - t0
-        self.solve_time_s += elapsed
-        for i, result in zip(todo, computed):
-            results[i] = result
-        for i, (spec, result) in enumerate(zip(specs, results)):
+        computed = backend.solve_iter([OracleRequest(first + i, np.asarray(specs[i].x0, float), specs[i].task,
+                                                     specs[i].n_knots) for i in todo])
+        results = []
+        for i, spec in enumerate(specs):  # in request order; each saved the moment it is known
+            if first + i in self._saved:
+                result, event = self._replay(first + i, spec)
+                self.events.append(event)
+            else:
+                t0 = time.perf_counter()
+                result = next(computed)
+                elapsed = time.perf_counter() - t0
+                self.solve_time_s += elapsed
+                self._record(first + i, spec, result, elapsed)
             self.calls += 1
             self.failures += not result
-            if i in replayed_events:
-                self.events.append(replayed_events[i])
-                continue
-            self._record(first + i, spec, result, elapsed / max(len(todo), 1))
+            results.append(result)
         return results
 
     def _record(self, index: int, spec: CallSpec, result, time_s: float):

@@ -79,8 +79,12 @@ class SerialBackend:
     def __init__(self, factory: OracleFactory):
         self.factory = factory
 
+    def solve_iter(self, requests):
+        for r in requests:
+            yield self.factory.solve(r)
+
     def solve_many(self, requests):
-        return [self.factory.solve(r) for r in requests]
+        return list(self.solve_iter(requests))
 
     def close(self):
         pass
@@ -123,28 +127,36 @@ class ProcessBackend:
                                              initializer=_init_worker, initargs=(self.factory,))
         return self._pool
 
-    def solve_many(self, requests):
+    def solve_iter(self, requests):
+        """Results in request order, each as soon as it and those before it are done, so the
+        ledger can save it at once. A dead worker: restart the pool, resubmit from that call;
+        a call that kills workers twice is a failure."""
         from concurrent.futures.process import BrokenProcessPool
 
-        results: list = [None] * len(requests)
-        pending = list(range(len(requests)))
-        for attempt in range(2):
-            futures = {i: self._executor().submit(_solve_in_worker, requests[i]) for i in pending}
-            failed = []
-            for i, fut in futures.items():
+        start, retried = 0, set()
+        while start < len(requests):
+            futures = [self._executor().submit(_solve_in_worker, r) for r in requests[start:]]
+            for k, fut in enumerate(futures):
+                i = start + k
                 try:
-                    results[i] = fut.result()
+                    result = fut.result()
                 except BrokenProcessPool:
-                    failed.append(i)
-            if not failed:
-                return results
-            log.warning("a worker process died; restarting the pool and retrying %d calls", len(failed))
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
-            pending = failed
-        for i in pending:
-            results[i] = OracleFailure(reason="worker process died twice while solving this call")
-        return results
+                    log.warning("a worker process died; restarting the pool and resubmitting from call %d", i)
+                    self._pool.shutdown(wait=False, cancel_futures=True)
+                    self._pool = None
+                    if i in retried:
+                        yield OracleFailure(reason="worker process died twice while solving this call")
+                        start = i + 1
+                    else:
+                        retried.add(i)
+                        start = i
+                    break
+                yield result
+            else:
+                return
+
+    def solve_many(self, requests):
+        return list(self.solve_iter(requests))
 
     def close(self):
         if self._pool is not None:
@@ -182,26 +194,33 @@ class RayBackend:
         self.factory = factory
         self._actors = [OracleActor.remote(factory) for _ in range(self.n_workers)]
 
-    def solve_many(self, requests):
+    def solve_iter(self, requests):
+        """As ProcessBackend.solve_iter: in order, each as soon as it is done; dead actors are
+        replaced and the calls resubmitted once."""
         ray = self.ray
-        results: list = [None] * len(requests)
-        pending = list(range(len(requests)))
-        for attempt in range(2):
-            refs = {i: self._actors[k % len(self._actors)].solve.remote(requests[i]) for k, i in enumerate(pending)}
-            failed = []
-            for i, ref in refs.items():
+        start, retried = 0, set()
+        while start < len(requests):
+            refs = [self._actors[k % len(self._actors)].solve.remote(r) for k, r in enumerate(requests[start:])]
+            for k, ref in enumerate(refs):
+                i = start + k
                 try:
-                    results[i] = ray.get(ref)
+                    result = ray.get(ref)
                 except ray.exceptions.RayError:
-                    failed.append(i)
-            if not failed:
-                return results
-            log.warning("a Ray worker died; replacing the actors and retrying %d calls", len(failed))
-            self._actors = [self._actor_class.remote(self.factory) for _ in range(self.n_workers)]
-            pending = failed
-        for i in pending:
-            results[i] = OracleFailure(reason="Ray worker died twice while solving this call")
-        return results
+                    log.warning("a Ray worker died; replacing the actors and resubmitting from call %d", i)
+                    self._actors = [self._actor_class.remote(self.factory) for _ in range(self.n_workers)]
+                    if i in retried:
+                        yield OracleFailure(reason="Ray worker died twice while solving this call")
+                        start = i + 1
+                    else:
+                        retried.add(i)
+                        start = i
+                    break
+                yield result
+            else:
+                return
+
+    def solve_many(self, requests):
+        return list(self.solve_iter(requests))
 
     def close(self):
         for a in self._actors:
