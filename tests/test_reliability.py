@@ -176,3 +176,22 @@ def test_config_validator_rejects_non_integers_and_out_of_range(key, value):
         with pytest.raises(ConfigError) as info:
             validate_config(cfg)
         assert info.value.key == key
+
+
+def test_a_batch_interrupted_part_way_keeps_every_result_already_computed(tmp_path, airplane, oracle):
+    from toil.oracle_store import CallSpec, OracleLedger, load_saved_calls
+
+    class InterruptedOracle:  # the third solve is cut short, as by Ctrl-C
+        n = 0
+
+        def solve(self, x0, task, rng=None):
+            self.n += 1
+            if self.n == 3:
+                raise KeyboardInterrupt
+            return oracle.solve(x0, task)
+
+    ledger = OracleLedger(InterruptedOracle(), tmp_path / "oracle")
+    tasks = airplane.sample_tasks(4, np.random.default_rng(0))
+    with pytest.raises(KeyboardInterrupt):
+        ledger.solve_many([CallSpec(airplane.x0, t, "initial") for t in tasks])
+    assert sorted(load_saved_calls(tmp_path / "oracle")) == [0, 1]
