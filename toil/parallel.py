@@ -90,6 +90,32 @@ class SerialBackend:
         pass
 
 
+def ordered_with_retry(requests, submit, wait, died, restart, what: str):
+    """Results in request order, each as soon as it and those before it are done (so the ledger
+    saves it at once). When a worker dies (`died` raised by `wait`): `restart()`, resubmit from
+    that call; a call that kills workers twice is a failure, not a hang."""
+    start, retried = 0, set()
+    while start < len(requests):
+        pending = [submit(r) for r in requests[start:]]
+        for k, handle in enumerate(pending):
+            i = start + k
+            try:
+                result = wait(handle)
+            except died:
+                log.warning("a %s died; restarting and resubmitting from call %d", what, i)
+                restart()
+                if i in retried:
+                    yield OracleFailure(reason=f"{what} died twice while solving this call")
+                    start = i + 1
+                else:
+                    retried.add(i)
+                    start = i
+                break
+            yield result
+        else:
+            return
+
+
 _WORKER_FACTORY: OracleFactory | None = None
 
 
@@ -128,32 +154,14 @@ class ProcessBackend:
         return self._pool
 
     def solve_iter(self, requests):
-        """Results in request order, each as soon as it and those before it are done, so the
-        ledger can save it at once. A dead worker: restart the pool, resubmit from that call;
-        a call that kills workers twice is a failure."""
         from concurrent.futures.process import BrokenProcessPool
 
-        start, retried = 0, set()
-        while start < len(requests):
-            futures = [self._executor().submit(_solve_in_worker, r) for r in requests[start:]]
-            for k, fut in enumerate(futures):
-                i = start + k
-                try:
-                    result = fut.result()
-                except BrokenProcessPool:
-                    log.warning("a worker process died; restarting the pool and resubmitting from call %d", i)
-                    self._pool.shutdown(wait=False, cancel_futures=True)
-                    self._pool = None
-                    if i in retried:
-                        yield OracleFailure(reason="worker process died twice while solving this call")
-                        start = i + 1
-                    else:
-                        retried.add(i)
-                        start = i
-                    break
-                yield result
-            else:
-                return
+        return ordered_with_retry(requests, lambda r: self._executor().submit(_solve_in_worker, r),
+                                  lambda fut: fut.result(), BrokenProcessPool, self._restart, "worker process")
+
+    def _restart(self):
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = None
 
     def solve_many(self, requests):
         return list(self.solve_iter(requests))
@@ -195,29 +203,13 @@ class RayBackend:
         self._actors = [OracleActor.remote(factory) for _ in range(self.n_workers)]
 
     def solve_iter(self, requests):
-        """As ProcessBackend.solve_iter: in order, each as soon as it is done; dead actors are
-        replaced and the calls resubmitted once."""
-        ray = self.ray
-        start, retried = 0, set()
-        while start < len(requests):
-            refs = [self._actors[k % len(self._actors)].solve.remote(r) for k, r in enumerate(requests[start:])]
-            for k, ref in enumerate(refs):
-                i = start + k
-                try:
-                    result = ray.get(ref)
-                except ray.exceptions.RayError:
-                    log.warning("a Ray worker died; replacing the actors and resubmitting from call %d", i)
-                    self._actors = [self._actor_class.remote(self.factory) for _ in range(self.n_workers)]
-                    if i in retried:
-                        yield OracleFailure(reason="Ray worker died twice while solving this call")
-                        start = i + 1
-                    else:
-                        retried.add(i)
-                        start = i
-                    break
-                yield result
-            else:
-                return
+        actors = iter(range(10 ** 12))  # round-robin over the current actors
+        return ordered_with_retry(requests,
+                                  lambda r: self._actors[next(actors) % len(self._actors)].solve.remote(r),
+                                  self.ray.get, self.ray.exceptions.RayError, self._replace_actors, "Ray worker")
+
+    def _replace_actors(self):
+        self._actors = [self._actor_class.remote(self.factory) for _ in range(self.n_workers)]
 
     def solve_many(self, requests):
         return list(self.solve_iter(requests))
