@@ -20,6 +20,7 @@ n_val: 30          # validation tasks for choosing the bandwidth (rollouts only,
 max_steps: 40      # rollout step budget H (room for mid-rollout replans)
 save_generator: true
 resume: null       # resume=DIR continues an interrupted run (scripts/train.py)
+reuse_oracle_from: []   # run dirs whose oracle answers to identical questions are reused (time charged): ablations
 inject_oracle_failures: 0   # k > 0: every k-th oracle call raises (fault-injection testing)
 benchmark_algos: [trajopt, toil, dagger, supervised, nearest]   # scripts/benchmark.py runs these
 

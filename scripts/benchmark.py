@@ -7,7 +7,10 @@ Writes into its run directory: one sub-directory per algorithm (metrics.json, ro
 the usual outputs), `benchmark.json` (one entry per algorithm), `benchmark.md` (the paper's
 table columns plus success rate and speed-up, with the exact command on top) and
 `success.png`. Algorithms run one after another in this one process, so timings share a
-machine and nothing else of ours competes with them.
+machine and nothing else of ours competes with them. The algorithms share their training
+tasks: an oracle question an earlier algorithm already answered (the initial trajectories)
+is answered from its saved result, still counted as this algorithm's call, and its solve
+time is added to this algorithm's training time (`oracle_calls_reused`).
 """
 
 import shlex
@@ -33,13 +36,17 @@ PAPER = {
                                  "supervised": (1.57, 60.50 * 60, 30), "trajopt": (121.31, 0.0, 0)},
     ("airplane", "partial"): {"toil": (8.40, 273 * 60, 37), "dagger": (7.84, 1720.30 * 60, 233),
                               "supervised": (1.75, 221.50 * 60, 30), "trajopt": (443.12, 0.0, 0)},
+    ("manip", "observable"): {"toil": (1.10, 1012 * 60, 44), "dagger": (1.04, 1320 * 60, 60),
+                              "supervised": (0.45, 880 * 60, 40), "trajopt": (1302.0, 0.0, 0)},
+    ("manip", "partial"): {"toil": (1.16, 1978 * 60, 46), "dagger": (1.04, 2580 * 60, 60),
+                           "supervised": (0.45, 1720 * 60, 40), "trajopt": (2628.0, 0.0, 0)},
 }
 
 
-def run_algorithm(algo: str, overrides: list[str], run_dir: Path) -> dict:
+def run_algorithm(algo: str, overrides: list[str], run_dir: Path, reuse_from=()) -> dict:
     from hydra import compose
 
-    from toil.cli import ALGORITHMS, prepare
+    from toil.cli import ALGORITHMS, charge_reused_calls, prepare
     from toil.evaluation import rollout_metrics, save_json, save_rollouts
 
     common = [o for o in overrides if not o.startswith(("benchmark_algos=", "algo="))]
@@ -50,7 +57,7 @@ def run_algorithm(algo: str, overrides: list[str], run_dir: Path) -> dict:
     sub = run_dir / algo
     sub.mkdir(parents=True, exist_ok=True)
     (sub / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
-    ctx = prepare(cfg, sub)
+    ctx = prepare(cfg, sub, reuse_from=reuse_from)
     t0 = time.perf_counter()
     rollouts, metrics, _ = ALGORITHMS[algo](ctx)
     wall = time.perf_counter() - t0
@@ -59,8 +66,12 @@ def run_algorithm(algo: str, overrides: list[str], run_dir: Path) -> dict:
                "oracle_build_time_s": getattr(ctx.ledger.oracle, "build_time_s", None)}
     evaluation_wall = wall - metrics["training_time_s"]
     metrics["simulation_time_s"] = max(evaluation_wall / len(rollouts) - metrics["generation_time_s"], 0.0)
+    # an answer reused from an earlier algorithm of this benchmark (same training task) is
+    # still this algorithm's oracle call: its solve time is charged as if it were solved again
+    charge_reused_calls(metrics, ctx.ledger)
     calls = metrics["oracle_calls"] + metrics.get("online_oracle_calls", 0)
-    metrics["oracle_time_per_call_s"] = ctx.ledger.solve_time_s / calls if calls else None
+    solve_time = ctx.ledger.solve_time_s + ctx.ledger.reused_time_s
+    metrics["oracle_time_per_call_s"] = solve_time / calls if calls else None
     save_rollouts(sub / "rollouts.npz", ctx.domain, rollouts, cfg.setting.name)
     save_json(sub / "metrics.json", metrics)
     print(f"  {algo:<11} success {metrics['success_rate']:.2f}  generation "
@@ -79,6 +90,8 @@ def markdown_table(results: list[dict], command: str) -> str:
     for r in results:
         speed = f"{base / r['generation_time_s']:.0f}x" if base and r["algo"] != "trajopt" else "-"
         calls = r["oracle_calls"] if r["algo"] != "trajopt" else f"0 ({r.get('online_oracle_calls', 0)} online)"
+        if r.get("oracle_calls_reused"):
+            calls = f"{calls} ({r['oracle_calls_reused']} reused, their time charged)"
         lines.append(f"| {r['algo']}{'/' + r['learner'] if r.get('learner') else ''} | "
                      f"{1e3 * r['generation_time_s']:.3f} ms | {r['training_time_s']:.1f} s | {calls} | "
                      f"{r['success_rate']:.2f} ({r['n_success']}/{r['n_test']}) | {speed} | "
@@ -132,7 +145,9 @@ def main(cfg: DictConfig):
         fail(f"invalid benchmark_algos={algos}: unknown {unknown}, valid are {', '.join(ALGORITHMS)}")
     command = "python scripts/benchmark.py " + " ".join(shlex.quote(a) for a in COMMAND_ARGS)
     print(f"benchmark -> {run_dir}")
-    results = [run_algorithm(a, overrides, run_dir) for a in algos]
+    results = []
+    for a in algos:  # later algorithms reuse earlier ones' answers to the same oracle question
+        results.append(run_algorithm(a, overrides, run_dir, reuse_from=[run_dir / r["algo"] / "oracle" for r in results]))
     save_json(run_dir / "benchmark.json", results)
     (run_dir / "benchmark.md").write_text(markdown_table(results, command))
     plot_success(results, run_dir / "success.png")

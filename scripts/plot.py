@@ -9,6 +9,9 @@
   segment coloured by the controller that produced it.
 - mmd.png (a run with generator.npz): for the test path of (b), the MMD of the selected
   controller against its threshold, and the least MMD over all controllers, per step.
+- paths.png (a run of a domain drawn in 3D, the hand): every test rollout's replayed path of the
+  traced point (the cylinder's centre) from above and from the side, each step in the colour of
+  its controller, beside the static world (table outline, goal and its tolerance).
 - benchmark.png, when RUN_DIR holds benchmark.json (a list of {algo, success_rate,
   generation_time_s, training_time_s, oracle_calls}): success rate and generation time per algorithm.
 """
@@ -30,7 +33,7 @@ from matplotlib.patches import Circle  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from toil.cli import fail  # noqa: E402
-from toil.recording import (ANOMALY_RGB, COVERED_RGB, ORACLE_RGB, AirplaneScene,  # noqa: E402
+from toil.recording import (ANOMALY_RGB, COVERED_RGB, ORACLE_RGB, AirplaneScene, Scene3D,  # noqa: E402
                             controller_colors, controller_order, replay_decisions, rollout_segments,
                             scene_for)
 from toil.types import Rollout  # noqa: E402
@@ -222,6 +225,61 @@ def mmd_plot(run_dir: Path, rollouts, generator) -> Path:
     return out
 
 
+# -- a domain drawn in 3D (the hand) ------------------------------------------------------------
+def paths_plot(run_dir: Path, domain, rollouts, generator) -> Path:
+    """Top (x, y) and side (x, z) views of every test rollout's replayed traced point."""
+    scene = Scene3D(domain)
+    colors = controller_colors(generator) / 255.0
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), layout="constrained")
+    drawn = []
+    for r in rollouts:
+        n = r.n_steps
+        if n == 0:
+            continue
+        replay = scene.replay(r)
+        xyz, knots = scene.points(replay.states, r.params), scene.points(r.states[:n + 1], r.params)
+        sim_time = np.concatenate([[0.0], np.cumsum(r.durations[:n])])
+        for t in range(n):
+            inside = (replay.times > sim_time[t]) & (replay.times < sim_time[t + 1])
+            seg = np.vstack([knots[t], xyz[inside], knots[t + 1]])
+            k = r.selected[t]
+            color = colors[k] if k >= 0 and len(colors) else NAVY
+            for ax, (a, b) in zip(axes, ((0, 1), (0, 2))):
+                ax.plot(seg[:, a], seg[:, b], color=color, lw=1.2)
+        drawn.append(xyz)
+        if r.outcome != "goal":
+            for ax, (a, b) in zip(axes, ((0, 1), (0, 2))):
+                ax.plot(*xyz[-1, [a, b]], marker="x", color=ANOMALY, ms=7, mew=2, zorder=5)
+    for prim in domain.world_3d().values():  # the static world: outlines as lines, points as dots
+        fixed = prim.get("fixed", {})
+        rgb = np.asarray(fixed.get("colors", [(128, 128, 128)])[0], float) / 255
+        for ax, (a, b) in zip(axes, ((0, 1), (0, 2))):
+            for strip in fixed.get("strips", []):
+                strip = np.asarray(strip, float)
+                ax.plot(strip[:, a], strip[:, b], color=rgb, lw=0.8)
+            for pt in fixed.get("positions", []):
+                ax.plot(pt[a], pt[b], marker="o", color=rgb, ms=5)
+    if drawn:
+        every = np.vstack(drawn)
+        lo, hi = every.min(axis=0) - 0.05, every.max(axis=0) + 0.05
+        axes[0].set_xlim(lo[0], hi[0])
+        axes[0].set_ylim(lo[1], hi[1])
+        axes[1].set_xlim(lo[0], hi[0])
+        axes[1].set_ylim(-0.01, hi[2] + 0.05)
+    for ax, (x, y) in zip(axes, (("x", "y"), ("x", "z"))):
+        ax.set_aspect("equal")
+        ax.set_xlabel(f"{x} (m)")
+        ax.set_ylabel(f"{y} (m)")
+    n_goal = sum(r.outcome == "goal" for r in rollouts)
+    axes[0].set_title(f"from above: {len(rollouts)} test paths of the {scene.trace}, {n_goal} at the goal "
+                      "(x: other outcomes)", fontsize=9)
+    axes[1].set_title("from the side, each step in its controller's colour (navy: none)", fontsize=9)
+    out = run_dir / "paths.png"
+    fig.savefig(out, dpi=130, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
 # -- benchmark -----------------------------------------------------------------------------------
 def group_by_algo(rows: list[dict]) -> dict[str, list[dict]]:
     groups: dict[str, list[dict]] = {}
@@ -282,8 +340,11 @@ def main(argv: list[str]) -> list[Path]:
         written.append(benchmark_plot(run_dir))
     if (run_dir / ".hydra" / "config.yaml").is_file() and (run_dir / "rollouts.npz").is_file():
         cfg, domain, rollouts, generator = load_run(run_dir)
-        if scene_for(domain) is not None:
+        scene = scene_for(domain)
+        if isinstance(scene, AirplaneScene):
             written.append(figure1(run_dir, cfg, domain, rollouts, generator))
+        elif isinstance(scene, Scene3D):
+            written.append(paths_plot(run_dir, domain, rollouts, generator))
         if generator is not None:
             written.append(mmd_plot(run_dir, rollouts, generator))
     if not written:

@@ -47,6 +47,17 @@ def test_dagger_labels_every_visited_state_with_an_oracle_call(tmp_path):
     assert m["n_pairs"] == 2 * 20 + (m["oracle_calls"] - 2 - m["oracle_failures"])
 
 
+def test_dagger_rolls_out_a_random_subset_of_tasks_when_asked(tmp_path):
+    common = ["algo=dagger", "n_train=4", "n_test=1", "n_val=1", "algo.iterations=1", "max_steps=25"]
+    res = run("train.py", f"hydra.run.dir={tmp_path / 'one'}", *common, "algo.tasks_per_iteration=1")
+    assert res.returncode == 0, res.stderr[-3000:]
+    events = [json.loads(str(np.load(f)["meta"]))["event"] for f in (tmp_path / "one" / "oracle").glob("*.npz")]
+    labelled = {e["task_index"] for e in events if e["reason"] == "dagger_label"}
+    assert len(labelled) == 1  # one task rolled out, every one of its steps labelled
+    bad = run("train.py", f"hydra.run.dir={tmp_path / 'bad'}", *common, "algo.tasks_per_iteration=0")
+    assert bad.returncode == 2 and "algo.tasks_per_iteration" in bad.stderr
+
+
 @pytest.mark.slow
 def test_benchmark_writes_tables_json_and_figure(tmp_path):
     res = run("benchmark.py", f"hydra.run.dir={tmp_path}", "n_train=3", "n_val=3", "n_test=3",
@@ -61,6 +72,13 @@ def test_benchmark_writes_tables_json_and_figure(tmp_path):
     md = (tmp_path / "benchmark.md").read_text()
     assert md.startswith("`python scripts/benchmark.py") and "| Trajectory Generation Time |" in md
     assert (tmp_path / "success.png").stat().st_size > 1000
+    # later algorithms reuse toil's initial answers (same training tasks), and are charged their time
+    by_algo = {r["algo"]: r for r in results}
+    assert by_algo["toil"]["oracle_calls_reused"] == 0
+    for algo in ("supervised", "nearest"):
+        assert by_algo[algo]["oracle_calls_reused"] == by_algo[algo]["oracle_calls"] == 3
+        assert by_algo[algo]["training_time_s"] >= by_algo[algo]["reused_oracle_time_s"] > 0
+    assert by_algo["dagger"]["oracle_calls_reused"] >= 3
     # the same test instances for every algorithm
     speeds = [np.load(tmp_path / r["algo"] / "rollouts.npz")["speed"] for r in results]
     for s in speeds[1:]:

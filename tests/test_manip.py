@@ -151,8 +151,21 @@ def test_partial_observation_and_posterior(domain):
 def test_observable_com_is_uniform_over_the_volume(domain):
     coms = np.stack([t.condition for t in domain.sample_tasks(3000, np.random.default_rng(1))])
     rho = np.hypot(coms[:, 0], coms[:, 1])
-    assert np.all(rho <= domain.radius) and np.all((coms[:, 2] >= 0) & (coms[:, 2] <= domain.length))
-    assert np.mean(rho < domain.radius / np.sqrt(2)) == pytest.approx(0.5, abs=0.04)  # half the area
+    inner = domain.com_clip * domain.radius
+    assert rho.max() <= inner and rho.max() > 0.98 * inner
+    assert np.all((coms[:, 2] >= 0) & (coms[:, 2] <= domain.length))
+    assert np.mean(rho < inner / np.sqrt(2)) == pytest.approx(0.5, abs=0.04)  # half the area
+
+
+@pytest.mark.parametrize("fraction, stands", [(0.95, True), (1.0, False)])
+def test_an_untouched_cylinder_stands_within_com_clip_and_tips_at_the_rim(domain, fraction, stands):
+    """Why observable COMs stop at com_clip x r: on the rim (and at most angles from 0.985 r) MuJoCo's
+    resting cylinder falls over by itself."""
+    hold = np.repeat(domain.x0[None, :N_HAND], 3, axis=0)  # the hand stays home, far from the cylinder
+    for phi in (0.0, 2.0, 4.0):
+        p = params([fraction * 0.035 * np.cos(phi), fraction * 0.035 * np.sin(phi), 0.02])
+        status, fine, _ = domain.judge_plan(domain.x0, hold, [1.0, 1.0, 1.0], p)
+        assert (judging.tilt_deg(fine).max() < 2.0) == stands and (status != "tipped") == stands
 
 
 @pytest.mark.parametrize("kwargs, key", [({"fixed_com": [0.05, 0.0, 0.05]}, "domain.fixed_com"),
@@ -219,3 +232,19 @@ def test_bandwidth_candidates_come_from_the_config_else_the_domain():
     assert list_bandwidth_candidates({"candidates": [0.3]}, hand, 2.0) == [0.3]  # the config wins
     assert list_bandwidth_candidates({"candidates": None}, SimpleNamespace(), 2.0) == sorted(
         {2.0 if c == "median" else c for c in DEFAULT_CANDIDATES})
+
+
+def test_robust_plan_carries_its_states_under_every_sample_and_toil_fits_one_controller_each(domain):
+    """A robust plan's rollout under the task's true COM follows one of its local controllers exactly."""
+    from domains.manip.oracle import ManipCMAOracle
+    from toil.settings import local_trajectories, sample_partial_tasks
+
+    task = sample_partial_tasks(domain, 1, 2, np.random.default_rng(3))[0]
+    plan = ManipCMAOracle(domain, robust_samples=3, max_generations=4).solve(domain.x0, task)
+    assert plan, plan
+    parts = local_trajectories(plan)
+    assert len(parts) == 3 and all(np.array_equal(p.controls, plan.controls) for p in parts)
+    np.testing.assert_array_equal(np.stack([p.params for p in parts])[:2], task.posterior_samples)
+    for p in parts:  # each sample's knot states are the plan executed under that sample
+        np.testing.assert_array_equal(p.states, domain.knot_states(domain.x0, plan.controls, plan.durations, p.params))
+        assert np.array_equal(p.condition, task.condition)

@@ -195,3 +195,22 @@ def test_a_batch_interrupted_part_way_keeps_every_result_already_computed(tmp_pa
     with pytest.raises(KeyboardInterrupt):
         ledger.solve_many([CallSpec(airplane.x0, t, "initial") for t in tasks])
     assert sorted(load_saved_calls(tmp_path / "oracle")) == [0, 1]
+
+
+def test_reuse_oracle_from_answers_identical_questions_and_charges_their_time(tmp_path, airplane):
+    """An ablation reuses an earlier run's oracle answers: same calls, same result, time charged."""
+    small = ["n_train=4", "n_val=2", "n_test=3", "algo.max_passes=1"]
+    first, second = tmp_path / "first", tmp_path / "second"
+    assert train(f"hydra.run.dir={first}", *small).returncode == 0
+    res = train(f"hydra.run.dir={second}", *small, f"reuse_oracle_from=[{first}]")
+    assert res.returncode == 0, res.stderr[-2000:]
+    a, b = load_metrics(first), load_metrics(second)
+    assert b["oracle_calls"] == a["oracle_calls"] and b["oracle_calls_reused"] == a["oracle_calls"]
+    assert a["oracle_calls_reused"] == 0 and b["reused_oracle_time_s"] > 0
+    assert b["training_time_s"] >= b["reused_oracle_time_s"]
+    assert {k: v for k, v in a.items() if k not in TIMING_KEYS | {"oracle_calls_reused", "reused_oracle_time_s"}} == \
+        {k: v for k, v in b.items() if k not in TIMING_KEYS | {"oracle_calls_reused", "reused_oracle_time_s"}}
+    same_controls(first, second, airplane)
+    assert len(list((second / "oracle").glob("*.npz"))) == len(list((first / "oracle").glob("*.npz")))
+    bad = train(f"hydra.run.dir={tmp_path / 'bad'}", *small, f"reuse_oracle_from=[{tmp_path / 'nowhere'}]")
+    assert bad.returncode == 2 and "reuse_oracle_from" in bad.stderr

@@ -64,6 +64,19 @@ def test_sticky_keeps_the_current_controller_when_none_covers():
     assert (switched.index, switched.covered, switched.knot) == (0, True, 0)
 
 
+def test_nearest_knot_fallback_takes_the_nearest_plan_where_least_score_takes_the_widest():
+    row = np.array([2.0])  # covered by none; nearest knot: 3.0 of the far controller
+    paper = synthetic_generator(SelectionRule()).select_reference(row)
+    assert (paper.index, paper.covered) == (1, False)  # least MMD: the widest plan, however far
+    near = synthetic_generator(SelectionRule(fallback="nearest_knot")).select_reference(row, memory=SelectionMemory())
+    assert (near.index, near.covered, near.knot) == (2, False, 0)
+    kept = synthetic_generator(SelectionRule(sticky=True, fallback="nearest_knot")).select_reference(
+        row, memory=memory_at(0, 1))
+    assert (kept.index, kept.covered) == (0, False)  # sticky keeps the current one first
+    with pytest.raises(ConfigError, match="detector.fallback"):
+        SelectionRule.from_config({"fallback": "nearest"})
+
+
 def test_progress_advances_the_knot_of_a_kept_controller_and_stops_at_its_last():
     gen = synthetic_generator(SelectionRule(sticky=True, progress=True))
     row = np.array([3.0])  # nearest knot 0 of controller 2
@@ -90,7 +103,7 @@ def test_default_rule_is_the_papers_and_keeps_the_compiled_path(airplane, small_
     gen = airplane_generator(airplane, small_trajectories, spec)
     assert not gen.rule.stateful and gen.compiled_policy is not None
     assert selection_config({}, airplane) == {"condition_weight": 1.0, "sticky": False, "progress": False,
-                                              "knot_query": False}
+                                              "knot_query": False, "fallback": "least_score"}
     task = airplane.sample_tasks(1, np.random.default_rng(3))[0]
     a = rollout(airplane, generator_policy(gen), task, 40)
     b = rollout(airplane, generator_policy(gen.with_compiled(False)), task, 40)
@@ -164,15 +177,50 @@ def test_bandwidth_candidates_as_multiples_of_the_median_and_config_precedence(a
             return {"condition_weight": 5.0, "sticky": True}
 
     got = selection_config({"sticky": False, "progress": None}, WithDefaults())
-    assert got == {"condition_weight": 5.0, "sticky": False, "progress": False, "knot_query": False}
+    assert got == {"condition_weight": 5.0, "sticky": False, "progress": False, "knot_query": False,
+                   "fallback": "least_score"}
     with pytest.raises(ConfigError):
         SelectionRule.from_config({"sticky": "yes"})
 
 
 def test_save_load_keeps_the_rule(airplane, small_trajectories, tmp_path):
-    gen = airplane_generator(airplane, small_trajectories, ControllerSpec("tvlqr", None, True), STICKY,
+    rule = SelectionRule(sticky=True, progress=True, fallback="nearest_knot")
+    gen = airplane_generator(airplane, small_trajectories, ControllerSpec("tvlqr", None, True), rule,
                              condition_weight=2.0)
     gen.save(tmp_path / "g.npz")
     back = TrajectoryGenerator.load(tmp_path / "g.npz", airplane)
     assert back.rule == gen.rule
     np.testing.assert_array_equal(back.scaler.scale_, gen.scaler.scale_)
+
+
+class _ExtraFeature:
+    """The airplane with one extra feature column (not [state, condition]): no full compiled
+    policy, so its steps run on the compiled row kernels."""
+
+    def __init__(self, base):
+        self.base = base
+
+    def __getattr__(self, name):
+        return getattr(self.base, name)
+
+    def features(self, states, condition):
+        f = self.base.features(states, condition)
+        return np.concatenate([f[:, :1] + f[:, 1:2], f], axis=1)
+
+
+@pytest.mark.parametrize("rule", [SelectionRule(), SelectionRule(sticky=True, progress=True, knot_query=True),
+                                  SelectionRule(fallback="nearest_knot"),
+                                  SelectionRule(sticky=True, progress=True, knot_query=True, fallback="nearest_knot")])
+def test_row_kernels_serve_a_domain_with_its_own_features_exactly(airplane, small_trajectories, rule):
+    domain = _ExtraFeature(airplane)
+    gen = airplane_generator(domain, small_trajectories, ControllerSpec("rf", RandomForest(5, bootstrap=False), True),
+                             rule, condition_weight=3.0)
+    assert gen.compiled_policy is None and gen.row_kernels is not None
+    ref = gen.with_compiled(False)
+    assert ref.row_kernels is None
+    for task in airplane.sample_tasks(3, np.random.default_rng(7)):
+        a, b = rollout(domain, generator_policy(gen), task, 40), rollout(domain, generator_policy(ref), task, 40)
+        np.testing.assert_array_equal(a.selected, b.selected)
+        np.testing.assert_array_equal(a.covered, b.covered)
+        np.testing.assert_array_equal(a.controls, b.controls)
+        assert a.outcome == b.outcome

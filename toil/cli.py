@@ -82,6 +82,23 @@ def _int_at_least(cfg, key: str, lo: int):
     return value
 
 
+def reuse_dirs(cfg: DictConfig) -> list[Path]:
+    """The oracle folders of the runs named by `reuse_oracle_from` (a run dir, or its oracle/)."""
+    runs = OmegaConf.select(cfg, "reuse_oracle_from", default=None) or []
+    if isinstance(runs, str):
+        runs = [runs]
+    return [Path(r) if Path(r).name == "oracle" else Path(r) / "oracle" for r in runs]
+
+
+def charge_reused_calls(metrics: dict, ledger) -> dict:
+    """An answer reused from another run is still this run's oracle call: its solve time is
+    added to the training time, as if it had been solved again."""
+    metrics["oracle_calls_reused"] = ledger.reused
+    metrics["reused_oracle_time_s"] = ledger.reused_time_s
+    metrics["training_time_s"] = metrics.get("training_time_s", 0.0) + ledger.reused_time_s
+    return metrics
+
+
 def validate_config(cfg: DictConfig):
     for key, lo in (("n_train", 1), ("n_test", 1), ("n_val", 1), ("max_steps", 1), ("seed", 0),
                     ("test_seed", 0)):
@@ -92,6 +109,9 @@ def validate_config(cfg: DictConfig):
         raise ConfigError("setting", cfg.setting.name, f"valid settings are {', '.join(SETTINGS)}")
     if cfg.setting.name == "partial":
         _int_at_least(cfg, "setting.n_samples", 1)
+    for run in reuse_dirs(cfg):
+        if not run.is_dir():
+            raise ConfigError("reuse_oracle_from", str(run.parent), "expected run directories that hold an oracle/ folder")
     if cfg.algo.name not in ALGORITHMS:
         raise ConfigError("algo", cfg.algo.name, f"valid algorithms are {', '.join(ALGORITHMS)}")
     bw = cfg.detector.get("bandwidth", "auto")  # detectors without a bandwidth (knn) have none
@@ -221,8 +241,11 @@ ALGORITHMS = {"toil": run_toil, "trajopt": run_online_trajopt,
               "nearest": _lazy("toil.algorithms.nearest")}
 
 
-def prepare(cfg: DictConfig, run_dir: Path) -> RunContext:
-    """Validate everything a user can get wrong, then build the pieces. No oracle call yet."""
+def prepare(cfg: DictConfig, run_dir: Path, reuse_from=()) -> RunContext:
+    """Validate everything a user can get wrong, then build the pieces. No oracle call yet.
+
+    `reuse_from`: oracle directories of earlier runs whose answers to identical questions are
+    reused (and their solve time charged) instead of solved again: the benchmark's algorithms."""
     from toil.oracle_store import OracleLedger
     from toil.parallel import OracleFactory, make_backend
 
@@ -246,7 +269,8 @@ def prepare(cfg: DictConfig, run_dir: Path) -> RunContext:
         fail(str(exc))
     train_tasks, val_tasks, test_tasks = make_tasks(domain, cfg)
     resume = OmegaConf.select(cfg, "resume", default=None) is not None
-    ledger = OracleLedger(directory=run_dir / "oracle", resume=resume, factory=factory, backend=backend)
+    ledger = OracleLedger(directory=run_dir / "oracle", resume=resume, factory=factory, backend=backend,
+                          reuse_from=[*reuse_dirs(cfg), *reuse_from])
     return RunContext(cfg, domain, spec, ledger, train_tasks, val_tasks, test_tasks, run_dir)
 
 
@@ -266,11 +290,12 @@ def train_main(cfg: DictConfig, run_dir: Path) -> dict:
                "robust_oracle_build_time_s": getattr(oracle, "robust_build_time_s", None)}
     try:
         rollouts, algo_metrics, _generator = ALGORITHMS[cfg.algo.name](ctx)
-    except ResumeError as exc:
+    except (ResumeError, ConfigError) as exc:  # an algorithm's own keys are checked before its first call
         fail(str(exc))
     finally:
         ctx.ledger.close()
     metrics.update(algo_metrics)
+    charge_reused_calls(metrics, ctx.ledger)
     metrics["oracle_calls_replayed"] = ctx.ledger.replayed
     metrics["parallel"] = ctx.ledger.backend.name
     metrics.update(rollout_metrics(rollouts))

@@ -364,6 +364,46 @@ def select_row(row, sel):
     return k, covered, _nearest_knot(row, k, sel[1], sel[2])
 
 
+@njit(cache=True)
+def score_one(row, k, sel):
+    """Controller k's detector score of one feature row."""
+    feat, data, sizes, det_i, det_f, gram, thr, cond_cols, cond_box = sel
+    buf = np.empty(data.shape[1])
+    return _score(row, k, data, sizes, det_i[0], det_f[0], det_i[1], gram, buf)
+
+
+@njit(cache=True)
+def nearest_knot(row, k, sel):
+    return _nearest_knot(row, k, sel[1], sel[2])
+
+
+@njit(cache=True)
+def nearest_controller(row, sel):
+    """(controller, knot) of the knot nearest the row over all controllers (first of equals)."""
+    data, sizes = sel[1], sel[2]
+    best, kb, jb = np.inf, 0, 0
+    for k in range(sizes.shape[0]):
+        for i in range(sizes[k]):
+            s = _d2(row, data, k, i)
+            if s < best:
+                best, kb, jb = s, k, i
+    return kb, jb
+
+
+@njit(cache=True)
+def predict_forest(row, k, forest, n_out):
+    w = np.zeros(n_out)
+    _forest_predict(row, k, forest, w)
+    return w
+
+
+@njit(cache=True)
+def predict_mlp(row, k, mlp, n_out):
+    w = np.zeros(n_out)
+    _mlp_predict(row, k, mlp, w)
+    return w
+
+
 _ENTRY_POINTS = {0: (act_plain, act_many_plain, control_plain), 1: (act_forest, act_many_forest, control_forest),
                  2: (act_mlp, act_many_mlp, control_mlp)}
 
@@ -462,6 +502,52 @@ class CompiledPolicy:
 
     def control(self, x, c, k, knot):
         return self._control(_plain(x), _plain(c), k, knot, self.sel, self.ctl, *self._reg)
+
+
+class RowKernels:
+    """Compiled selection and feed-forward on feature rows, for any domain's features.
+
+    The full `CompiledPolicy` also compiles the features and the feedback, which needs a
+    domain whose features are `[state, condition]` (a `HotPathSpec`). A domain with its own
+    features (the hand's: tilt, servo targets, ...) still gets the expensive parts compiled:
+    the domain computes the row, these kernels score the controllers (Alg. 2, with the same
+    pruning on the condition columns, the last `cond_dim` ones), find the nearest knot and
+    evaluate a forest or MLP; the stateful selection variants (sticky / progress) call them.
+    """
+
+    def __init__(self, generator):
+        controllers = generator.controllers
+        if not controllers:
+            raise NotCompilable("no controllers")
+        selector = generator.selector
+        if getattr(selector, "kind", None) not in KIND_CODES:
+            raise NotCompilable(f"detector kind {getattr(selector, 'kind', None)!r}")
+        cond_dim = len(np.atleast_1d(controllers[0].trajectory.condition))
+        d = selector.data_np.shape[2]
+        self.sel = CompiledPolicy._selection_tables(generator, selector, d, d - cond_dim)
+        self.reg_kind, forest, mlp = _regressor_tables(controllers)
+        self._reg = (None, forest, mlp)[self.reg_kind]
+        self._predict = (None, predict_forest, predict_mlp)[self.reg_kind]
+        du = controllers[0].trajectory.controls.shape[1]
+        self.n_out = du + 1
+
+    def select_row(self, row):
+        return select_row(_plain(row), self.sel)
+
+    def score(self, row, k: int) -> float:
+        return score_one(_plain(row), int(k), self.sel)
+
+    def nearest_knot(self, row, k: int) -> int:
+        return nearest_knot(_plain(row), int(k), self.sel)
+
+    def nearest_controller(self, row) -> tuple[int, int]:
+        return nearest_controller(_plain(row), self.sel)
+
+    def predict(self, row, k: int):
+        """Controller k's regressor at `row` ([u..., dt]), or None when it has none."""
+        if self._predict is None:
+            return None
+        return self._predict(_plain(row), int(k), self._reg, self.n_out)
 
 
 def _plain(a) -> np.ndarray:

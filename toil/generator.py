@@ -102,15 +102,19 @@ class LocalController:
     feedback_params: tuple[int, ...] = ()
     origin: dict = field(default_factory=dict)  # why it was made (initial / coverage, which task)
 
-    def control(self, domain, state, condition, knot: int, feature_row: np.ndarray):
+    def control(self, domain, state, condition, knot: int, feature_row: np.ndarray, feed_forward=None):
         """(control, duration) at `state`, around knot `knot` (the nearest one).
 
         With feedback on the observed parameters, `condition - trajectory.condition` is the
         parameter deviation (observable setting: the condition is those parameters).
+        `feed_forward`: the regressor's output at `feature_row` when the caller has it already
+        (the compiled row kernels).
         """
         traj = self.trajectory
         j = min(knot, traj.horizon - 1)
-        if self.regressor is not None:
+        if feed_forward is not None:
+            w = np.asarray(feed_forward, float)
+        elif self.regressor is not None:
             w = np.asarray(self.regressor.predict(feature_row[None]), float).reshape(-1)
         else:
             w = np.concatenate([traj.controls[j], traj.durations[j:j + 1]])
@@ -183,17 +187,23 @@ class SelectionRule:
     feed-forward (forest, MLP) is queried at its knot's own feature row (the condition columns
     the current ones) instead of the current state's, so it advances with the knot; a forest fit
     to its plan's knots then returns that knot's control and the state enters through the
-    feedback gains only. All need the per-rollout `SelectionMemory` (reset at step 0); without
-    one the rule is the paper's.
+    feedback gains only. `fallback`: what is used when no controller covers the state (and
+    none is kept): `least_score` (the paper: the least MMD, which for a state far from every
+    plan favours the most spread-out plan, whatever its place) or `nearest_knot` (the
+    controller with the knot nearest the state in feature space). All need the per-rollout
+    `SelectionMemory` (reset at step 0); without one the rule is the paper's.
     """
 
     sticky: bool = False
     progress: bool = False
     knot_query: bool = False
+    fallback: str = "least_score"
+
+    FALLBACKS = ("least_score", "nearest_knot")
 
     @property
     def stateful(self) -> bool:
-        return bool(self.sticky or self.progress or self.knot_query)
+        return bool(self.sticky or self.progress or self.knot_query or self.fallback != "least_score")
 
     @staticmethod
     def from_config(cfg) -> "SelectionRule":
@@ -204,7 +214,11 @@ class SelectionRule:
             if not isinstance(value, bool):
                 raise ConfigError(f"detector.{key}", value, "expected true or false")
             out[key] = value
-        return SelectionRule(**out)
+        fallback = cfg.get("fallback", None) if cfg is not None else None
+        fallback = "least_score" if fallback is None else fallback
+        if fallback not in SelectionRule.FALLBACKS:
+            raise ConfigError("detector.fallback", fallback, f"expected one of {', '.join(SelectionRule.FALLBACKS)}")
+        return SelectionRule(**out, fallback=fallback)
 
 
 class SelectionMemory:
@@ -260,12 +274,14 @@ class TrajectoryGenerator:
         self.controllers: list[LocalController] = []
         self._selector = None
         self._policy = _UNBUILT
+        self._rows = _UNBUILT
 
     # -- building ---------------------------------------------------------------------------
     def add(self, controller: LocalController):
         self.controllers.append(controller)
         self._selector = None
         self._policy = _UNBUILT
+        self._rows = _UNBUILT
 
     @property
     def tunes_bandwidth(self) -> bool:
@@ -301,6 +317,7 @@ class TrajectoryGenerator:
         if self._selector is None:
             self._selector = self.detector.stack([c.features for c in self.controllers])
             self._policy = _UNBUILT
+            self._rows = _UNBUILT
         return self._selector
 
     def __len__(self):
@@ -345,12 +362,41 @@ class TrajectoryGenerator:
             return None
         return policy
 
+    @property
+    def row_kernels(self):
+        """Compiled selection + feed-forward on feature rows (`toil.compiled.RowKernels`): the
+        path of a domain without a full compiled policy (the hand) and of the stateful rules;
+        None where they cannot run or disagree with the reference on probes."""
+        selector = self.selector
+        if self._rows is _UNBUILT:
+            self._rows = self._build_row_kernels() if self.compiled else None
+            self._selector = selector
+        return self._rows
+
+    def _build_row_kernels(self):
+        from toil.compiled import NotCompilable, RowKernels
+
+        if not self.controllers:
+            return None
+        try:
+            kernels = RowKernels(self)
+        except NotCompilable as exc:
+            log.info("reference selection: %s", exc)
+            return None
+        problem = check_row_kernels(self, kernels)
+        if problem:
+            log.warning("compiled row kernels disagree with the reference (%s); using the reference path", problem)
+            return None
+        return kernels
+
     def prepare(self):
         """Build (and JIT-compile) the hot path now, so no timed step pays for it."""
         policy = self.compiled_policy
+        c = self.controllers[0].trajectory if self.controllers else None
         if policy is not None:
-            c = self.controllers[0].trajectory
             policy.act(np.asarray(c.states[0], float), np.asarray(c.condition, float))
+        elif self.row_kernels is not None:  # checked on probes already: compiled
+            self.row_kernels.predict(self.controllers[0].features[0], 0)
         return self
 
     # -- Algorithm 2 + one control (the per-step hot path) -----------------------------------
@@ -373,12 +419,20 @@ class TrajectoryGenerator:
             return self._select_with_rule(np.asarray(feature_row, float), with_scores, memory)
         return self._select_paper(feature_row, with_scores)
 
-    def _select_with_rule(self, row, with_scores, memory) -> Selection:
+    def _select_with_rule(self, row, with_scores, memory, kernels=None) -> Selection:
         thresholds, prev = self.selector.thresholds, memory.index
         keep = self.rule.sticky and 0 <= prev < len(self.controllers)
-        if keep and not with_scores and self._covers(prev, row):
+        if keep and not with_scores and self._covers(prev, row, kernels):
             base = None  # the current controller still covers: keep it, no other is scored
             k, covered = prev, True
+        elif kernels is not None and not with_scores:  # compiled; prev (if kept) does not cover
+            k, covered, knot = kernels.select_row(row)
+            base = Selection(k, covered, knot, None)
+            if keep and not covered:
+                k, covered = prev, False  # none covers: keep the current one, not the least score
+            elif not covered and self.rule.fallback == "nearest_knot":
+                k, knot = kernels.nearest_controller(row)
+                base = Selection(k, False, knot, None)
         else:
             base = self._select_paper(row, True)
             scores = base.scores
@@ -387,18 +441,26 @@ class TrajectoryGenerator:
                 k, covered = prev, True  # the current controller still covers: keep it
             elif keep and not base.covered:
                 k, covered = prev, False  # none covers: keep the current one, not the least score
+            elif not base.covered and self.rule.fallback == "nearest_knot":
+                d2 = [((c.features - row) ** 2).sum(-1) for c in self.controllers]
+                k = int(np.argmin([d.min() for d in d2]))  # the first of equals, as the kernel
+                base = Selection(k, False, int(np.argmin(d2[k])), base.scores)
         if self.rule.progress and k == prev:
             knot = min(memory.knot + 1, len(self.controllers[k].features) - 1)  # advance along its plan
         elif base is not None and k == base.index:
             knot = base.knot
+        elif kernels is not None:
+            knot = kernels.nearest_knot(row, k)
         else:
             knot = int(np.argmin(((self.controllers[k].features - row) ** 2).sum(-1)))
         return Selection(k, covered, knot, base.scores if with_scores else None)
 
-    def _covers(self, k, row) -> bool:
+    def _covers(self, k, row, kernels=None) -> bool:
         """Whether controller k alone covers `row` (the detector's own score, numpy)."""
         sel = self.selector
-        if isinstance(sel, StackedMMD):
+        if kernels is not None:
+            score = kernels.score(row, k)
+        elif isinstance(sel, StackedMMD):
             d2 = ((self.controllers[k].features - row) ** 2).sum(-1)
             gamma, gram = sel.kernel_terms()
             v = 1.0 - 2.0 * float(np.mean(np.exp(-gamma * d2))) + float(gram[k])
@@ -441,29 +503,40 @@ class TrajectoryGenerator:
         `memory`: the rollout's `SelectionMemory`, read and updated when the rule is stateful
         (sticky / progress); such steps run on the reference path (the kernels are stateless)."""
         policy = None if with_scores or self._stateful(memory) else self.compiled_policy
-        if policy is None:
-            return self.act_reference(state, condition, with_scores, memory)
+        if policy is None:  # the domain's features, compiled selection and feed-forward
+            return self._act_rows(state, condition, with_scores, memory, None if with_scores else self.row_kernels)
         u, dt, k, covered, knot = policy.act(np.asarray(state, float), np.asarray(condition, float))
         return u, dt, Selection(k, covered, knot, None)
 
     def act_reference(self, state, condition, with_scores: bool = False, memory=None):
         """The same step through the domain's own methods and the reference selection."""
+        return self._act_rows(state, condition, with_scores, memory, None)
+
+    def _act_rows(self, state, condition, with_scores, memory, kernels):
         row = self.feature_row(state, condition)
-        selection = self.select_reference(row, with_scores, memory)
-        u, dt = self.control(selection, state, condition, row, memory)
+        if self._stateful(memory):
+            selection = self._select_with_rule(np.asarray(row, float), with_scores, memory, kernels)
+        elif kernels is not None:
+            k, covered, knot = kernels.select_row(row)
+            selection = Selection(k, covered, knot, None)
+        else:
+            selection = self._select_paper(row, with_scores)
+        u, dt = self.control(selection, state, condition, row, memory, kernels)
         if memory is not None:
             memory.commit(selection)
         return u, dt, selection
 
-    def control(self, selection, state, condition, row, memory=None):
-        """The selected controller's (control, duration) at `state` (reference path)."""
+    def control(self, selection, state, condition, row, memory=None, kernels=None):
+        """The selected controller's (control, duration) at `state` (reference path, or the
+        compiled feed-forward with `kernels`)."""
         controller = self.controllers[selection.index]
         query = row
         if self._stateful(memory) and self.rule.knot_query and controller.regressor is not None:
             query = controller.features[min(selection.knot, len(controller.features) - 1)].copy()
             n_c = len(np.atleast_1d(condition))
             query[len(query) - n_c:] = row[len(row) - n_c:]
-        return controller.control(self.domain, np.asarray(state, float), condition, selection.knot, query)
+        w = kernels.predict(query, selection.index) if kernels is not None and controller.regressor is not None else None
+        return controller.control(self.domain, np.asarray(state, float), condition, selection.knot, query, w)
 
     def act_batch(self, states, conditions, memories=None):
         """B steps at once: (controls (B, du), durations (B,), BatchSelection).
@@ -479,7 +552,8 @@ class TrajectoryGenerator:
             U, DT, index, covered, knots = policy.act_batch(X, C)
             return U, DT, BatchSelection(index, covered, knots)
         memories = memories if stateful else [None] * len(X)
-        steps = [self.act_reference(x, c, memory=m) for x, c, m in zip(X, C, memories)]
+        kernels = self.row_kernels
+        steps = [self._act_rows(x, c, False, m, kernels) for x, c, m in zip(X, C, memories)]
         U = np.array([np.asarray(s[0], float).reshape(-1) for s in steps]).reshape(len(X), -1)
         DT = np.array([s[1] for s in steps], dtype=float)
         return U, DT, BatchSelection(np.array([s[2].index for s in steps], np.int64),
@@ -531,4 +605,30 @@ def check_compiled_policy(generator: TrajectoryGenerator, policy, spec, n_probes
             return f"probe {p}: selection {(k, covered, knot)} vs {tuple(sel_ref[:3])}"
         if not (np.allclose(u, u_ref, rtol=0, atol=1e-9) and abs(dt - dt_ref) <= 1e-9):
             return f"probe {p}: control {u, dt} vs {u_ref, dt_ref}"
+    return None
+
+
+def check_row_kernels(generator: TrajectoryGenerator, kernels, n_probes: int = 16) -> str | None:
+    """Compare the row kernels with the reference selection and regressors on probe rows near
+    the controllers' knots; a description of the first mismatch."""
+    rng = np.random.default_rng(12345)
+    sel = generator.selector
+    for p in range(n_probes):
+        k = int(rng.integers(len(generator)))
+        feats = generator.controllers[k].features
+        row = feats[int(rng.integers(len(feats)))] + rng.normal(0.0, 0.3 if p % 2 else 0.02, feats.shape[1])
+        ref = generator._select_paper(row, True)
+        got = kernels.select_row(row)
+        if (got[0], bool(got[1]), got[2]) != (ref.index, ref.covered, ref.knot):
+            return f"probe {p}: selection {tuple(got)} vs {tuple(ref[:3])}"
+        if abs(kernels.score(row, k) - float(ref.scores[k])) > 1e-9 or kernels.nearest_knot(row, k) != int(
+                np.argmin(((feats - row) ** 2).sum(-1))):
+            return f"probe {p}: score or nearest knot of controller {k}"
+        reg = generator.controllers[k].regressor
+        if reg is not None:
+            w = kernels.predict(row, k)
+            w_ref = np.asarray(reg.predict(row[None]), float).reshape(-1)
+            if not np.allclose(w, w_ref, rtol=0, atol=1e-9):
+                return f"probe {p}: feed-forward of controller {k}"
+    del sel
     return None

@@ -65,6 +65,22 @@ def load_trajectory(path: Path) -> tuple[Trajectory, dict]:
     return traj, meta
 
 
+def question_key(x0, params, n_knots) -> tuple:
+    """What an oracle call is asked: start state, true parameters, knot budget (exact floats)."""
+    return (np.asarray(x0, float).tobytes(), np.asarray(params, float).tobytes(),
+            None if n_knots is None else int(n_knots))
+
+
+def reusable_answers(directories) -> dict:
+    """question key -> (result, event) over the oracle directories of earlier runs."""
+    found = {}
+    for directory in directories or ():
+        for result, event in load_saved_calls(Path(directory)).values():
+            event = {**event, "source": str(directory)}
+            found.setdefault(question_key(event["x0"], event["params"], event.get("n_knots")), (result, event))
+    return found
+
+
 class ResumeError(RuntimeError):
     """A resumed run asked the oracle something the interrupted run did not."""
 
@@ -110,7 +126,7 @@ class OracleLedger:
     """
 
     def __init__(self, oracle=None, directory: Path | None = None, resume: bool = False, factory=None,
-                 backend=None):
+                 backend=None, reuse_from=()):
         from toil.parallel import OracleFactory, SerialBackend
 
         self.factory = factory or OracleFactory(None, None, oracle=oracle)
@@ -123,6 +139,12 @@ class OracleLedger:
         self.solve_time_s = 0.0  # wall time of the calls (a batch's wall time when parallel)
         self.events: list[dict] = []  # one per call: from which state, why, what came back
         self._saved = load_saved_calls(self.directory) if resume and self.directory else {}
+        # answers another run already computed for the very same question (a benchmark's
+        # algorithms share their training tasks): reused, saved here too, and their solve time
+        # is charged to this run (`reused_time_s`), as if solved again
+        self._reusable = reusable_answers(reuse_from)
+        self.reused = 0
+        self.reused_time_s = 0.0
 
     @property
     def oracle(self):
@@ -139,6 +161,16 @@ class OracleLedger:
         self.replayed += 1
         return result, {**event, "replayed": True}
 
+    def _reuse(self, spec: CallSpec):
+        """A saved answer to exactly this question, or None."""
+        found = self._reusable.get(question_key(spec.x0, spec.task.params, spec.n_knots))
+        if found is None:
+            return None
+        result, event = found
+        same_condition = result is not None and (not isinstance(result, Trajectory) or np.array_equal(
+            np.asarray(result.condition, float), np.asarray(spec.task.condition, float)))
+        return (result, event) if same_condition else None
+
     def solve(self, x0, task, reason: str, n_knots: int | None = None, local: bool = False,
               **context) -> Trajectory | OracleFailure:
         """One oracle call (with an oracle built for `n_knots` knots if given). `local=True`
@@ -150,7 +182,10 @@ class OracleLedger:
         from toil.parallel import OracleRequest
 
         first = self.calls
-        todo = [i for i in range(len(specs)) if first + i not in self._saved]
+        # an online solve (`local`: timed as generation) is never answered from another run
+        reused = {} if local else {i: r for i in range(len(specs)) if first + i not in self._saved
+                                   for r in [self._reuse(specs[i])] if r is not None}
+        todo = [i for i in range(len(specs)) if first + i not in self._saved and i not in reused]
         backend = self._local if local else self.backend
         computed = backend.solve_iter([OracleRequest(first + i, np.asarray(specs[i].x0, float), specs[i].task,
                                                      specs[i].n_knots) for i in todo])
@@ -159,6 +194,11 @@ class OracleLedger:
             if first + i in self._saved:
                 result, event = self._replay(first + i, spec)
                 self.events.append(event)
+            elif i in reused:
+                result, event = reused[i]
+                self.reused += 1
+                self.reused_time_s += float(event.get("time_s", 0.0))
+                self._record(first + i, spec, result, float(event.get("time_s", 0.0)), reused_from=event.get("source"))
             else:
                 t0 = time.perf_counter()
                 result = next(computed)
@@ -170,13 +210,15 @@ class OracleLedger:
             results.append(result)
         return results
 
-    def _record(self, index: int, spec: CallSpec, result, time_s: float):
+    def _record(self, index: int, spec: CallSpec, result, time_s: float, reused_from: str | None = None):
         info_time = (result.info or {}).get("solve_time_s") if hasattr(result, "info") else None
         event = {"call": index, "reason": spec.reason, "x0": np.asarray(spec.x0).tolist(),
                  "params": np.asarray(spec.task.params).tolist(), "ok": bool(result),
                  "time_s": info_time if info_time is not None else time_s, **_jsonable(spec.context)}
         if spec.n_knots is not None:
             event["n_knots"] = spec.n_knots
+        if reused_from is not None:
+            event["reused_from"] = reused_from
         if not result:
             event["failure"] = result.reason
         self.events.append(event)

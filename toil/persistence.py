@@ -100,7 +100,7 @@ def save_generator(generator: TrajectoryGenerator, path):
             "bandwidth": generator.bandwidth, "feedback_params": list(generator.feedback_params),
             "detector": {"kind": detector_kind(generator.detector), "params": generator.detector.get_params()},
             "selection": {"sticky": generator.rule.sticky, "progress": generator.rule.progress,
-                          "knot_query": generator.rule.knot_query},
+                          "knot_query": generator.rule.knot_query, "fallback": generator.rule.fallback},
             "spec": {**{f: getattr(spec, f) for f in _SPEC_FIELDS},
                      "regressor": None if spec.regressor is None else
                      {"kind": _regressor_kind(spec.regressor), "params": spec.regressor.get_params()}},
@@ -151,8 +151,11 @@ def _rebuild(meta, arrays, domain) -> TrajectoryGenerator:
     if det_meta["kind"] not in DETECTORS:
         raise ValueError(f"unknown detector kind {det_meta['kind']!r}")
     detector = DETECTORS[det_meta["kind"]](**det_meta["params"])
-    rule = SelectionRule(**{k: bool(v) for k, v in (meta.get("selection") or {}).items()
-                            if k in ("sticky", "progress", "knot_query")})  # absent: the paper's rule
+    selection = meta.get("selection") or {}  # absent: the paper's rule
+    rule = SelectionRule(**{k: bool(v) for k, v in selection.items() if k in ("sticky", "progress", "knot_query")},
+                         fallback=str(selection.get("fallback", "least_score")))
+    if rule.fallback not in SelectionRule.FALLBACKS:
+        raise ValueError(f"unknown selection fallback {rule.fallback!r}")
     generator = TrajectoryGenerator(domain, scaler, None, spec, tuple(meta["feedback_params"]), detector=detector,
                                     rule=rule)
     for k, cm in enumerate(meta["controllers"]):

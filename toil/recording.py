@@ -18,6 +18,14 @@ What the recording holds (entity paths; `NNN` is the test instance, zero-padded)
   static: rollouts/NNN/info (task, outcome), world/{obstacles,goal,start} and
     world/rollouts/NNN/{path (segments coloured by controller, paper Fig. 1c), states,
     anomalies (uncovered states, Fig. 1b), oracle (the oracle's path for that instance)}
+  a domain that draws itself in 3D (`domain.scene_3d`, `domain.world_3d`: the hand) instead:
+    world/<name>                 its static world (the hand: table, goal, goal/tolerance)
+    world/rollouts/NNN/<name>    its primitives (the hand: cylinder, palm, fingers, fingertips)
+                                 at the knot states on `step`, and along the re-simulated fine
+                                 path (every physics step that makes `log.fps`) on `sim_time`
+    world/rollouts/NNN/{path, states, anomalies, oracle}  as above, of the traced point
+                                 (`domain.scene_3d_trace`: the cylinder's centre), in 3D
+    rollouts/NNN/replay          a warning when the replayed verdict differs from the stored one
   timeline `oracle_call`, training:
     training/oracle            one event per oracle call: why, from which state, what came back
     training/oracle_trajectories  successful calls so far
@@ -28,6 +36,7 @@ What the recording holds (entity paths; `NNN` is the test instance, zero-padded)
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -149,11 +158,116 @@ class AirplaneScene:
         rec.log("world/start", rr.Points2D([d.x0[:2]], radii=0.6, colors=[START_VIEWER_RGB], labels="start"),
                 static=True)
 
+    def training_point(self, x0, params) -> np.ndarray:
+        return np.asarray(x0, float)[:2]
 
-def scene_for(domain):
+    def training_path(self, traj) -> np.ndarray:
+        return self.plan_xy(traj.states[0], traj.controls, traj.durations, traj.params)
+
+
+@dataclass(frozen=True)
+class Replay:
+    """A rollout's stored controls executed again in a fresh simulation (`domain.judge_plan`)."""
+
+    verdict: str  # the replayed outcome ("timeout" where the judge ended nothing)
+    same: bool  # same verdict, ending at the same step, as the stored rollout
+    knot_gap: float  # max |replayed knot state - stored knot state| over the knots both have
+    times: np.ndarray  # (m,) sim_time of each kept fine state, knot ends at the recorded sim_time
+    states: np.ndarray  # (m, dx) every `every`-th state of the fine path (and its last)
+
+    def text(self, stored: str) -> str:
+        agree = "the same" if self.same else "DIFFERENT"
+        return (f"replay (same controls, fresh simulation): verdict {self.verdict}, stored {stored}: {agree}; "
+                f"knot states differ by at most {self.knot_gap:.3g}")
+
+
+def _archetype(rr, prim):
+    return getattr(rr, prim["type"])
+
+
+class Scene3D:
+    """A domain that draws itself in 3D from its own simulator (the hand: domains/manip/drawing.py).
+
+    The domain provides `scene_3d(states (T, dx), params)` and `world_3d()`: dicts of named
+    primitives {"type": a rerun archetype name, "frames": {field: (T, m, ...)}, "fixed": {field:
+    value}}, and `scene_3d_trace`, the primitive whose first centre traces a rollout's path.
+    The fine path comes from `judge_plan` (the domain's physics and judge), so recording a
+    rollout also replays it: the same controls in a fresh simulation must give the same verdict.
+    """
+
+    def __init__(self, domain, fps: float = 25.0):
+        self.domain = domain
+        self.trace = getattr(domain, "scene_3d_trace", None)
+        self.every = max(1, int(domain.n_substeps(1.0 / float(fps))))  # physics steps per frame
+        self.state_names = tuple(getattr(domain, "state_names", ()) or (f"s{j}" for j in range(domain.state_dim)))
+
+    def log_world(self, rec, rr):
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        for name, prim in self.domain.world_3d().items():
+            rec.log(f"world/{name}", _archetype(rr, prim).from_fields(**prim["fixed"]), static=True)
+
+    def traced(self, primitives) -> np.ndarray:
+        """(T, 3) the traced point of each frame (the first instance's centre or position)."""
+        frames = primitives[self.trace]["frames"]
+        key = "centers" if "centers" in frames else "positions"
+        return np.asarray(frames[key], float)[:, 0]
+
+    def points(self, states, params) -> np.ndarray:
+        return self.traced(self.domain.scene_3d(np.atleast_2d(states), params))
+
+    def plan_xy(self, x0, controls, durations, params) -> np.ndarray:
+        """The traced point along a plan's fine path (every `every`-th physics step), (m, 3)."""
+        _, fine, _ = self.domain.judge_plan(x0, controls, durations, params)
+        path = np.vstack([np.asarray(x0, float)[None], fine])
+        return self.points(path[_subsample(len(path), self.every)], params)
+
+    def training_point(self, x0, params) -> np.ndarray:
+        return self.points(x0, params)[0]
+
+    def training_path(self, traj) -> np.ndarray:
+        return self.points(traj.states, traj.params)  # the knots: no simulation per oracle call
+
+    def replay(self, rollout) -> Replay:
+        d, n = self.domain, rollout.n_steps
+        x0 = np.asarray(rollout.states[0], float)
+        if n == 0:
+            return Replay(rollout.outcome, True, 0.0, np.zeros(1), x0[None])
+        durations = np.asarray(rollout.durations[:n], float)
+        status, fine, knots = d.judge_plan(x0, rollout.controls[:n], durations, rollout.params)
+        verdict = status or "timeout"
+        both = min(len(knots), n + 1)
+        gap = float(np.max(np.abs(knots[:both] - rollout.states[:both]))) if both else float("nan")
+        same = verdict == rollout.outcome and len(knots) == n + 1
+        path = np.vstack([x0[None], fine])
+        # physics step i of knot k (S_k < i <= S_k + n_k) at t_k + (i - S_k) / n_k * dt_k: knot ends
+        # land on the recorded sim_time (n_k = round(dt_k / timestep) differs from dt_k by < a step)
+        n_sub = np.array([d.n_substeps(dt) for dt in durations])
+        ends = np.cumsum(n_sub)
+        if len(path) > ends[-1] + 1:  # not one row per physics step: show the knots only
+            times, states = np.concatenate([[0.0], np.cumsum(durations)])[:len(knots)], knots
+        else:
+            i = np.arange(len(path))
+            k = np.minimum(np.searchsorted(ends, i, side="left"), n - 1)
+            start = ends[k] - n_sub[k]
+            t_k = np.concatenate([[0.0], np.cumsum(durations)])[k]
+            times = t_k + (i - start) / n_sub[k] * durations[k]
+            keep = _subsample(len(path), self.every)
+            times, states = times[keep], path[keep]
+        return Replay(verdict, same, gap, times, states)
+
+
+def _subsample(length: int, every: int) -> np.ndarray:
+    """Every `every`-th index of `length` rows, and the last."""
+    keep = np.arange(0, length, every)
+    return keep if keep[-1] == length - 1 else np.append(keep, length - 1)
+
+
+def scene_for(domain, fps: float = 25.0):
     """The drawable scene of a domain, or None (then only the scalar series are recorded)."""
     if domain.name.startswith("airplane") and hasattr(domain, "judge_plan"):
         return AirplaneScene(domain)
+    if hasattr(domain, "scene_3d") and hasattr(domain, "world_3d") and hasattr(domain, "judge_plan"):
+        return Scene3D(domain, fps)
     return None
 
 
@@ -221,14 +335,23 @@ def _name_series(rec, rr, entity, names, colors=None, width=None):
     rec.log(entity, rr.SeriesLines(names=list(names), colors=colors, widths=width), static=True)
 
 
-def log_rollout(rec, rr, i, rollout, decisions, scene, colors, reference):
-    """One test rollout: per-step series on `step`/`sim_time`, and its static 2D picture."""
+def log_rollout(rec, rr, i, rollout, decisions, scene, colors, reference, replay=None):
+    """One test rollout: per-step series on `step`/`sim_time`, and its static 2D picture (or,
+    for a 3D scene, its animated 3D scene and what replaying it gave)."""
     base = rollout_entity(i)
     n = rollout.n_steps
     steps, sim_time = _step_times(rollout)
     info = (f"test instance {i}: params {np.round(rollout.params, 3).tolist()}, condition "
             f"{np.round(rollout.condition, 3).tolist()}, outcome {rollout.outcome}, {n} steps, "
             f"control time {1e3 * rollout.control_time_s:.2f} ms")
+    if replay is not None:
+        info += "\n" + replay.text(rollout.outcome)
+        if not replay.same:
+            log.warning("rerun: test instance %d: %s", i, replay.text(rollout.outcome))
+            rec.set_time("step", sequence=n)  # where the stored episode ended
+            rec.set_time("sim_time", duration=float(sim_time[n]))
+            rec.log(f"{base}/replay", rr.TextLog(replay.text(rollout.outcome), level="WARN"))
+            rec.reset_time()
     rec.log(f"{base}/info", rr.TextDocument(info), static=True)
     state_names = scene.state_names if scene else [f"s{j}" for j in range(rollout.states.shape[1])]
     _name_series(rec, rr, f"{base}/state", state_names)
@@ -239,7 +362,9 @@ def log_rollout(rec, rr, i, rollout, decisions, scene, colors, reference):
     _send_series(rec, rr, f"{base}/duration", steps[:n], sim_time[:n], rollout.durations[:n])
     if decisions is not None:
         _log_decisions(rec, rr, base, decisions, steps[:n], sim_time[:n], colors)
-    if scene is not None:
+    if isinstance(scene, Scene3D):
+        _log_rollout_3d(rec, rr, i, rollout, decisions, scene, colors, reference, replay)
+    elif scene is not None:
         _log_rollout_picture(rec, rr, i, rollout, decisions, scene, colors, reference)
 
 
@@ -285,6 +410,51 @@ def _log_rollout_picture(rec, rr, i, rollout, decisions, scene, colors, referenc
                                                  ).partition(np.ones(n + 1, dtype=int)))
 
 
+def _send_frames(rec, rr, entity, prim, index):
+    """A primitive's per-frame fields as one column chunk on `index` (m instances per frame)."""
+    frames = {k: np.asarray(v, float) for k, v in prim["frames"].items()}
+    T, m = next(iter(frames.values())).shape[:2]
+    flat = {k: (list(v.reshape(T * m, *v.shape[2:])) if v.ndim > 3 else v.reshape(T * m, *v.shape[2:]))
+            for k, v in frames.items()}
+    rec.send_columns(entity, indexes=[index],
+                     columns=_archetype(rr, prim).columns(**flat).partition(np.full(T, m)))
+
+
+def _log_rollout_3d(rec, rr, i, rollout, decisions, scene, colors, reference, replay):
+    """The domain's primitives at the knots (`step`) and along the replayed fine path (`sim_time`),
+    and the static path of the traced point, one segment per step in its controller's colour."""
+    world = f"world/{rollout_entity(i)}"
+    n = rollout.n_steps
+    steps, _ = _step_times(rollout)
+    knots = scene.domain.scene_3d(rollout.states[:n + 1], rollout.params)
+    fine = scene.domain.scene_3d(replay.states, rollout.params)
+    for name, prim in knots.items():
+        entity = f"{world}/{name}"
+        rec.log(entity, _archetype(rr, prim).from_fields(**prim.get("fixed", {})), static=True)
+        _send_frames(rec, rr, entity, prim, rr.TimeColumn("step", sequence=steps))
+        _send_frames(rec, rr, entity, fine[name], rr.TimeColumn("sim_time", duration=replay.times))
+    knot_xyz, fine_xyz = scene.traced(knots), scene.traced(fine)
+    selected = decisions.selected if decisions is not None else np.full(n, -1)
+    seg_colors = [tuple(colors[k]) if k >= 0 else ORACLE_VIEWER_RGB for k in selected]
+    _, sim_time = _step_times(rollout)
+    segments = []
+    for t in range(n):  # knot t to knot t + 1 through the fine frames between them
+        inside = (replay.times > sim_time[t]) & (replay.times < sim_time[t + 1])
+        segments.append(np.vstack([knot_xyz[t], fine_xyz[inside], knot_xyz[t + 1]]))
+    rec.log(f"{world}/path", rr.LineStrips3D(segments, colors=seg_colors, radii=0.002,
+                                             labels=[f"controller {k}" for k in selected], show_labels=False),
+            static=True)
+    rec.log(f"{world}/states", rr.Points3D(knot_xyz[:n], colors=seg_colors, radii=0.003), static=True)
+    if decisions is not None and not decisions.covered.all():
+        rec.log(f"{world}/anomalies", rr.Points3D(knot_xyz[:n][~decisions.covered], colors=[ANOMALY_RGB],
+                                                  radii=0.006, labels="anomaly: no controller covers",
+                                                  show_labels=False), static=True)
+    if reference is not None:
+        label, ref_xyz = reference
+        rec.log(f"{world}/oracle", rr.LineStrips3D([ref_xyz], colors=[ORACLE_VIEWER_RGB], radii=0.0015,
+                                                   labels=[label], show_labels=False), static=True)
+
+
 def _event_text(e: dict) -> str:
     where = ", ".join(f"{k} {e[k]}" for k in ("task_index", "step", "pass_index") if k in e)
     verdict = "ok" if e["ok"] else f"failed ({e.get('failure', '?')})"
@@ -299,6 +469,10 @@ def log_training(rec, rr, ledger, generator, scene, colors):
     controller_of = {c.trajectory.states.tobytes(): k for k, c in enumerate(generator.controllers)} \
         if generator is not None else {}
     x0s, x0_colors, n_ok = [], [], 0
+    if isinstance(scene, Scene3D):  # the same pictures in 3D, at the hand's scale
+        points, strips, point_radius, strip_radius = rr.Points3D, rr.LineStrips3D, 0.004, 0.001
+    else:
+        points, strips, point_radius, strip_radius = rr.Points2D, rr.LineStrips2D, 0.5, 0.1
     for e in ledger.events:
         rec.set_time("oracle_call", sequence=e["call"])
         rec.log("training/oracle", rr.TextLog(_event_text(e), level="INFO" if e["ok"] else "WARN"))
@@ -306,24 +480,29 @@ def log_training(rec, rr, ledger, generator, scene, colors):
         rec.log("training/oracle_trajectories", rr.Scalars(float(n_ok)))
         if scene is None:
             continue
-        x0s.append(np.asarray(e["x0"], float)[:2])
+        x0s.append(scene.training_point(e["x0"], np.asarray(e["params"], float)))
         x0_colors.append(REASON_RGB.get(e["reason"], (128, 128, 128)))
-        rec.log("world/training/x0", rr.Points2D(np.array(x0s), colors=x0_colors, radii=0.5))
+        rec.log("world/training/x0", points(np.array(x0s), colors=x0_colors, radii=point_radius))
         path = ledger.directory / f"{e['call']:04d}.npz" if ledger.directory is not None else None
         if e["ok"] and path is not None and path.is_file():
             traj, _ = load_trajectory(path)
             k = controller_of.get(traj.states.tobytes())
             label = f"call {e['call']} ({e['reason']})" + (f" -> controller {k}" if k is not None else "")
             rec.log(f"world/training/trajectories/{e['call']:04d}",
-                    rr.LineStrips2D([scene.plan_xy(traj.states[0], traj.controls, traj.durations, traj.params)],
-                                    colors=[tuple(colors[k]) if k is not None else ORACLE_VIEWER_RGB],
-                                    radii=0.1, labels=[label], show_labels=False))
+                    strips([scene.training_path(traj)],
+                           colors=[tuple(colors[k]) if k is not None else ORACLE_VIEWER_RGB],
+                           radii=strip_radius, labels=[label], show_labels=False))
     rec.reset_time()
 
 
-def _blueprint(rrb, n_rollouts: int, has_scene: bool, has_decisions: bool):
-    """Default layout: the scene and the oracle events on the left, one tab of series per rollout."""
+def _blueprint(rrb, n_rollouts: int, has_scene: bool, has_decisions: bool, world_3d=None):
+    """Default layout: the scene and the oracle events on the left, one tab of series per rollout.
+
+    `world_3d`, the static entities of a 3D scene: then every rollout's path is on the left and
+    each rollout's animated scene atop its tab."""
     tabs = []
+    scene_3d = world_3d is not None
+    world = ["/world"] + [f"/world/{name}" for name in world_3d or ()]  # not every rollout's scene
     for i in range(n_rollouts):
         o = f"/{rollout_entity(i)}"
         views = [rrb.TimeSeriesView(origin=o, contents="$origin/state", name="state"),
@@ -336,9 +515,23 @@ def _blueprint(rrb, n_rollouts: int, has_scene: bool, has_decisions: bool):
                                         name="MMD of the selected controller vs its threshold"),
                      rrb.TimeSeriesView(origin=o, contents=["$origin/mmd", "$origin/threshold"],
                                         name="MMD against every controller, thresholds")] + views
-        tabs.append(rrb.Vertical(*views, name=f"test {i}"))
-    left = [rrb.TextLogView(origin="/training", name="oracle calls (timeline oracle_call)")]
-    if has_scene:
+        if scene_3d:
+            views = [rrb.Spatial3DView(origin="/world", contents=world + [f"/world{o}/**"],
+                                       name=f"test {i} in 3D (timeline sim_time: replayed at log.fps; step: knots)")
+                     ] + views
+            tabs.append(rrb.Vertical(*views, name=f"test {i}", row_shares=[4] + [1] * (len(views) - 1)))
+        else:
+            tabs.append(rrb.Vertical(*views, name=f"test {i}"))
+    replays = [f"/{rollout_entity(i)}/replay" for i in range(n_rollouts)]
+    left = [rrb.TextLogView(origin="/", contents=["/training/**"] + replays,
+                            name="oracle calls (timeline oracle_call), replay warnings")] if scene_3d else \
+        [rrb.TextLogView(origin="/training", name="oracle calls (timeline oracle_call)")]
+    if has_scene and scene_3d:
+        paths = [f"/world/{rollout_entity(i)}/{p}" for i in range(n_rollouts)
+                 for p in ("path", "states", "anomalies", "oracle")]
+        left.insert(0, rrb.Spatial3DView(origin="/world", contents=world + paths + ["/world/training/**"],
+                                         name="scene (3D): every test path, the oracle's trajectories"))
+    elif has_scene:
         left.insert(0, rrb.Spatial2DView(origin="/", contents="/world/**", name="scene (x, y)"))
     return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(*left, row_shares=[3, 1][:len(left)]), rrb.Tabs(*tabs),
                                         column_shares=[3, 2]), collapse_panels=False)
@@ -384,29 +577,32 @@ def _open_stream(rr, run_dir: Path, path: Path, blueprint, spawn: bool):
 
 def record_run(log_cfg, ctx, rollouts, generator) -> Path:
     """Write RUN_DIR/<log.file> (and stream to a spawned viewer with log.spawn=true)."""
+    t0 = time.perf_counter()
     rr = _import_rerun()
     import rerun.blueprint as rrb
 
     domain, run_dir = ctx.domain, Path(ctx.run_dir)
     path = run_dir / log_cfg.get("file", "rollouts.rrd")
-    scene = scene_for(domain)
+    scene = scene_for(domain, float(log_cfg.get("fps", 25.0)))
     decisions = [replay_decisions(generator, r) for r in rollouts] if generator is not None else [None] * len(rollouts)
+    replays = [scene.replay(r) for r in rollouts] if isinstance(scene, Scene3D) else [None] * len(rollouts)
     references = oracle_references(log_cfg, scene, rollouts, generator)
     colors = controller_colors(generator)
-    blueprint = _blueprint(rrb, len(rollouts), scene is not None, generator is not None)
+    world_3d = list(domain.world_3d()) if isinstance(scene, Scene3D) else None
+    blueprint = _blueprint(rrb, len(rollouts), scene is not None, generator is not None, world_3d)
 
     rec = _open_stream(rr, run_dir, path, blueprint, spawn=bool(log_cfg.get("spawn", False)))
     if scene is not None:
         scene.log_world(rec, rr)
     for i, r in enumerate(rollouts):
-        log_rollout(rec, rr, i, r, decisions[i], scene, colors, references[i])
+        log_rollout(rec, rr, i, r, decisions[i], scene, colors, references[i], replays[i])
     log_training(rec, rr, ctx.ledger, generator, scene, colors)
     try:
         rec.flush(timeout_sec=10.0)  # bounded: a viewer that went away must not hang the run
     except RuntimeError as exc:
         log.warning("rerun: %s (the viewer did not take everything; %s is complete)", exc, path)
     rec.disconnect()
-    log.info("rerun recording -> %s (%.2f MB)", path, path.stat().st_size / 1e6)
+    log.info("rerun recording -> %s (%.2f MB, %.1f s)", path, path.stat().st_size / 1e6, time.perf_counter() - t0)
     return path
 
 

@@ -4,6 +4,7 @@ iterations: 4
 beta0: 1.0          # iteration 1 follows the expert
 beta_decay: 0.5     # beta_i = beta0 * beta_decay^i
 min_intervals: 2    # smallest knot budget of a label's plan
+tasks_per_iteration: null   # null: every training task each iteration; k: a random k of them (each label is an oracle call)
 regressor_name: rf
 regressor:
   _target_: toil.learners.forest.RandomForest

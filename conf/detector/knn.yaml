@@ -8,3 +8,4 @@ condition_weight: null
 sticky: null
 progress: null
 knot_query: null
+fallback: null       # least_score (the paper) | nearest_knot: used when no controller covers

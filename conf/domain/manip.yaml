@@ -7,11 +7,13 @@ mass: 0.4                # kg
 goal: [0.2, 0.0]         # where the cylinder's base centre must end (the cylinder starts at [0, 0])
 radius_range: [0.03, 0.04]   # setting=partial: o = (r, l) ~ uniform over these ranges
 length_range: [0.13, 0.17]
+com_clip: 0.95           # observable: alpha uniform over the cylinder's volume within this x r of its axis (beyond ~0.98 r it tips over by itself)
 posterior_clip: 0.85     # P(alpha | o) is clipped radially to this x r (a COM on the rim balances the cylinder on its edge)
 dt_range: [0.02, 1.0]    # a knot's duration dt, s
 fixed_com: null          # [cx, cy, cz]: every task uses this COM (must lie inside the cylinder)
 feedback_gain: 1.0       # local controllers shift the palm target by this x the cylinder's planar deviation
 n_threads: 2             # mujoco.rollout threads
+fingertip_features: false  # true: the 3 fingertips' positions relative to the cylinder (9 features, pytorch-kinematics; docs/manip.md)
 tolerances:              # success and violations (docs/manip.md)
   goal_tolerance: 0.02   # base centre within this of the goal (m), resting on the table
   final_tilt: 10.0       # deg, at the end
@@ -26,3 +28,4 @@ selection:               # TOIL's selection variant here (detector.<key>=... win
   sticky: true           # keep the current controller while it covers, and when none covers (paper: false)
   progress: true         # a kept controller's knot advances along its plan (paper: nearest knot by state)
   knot_query: true       # a forest / MLP feed-forward is queried at its knot, so it advances too
+  fallback: nearest_knot # when nothing covers (step 0: the home state, where no kernel window reaches): the nearest knot's controller (paper: least MMD)

@@ -23,10 +23,13 @@ import numpy as np
 
 from domains.manip import judge as judging
 from domains.manip.model import (CTRL, N_HAND, NQ, NV, OBJ_LINVEL, OBJ_POS, OBJ_QUAT, STATE_DIM,
-                                 TIP_SITES, HandGeometry, ModelCache, Simulator, ramp_controls)
+                                 TIP_SITES, HandGeometry, ModelCache, Simulator, model_xml, ramp_controls)
 from domains.manip.plans import Scene
 from toil.domain import StepResult, Task
 from toil.errors import ConfigError
+
+# state columns copied into the features as they are: servo targets, palm position, cylinder position
+_PLAIN_FEATURES = np.r_[np.arange(STATE_DIM)[CTRL], 0:3, np.arange(STATE_DIM)[OBJ_POS]]
 
 HOME = np.array([-0.15, 0.0, 0.35, 0.0, 0.0, 0.0] + [0.0] * 8)
 
@@ -64,7 +67,8 @@ class ManipDomain:
     def __init__(self, radius=0.035, length=0.16, mass=0.4, goal=(0.2, 0.0),
                  radius_range=(0.03, 0.04), length_range=(0.13, 0.17), dt_range=(0.02, 1.0),
                  tolerances=None, hand=None, feedback_gain=1.0, fixed_com=None, n_threads=2,
-                 posterior_clip=0.85, selection=None, bandwidth_candidates=None):
+                 posterior_clip=0.85, com_clip=0.95, selection=None, bandwidth_candidates=None,
+                 fingertip_features=False):
         self.radius = _number("domain.radius", radius, 0.0, 0.06)
         self.length = _number("domain.length", length, 0.0, 0.2)
         self.mass = _number("domain.mass", mass, 0.0, 5.0)
@@ -82,13 +86,19 @@ class ManipDomain:
         self.feedback_gain = _number("domain.feedback_gain", feedback_gain, 0.0, 2.0, strict_lo=False)
         self.fixed_com = None if fixed_com is None else self.validate_com(fixed_com, self.radius, self.length)
         self.posterior_clip = _number("domain.posterior_clip", posterior_clip, 0.0, 1.0)
+        self.com_clip = _number("domain.com_clip", com_clip, 0.0, 1.0)
         self.n_threads = int(_number("domain.n_threads", n_threads, 0.0, 64))
         self.selection = self._validate_selection(selection)
         self.bandwidth_candidates = self._validate_candidates(bandwidth_candidates)
+        if not isinstance(fingertip_features, bool):
+            raise ConfigError("domain.fingertip_features", fingertip_features, "expected true or false")
+        self.fingertip_features = fingertip_features
+        self._kinematics = None  # built on first use: only fingertip features import pytorch-kinematics
         self.x0 = np.concatenate([HOME, [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], np.zeros(NV), HOME])
         self.models = ModelCache(self.mass, self.goal, self.hand)
         self._sim = None
         self.ranges = np.asarray(self.model_for(self.nominal_params()).actuator_ctrlrange, float)
+        self._ctrl_low, self._ctrl_high = self.ranges[:, 0].copy(), self.ranges[:, 1].copy()
         self._push_geometry = self._measure_push_geometry()
 
     # -- validation ----------------------------------------------------------------------
@@ -106,7 +116,8 @@ class ManipDomain:
             raise ConfigError("domain.goal", goal, "outside the palm's reach: x in [-0.2, 0.4], |y| <= 0.25")
         return g
 
-    SELECTION = {"condition_weight": 5.0, "sticky": True, "progress": True, "knot_query": True}
+    SELECTION = {"condition_weight": 5.0, "sticky": True, "progress": True, "knot_query": True,
+                 "fallback": "nearest_knot"}
 
     def _validate_selection(self, selection) -> dict:
         """TOIL's selection variant for the hand (`domain.selection`, docs/manip.md); a
@@ -117,6 +128,10 @@ class ManipDomain:
                 raise ConfigError(f"domain.selection.{key}", value, f"expected one of {', '.join(out)}")
             if key == "condition_weight":
                 out[key] = _number("domain.selection.condition_weight", value, 0.0)
+            elif key == "fallback":
+                if value not in ("least_score", "nearest_knot"):
+                    raise ConfigError("domain.selection.fallback", value, "expected least_score or nearest_knot")
+                out[key] = value
             elif not isinstance(value, bool):
                 raise ConfigError(f"domain.selection.{key}", value, "expected true or false")
             else:
@@ -167,6 +182,17 @@ class ManipDomain:
         if self._sim is None:
             self._sim = Simulator(self.n_threads)
         return self._sim
+
+    @property
+    def kinematics(self):
+        """Fingertip forward kinematics (pytorch-kinematics, domains/manip/kinematics.py), built
+        on first use from the nominal instance's MJCF (the hand does not depend on the cylinder)."""
+        if self._kinematics is None:
+            from domains.manip.kinematics import FingertipKinematics  # imports pytorch-kinematics (2 s)
+
+            p = self.nominal_params()
+            self._kinematics = FingertipKinematics(model_xml(p[3], p[4], p[:3], self.mass, self.goal, self.hand))
+        return self._kinematics
 
     def model_for(self, params):
         cx, cy, cz, r, l = np.asarray(params, float)
@@ -234,14 +260,18 @@ class ManipDomain:
 
     # -- the Domain protocol ---------------------------------------------------------------
     def sample_tasks(self, n: int, rng: np.random.Generator) -> list[Task]:
-        """Observable: alpha uniform over the cylinder's volume (or `fixed_com`)."""
+        """Observable: alpha uniform over the cylinder's volume within `com_clip` x r of its axis
+        (or `fixed_com`). Beyond about 0.98 r the resting cylinder tips over by itself in
+        MuJoCo before the hand touches it (measured: at 0.985 r half the angles tipped within
+        1 s, at r all of them, at 0.98 r none in 6 s), so no plan can succeed there; the three
+        online-oracle failures of an earlier 50-instance run were all such COMs."""
         r, l = self.radius, self.length
         tasks = []
         for _ in range(n):
             if self.fixed_com is not None:
                 com = self.fixed_com.copy()
             else:
-                rho, phi = r * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
+                rho, phi = self.com_clip * r * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
                 com = np.array([rho * np.cos(phi), rho * np.sin(phi), rng.uniform(0, l)])
             tasks.append(Task(params=np.concatenate([com, [r, l]]), condition=com))
         return tasks
@@ -266,13 +296,30 @@ class ManipDomain:
 
     def features(self, states: np.ndarray, condition: np.ndarray) -> np.ndarray:
         """Servo targets (14), palm position (3), cylinder position (3), axis tilt (2), cylinder
-        velocity (3), and the condition: 25 + len(condition) columns."""
-        s = np.atleast_2d(states)
-        q = s[:, OBJ_QUAT]
-        axis_xy = np.column_stack([2 * (q[:, 1] * q[:, 3] + q[:, 0] * q[:, 2]),
-                                   2 * (q[:, 2] * q[:, 3] - q[:, 0] * q[:, 1])])
-        cond = np.broadcast_to(np.asarray(condition, float), (len(s), len(condition)))
-        return np.concatenate([s[:, CTRL], s[:, :3], s[:, OBJ_POS], axis_xy, s[:, OBJ_LINVEL], cond], axis=1)
+        velocity (3), with `fingertip_features` the three fingertips' positions relative to the
+        cylinder's base centre (9: tip 1 xyz, tip 2 xyz, tip 3 xyz, forward kinematics of qpos),
+        and the condition last (`condition_weight` scales the last len(condition) columns):
+        25 (+ 9) + len(condition) columns."""
+        # this runs at every step of a rollout (the per-step hot path): one state is one concatenate
+        s = np.atleast_2d(np.asarray(states, float))
+        cond = np.asarray(condition, float).reshape(-1)
+        if len(s) == 1 and not self.fingertip_features:
+            s0 = s[0]
+            q0, q1, q2, q3 = s0[OBJ_QUAT].tolist()
+            return np.concatenate((s0[CTRL], s0[0:3], s0[OBJ_POS], (2 * (q1 * q3 + q0 * q2), 2 * (q2 * q3 - q0 * q1)),
+                                   s0[OBJ_LINVEL], cond))[None]
+        n_tips = 9 if self.fingertip_features else 0
+        out = np.empty((len(s), 25 + n_tips + len(cond)))
+        out[:, :20] = s[:, _PLAIN_FEATURES]
+        q0, q1, q2, q3 = (s[:, OBJ_QUAT.start + i] for i in range(4))
+        out[:, 20] = 2 * (q1 * q3 + q0 * q2)  # the axis's tilt towards x and y
+        out[:, 21] = 2 * (q2 * q3 - q0 * q1)
+        out[:, 22:25] = s[:, OBJ_LINVEL]
+        if n_tips:
+            tips = self.kinematics.tip_positions(s[:, :N_HAND]) - s[:, None, OBJ_POS]
+            out[:, 25:34] = tips.reshape(len(s), -1)
+        out[:, 25 + n_tips:] = cond
+        return out
 
     def state_difference(self, states: np.ndarray, reference: np.ndarray) -> np.ndarray:
         return np.asarray(states, float) - reference
@@ -298,8 +345,8 @@ class ManipDomain:
         return fine[:, -1]
 
     def clip_control(self, control, duration, nominal_duration):
-        u = np.clip(np.asarray(control, float), self.ranges[:, 0], self.ranges[:, 1])
-        return u, float(np.clip(duration, *self.dt_range))
+        u = np.minimum(np.maximum(np.asarray(control, float), self._ctrl_low), self._ctrl_high)
+        return u, min(max(float(duration), self.dt_range[0]), self.dt_range[1])
 
     def lqr_weights(self) -> dict:
         """Diagonals for a TVLQR learner (not used by default: see `feedback_gains`)."""
@@ -339,7 +386,30 @@ class ManipDomain:
         fine, _, _, ends = self.simulate([params], x0[None], np.asarray(controls)[None], np.asarray(durations)[None])
         return np.vstack([x0[None], fine[0][ends[0]]])
 
+    # -- drawing: the 3D view of a rerun recording (log=rerun; domains/manip/drawing.py) ----
+    scene_3d_trace = "cylinder"  # the primitive whose centre the recording draws as a rollout's path
+
+    def scene_3d(self, states, params) -> dict:
+        """Named 3D primitives (cylinder, palm, fingers, fingertips) at every state (T, 55), from
+        MuJoCo's forward kinematics of this instance's model."""
+        from domains.manip import drawing
+
+        return drawing.scene_frames(self.model_for(params), states, self.hand.finger_radius)
+
+    def world_3d(self) -> dict:
+        """The static 3D world: table outline, goal and its tolerance circle."""
+        from domains.manip import drawing
+
+        return drawing.world_primitives(self.goal, self.tol.goal_tolerance, self.hand.table_half)
+
     # -- reporting -------------------------------------------------------------------------
-    def lifted(self, states: np.ndarray) -> bool:
-        """Whether a rollout lifted the cylinder (its base rose above `lift_height`)."""
-        return bool(np.max(np.asarray(states)[..., OBJ_POS.start + 2]) > self.tol.lift_height)
+    def lifted(self, states: np.ndarray, params=None) -> bool:
+        """Whether a rollout lifted the cylinder: its lowest point rose above `lift_height`.
+
+        The lowest point of the base rim is z_base - r sin(tilt), so a cylinder that tips
+        (whose base centre rises by up to r) does not count as lifted. Without `params` the
+        largest radius of either setting is assumed (the stricter test)."""
+        s = np.atleast_2d(np.asarray(states, float))
+        r = float(params[3]) if params is not None else max(self.radius, self.radius_range[1])
+        lowest = s[:, OBJ_POS.start + 2] - r * np.sin(np.radians(judging.tilt_deg(s)))
+        return bool(np.max(lowest) > self.tol.lift_height)

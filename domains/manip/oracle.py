@@ -10,7 +10,10 @@ score is its effort (integral of |qdot|^2, angles weighted, plus finger torque^2
 over samples, plus a failure penalty with shaped terms for every sample it fails on.
 
 Only a plan re-judged by `domain.judge_plan` as reaching the goal under every sample is
-returned (for a known alpha: the true one); otherwise an `OracleFailure`.
+returned (for a known alpha: the true one); otherwise an `OracleFailure`. A robust plan
+carries its knot states under every sample (`info["sample_states"]`, `info["posterior_samples"]`):
+TOIL fits one local controller per sample, so a rollout under any of them is tracked by the
+controller whose states it follows, not only by the sample mean's.
 """
 
 from __future__ import annotations
@@ -153,11 +156,13 @@ class ManipCMAOracle:
         for s in samples:
             if self.domain.judge_plan(x0, targets, durations, s)[0] != "goal":
                 return None
-        if robust:  # every sample keeps the whole plan; the reference states are the mean's
-            return targets, durations, self.domain.knot_states(x0, targets, durations, params_for_states)
+        if robust:  # every sample keeps the whole plan; the reference states are the mean's, and
+            # each sample's own knot states make one local controller each (toil.settings.local_trajectories)
+            per_sample = np.stack([self.domain.knot_states(x0, targets, durations, s) for s in samples])
+            return targets, durations, self.domain.knot_states(x0, targets, durations, params_for_states), per_sample
         _, _, knots = self.domain.judge_plan(x0, targets, durations, params_for_states)
         n = len(knots) - 1  # the episode ends at the first knot at the goal: so does the plan
-        return targets[:n], durations[:n], knots
+        return targets[:n], durations[:n], knots, None
 
     def solve(self, x0, task: Task, rng: np.random.Generator | None = None):
         t0 = time.perf_counter()
@@ -190,9 +195,11 @@ class ManipCMAOracle:
             return OracleFailure(reason=f"no plan succeeded under all {len(samples)} centres of mass "
                                         f"({', '.join(str(a['family']) + ': ' + str(a['evaluations']) + ' evaluated' for a in attempts)})",
                                  info={"attempts": attempts, "solve_time_s": elapsed})
-        score, effort, family, z, (targets, durations, knots) = best
+        score, effort, family, z, (targets, durations, knots, sample_states) = best
         info = {"family": family, "score": float(score), "effort": float(effort),
                 "parameters": plans.FAMILIES[family].physical(z), "z": np.asarray(z), "attempts": attempts,
                 "n_samples": len(samples), "robust": robust, "solve_time_s": elapsed}
+        if robust:  # the plan's state trajectory under every centre of mass it was verified for
+            info.update(posterior_samples=samples, sample_states=sample_states)
         return Trajectory(states=knots, controls=targets, durations=durations,
                           params=reference, condition=np.asarray(task.condition, float), info=info)

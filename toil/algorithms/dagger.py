@@ -18,6 +18,7 @@ import logging
 import time
 
 import numpy as np
+from omegaconf import OmegaConf
 
 from toil.algorithms.supervised import fit_policy, initial_trajectories, trajectory_pairs
 from toil.errors import ConfigError
@@ -28,7 +29,7 @@ from toil.rollout import rollout
 log = logging.getLogger(__name__)
 
 
-def mixture_rollouts(ctx, learner, beta, min_intervals, iteration):
+def mixture_rollouts(ctx, learner, beta, min_intervals, iteration, task_indices=None):
     """Execute the beta-mixture on every training task in lock-step; label every visited state.
 
     At each step the labels of all still-running tasks are independent oracle calls, solved
@@ -36,19 +37,22 @@ def mixture_rollouts(ctx, learner, beta, min_intervals, iteration):
     from its own stream, so results do not depend on how calls are batched.
     """
     domain, cfg = ctx.domain, ctx.cfg
-    n_intervals = int(cfg.oracle.n_knots) - 1
+    # an oracle with a knot budget (the airplane's NLP) labels with the remaining budget; one
+    # whose plans have their own structure (the hand's push/lift families) plans as it would
+    budget = OmegaConf.select(cfg, "oracle.n_knots", default=None)
+    n_intervals = None if budget is None else int(budget) - 1
     tasks = ctx.train_tasks
     states = [np.asarray(domain.x0, float) for _ in tasks]
     coins = [np.random.default_rng([cfg.seed, 3, iteration, k]) for k in range(len(tasks))]
-    running = list(range(len(tasks)))
+    running = list(range(len(tasks))) if task_indices is None else sorted(int(k) for k in task_indices)
     X, Y = [], []
     for step in range(cfg.max_steps):
         if not running:
             break
-        n = max(n_intervals - step, min_intervals)
+        n_knots = None if n_intervals is None else max(n_intervals - step, min_intervals) + 1
         labels = ctx.ledger.solve_many([CallSpec(states[k], tasks[k], "dagger_label",
                                                  {"task_index": k, "step": step, "iteration": iteration},
-                                                 n_knots=n + 1) for k in running])
+                                                 n_knots=n_knots) for k in running])
         still = []
         for k, label in zip(running, labels):
             condition = tasks[k].condition
@@ -80,6 +84,10 @@ def run(ctx):
     algo = ctx.cfg.algo
     if algo.iterations < 1 or not 0 <= algo.beta0 <= 1 or not 0 <= algo.beta_decay <= 1:
         raise ConfigError("algo", dict(algo), "need iterations >= 1 and beta0, beta_decay in [0, 1]")
+    per_iteration = algo.get("tasks_per_iteration")
+    if per_iteration is not None and (isinstance(per_iteration, bool) or not isinstance(per_iteration, int)
+                                      or per_iteration < 1):
+        raise ConfigError("algo.tasks_per_iteration", per_iteration, "expected null (every training task) or an integer >= 1")
     t0 = time.perf_counter()
     prototype = instantiate(algo.regressor, _convert_="all")
     # D0: the initial trajectories, as the supervised baseline
@@ -89,7 +97,12 @@ def run(ctx):
     candidates = [(validation_success(ctx, learner), 0, learner)]
     for i in range(algo.iterations):
         beta = algo.beta0 * algo.beta_decay ** i
-        Xi, Yi = mixture_rollouts(ctx, learner, beta, algo.min_intervals, i)
+        # a label is a full oracle call: where each costs seconds (the hand), an iteration may
+        # roll out a random subset of the training tasks (`algo.tasks_per_iteration`)
+        subset = None
+        if per_iteration is not None and per_iteration < len(ctx.train_tasks):
+            subset = np.random.default_rng([ctx.cfg.seed, 4, i]).choice(len(ctx.train_tasks), per_iteration, replace=False)
+        Xi, Yi = mixture_rollouts(ctx, learner, beta, algo.min_intervals, i, subset)
         if Xi:
             X, Y = np.vstack([X, Xi]), np.vstack([Y, Yi])
         learner = fit_policy(ctx.domain, scaler, prototype, X, Y)

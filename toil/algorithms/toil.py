@@ -99,7 +99,8 @@ def choose_bandwidth(generator: TrajectoryGenerator, detector_cfg, val_tasks, ma
     return tied[(len(tied) - 1) // 2]  # the middle of the best plateau: robust to either edge
 
 
-SELECTION_KEYS = {"condition_weight": 1.0, "sticky": False, "progress": False, "knot_query": False}
+SELECTION_KEYS = {"condition_weight": 1.0, "sticky": False, "progress": False, "knot_query": False,
+                  "fallback": "least_score"}
 
 
 def selection_config(detector_cfg, domain) -> dict:
