@@ -214,3 +214,5 @@ def test_reuse_oracle_from_answers_identical_questions_and_charges_their_time(tm
     assert len(list((second / "oracle").glob("*.npz"))) == len(list((first / "oracle").glob("*.npz")))
     bad = train(f"hydra.run.dir={tmp_path / 'bad'}", *small, f"reuse_oracle_from=[{tmp_path / 'nowhere'}]")
     assert bad.returncode == 2 and "reuse_oracle_from" in bad.stderr
+    other = train(f"hydra.run.dir={tmp_path / 'other'}", *small, f"reuse_oracle_from=[{first}]", "oracle.n_knots=12")
+    assert other.returncode == 2 and "oracle.n_knots" in other.stderr  # another oracle's answers are refused

@@ -90,6 +90,30 @@ def reuse_dirs(cfg: DictConfig) -> list[Path]:
     return [Path(r) if Path(r).name == "oracle" else Path(r) / "oracle" for r in runs]
 
 
+# domain keys that change no oracle answer (how a run learns, reports or threads its solves)
+_ANSWER_NEUTRAL_DOMAIN_KEYS = {"n_threads", "fingertip_features", "selection", "bandwidth_candidates", "com_clip",
+                               "feedback_gain"}
+
+
+def check_same_oracle(cfg: DictConfig, run: Path):
+    """A saved answer may stand in for a solve only if the same oracle on the same dynamics gave
+    it: the other run's `oracle` and `domain` configs (but keys no answer depends on) must match."""
+    saved = next((p for p in (run / ".hydra" / "config.yaml", run / "config.yaml") if p.exists()), None)
+    if saved is None:
+        raise ConfigError("reuse_oracle_from", str(run), "has no .hydra/config.yaml or config.yaml to compare with")
+    other = OmegaConf.load(saved)
+    for group in ("oracle", "domain"):
+        mine = OmegaConf.to_container(cfg[group], resolve=True)
+        theirs = OmegaConf.to_container(other[group], resolve=True)
+        for key in sorted(set(mine) | set(theirs)):
+            if group == "domain" and key in _ANSWER_NEUTRAL_DOMAIN_KEYS:
+                continue
+            if mine.get(key) != theirs.get(key):
+                raise ConfigError("reuse_oracle_from", str(run),
+                                  f"was solved with {group}.{key}={theirs.get(key)!r}, this run has {mine.get(key)!r}: "
+                                  "its answers are not this oracle's")
+
+
 def charge_reused_calls(metrics: dict, ledger) -> dict:
     """An answer reused from another run is still this run's oracle call: its solve time is
     added to the training time, as if it had been solved again."""
@@ -112,6 +136,7 @@ def validate_config(cfg: DictConfig):
     for run in reuse_dirs(cfg):
         if not run.is_dir():
             raise ConfigError("reuse_oracle_from", str(run.parent), "expected run directories that hold an oracle/ folder")
+        check_same_oracle(cfg, run.parent)
     if cfg.algo.name not in ALGORITHMS:
         raise ConfigError("algo", cfg.algo.name, f"valid algorithms are {', '.join(ALGORITHMS)}")
     bw = cfg.detector.get("bandwidth", "auto")  # detectors without a bandwidth (knn) have none
