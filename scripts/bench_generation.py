@@ -28,12 +28,12 @@ import numpy as np  # noqa: E402
 
 
 def load_run(run: Path):
-    from omegaconf import OmegaConf
+    from toil.cli import saved_run_config
 
-    for candidate in (run / "config.yaml", run / ".hydra" / "config.yaml"):
-        if candidate.exists():
-            return OmegaConf.load(candidate)
-    sys.exit(f"error: {run} has no config.yaml or .hydra/config.yaml (not a run directory)")
+    cfg = saved_run_config(run)
+    if cfg is None:
+        sys.exit(f"error: {run} has no .hydra/config.yaml or config.yaml (not a run directory)")
+    return cfg
 
 
 def generation_times(generator, tasks, max_steps: int, repeats: int) -> tuple[np.ndarray, list]:

@@ -43,12 +43,12 @@ def run_dirs(paths: list[str]) -> list[Path]:
 
 
 def load_config(run: Path):
-    from omegaconf import OmegaConf
+    from toil.cli import saved_run_config
 
-    for candidate in (run / "config.yaml", run / ".hydra" / "config.yaml"):
-        if candidate.exists():
-            return OmegaConf.load(candidate)
-    sys.exit(f"error: {run} has no config.yaml or .hydra/config.yaml")
+    cfg = saved_run_config(run)
+    if cfg is None:
+        sys.exit(f"error: {run} has no .hydra/config.yaml or config.yaml (not a run directory)")
+    return cfg
 
 
 def lifted_per_rollout(domain, rollouts) -> np.ndarray:

@@ -82,6 +82,15 @@ def _int_at_least(cfg, key: str, lo: int):
     return value
 
 
+def saved_run_config(run: Path):
+    """The config a run directory was made with: `.hydra/config.yaml` (train.py) or
+    `config.yaml` (an algorithm's sub-directory of a benchmark run); None if neither exists."""
+    for candidate in (Path(run) / ".hydra" / "config.yaml", Path(run) / "config.yaml"):
+        if candidate.exists():
+            return OmegaConf.load(candidate)
+    return None
+
+
 def reuse_dirs(cfg: DictConfig) -> list[Path]:
     """The oracle folders of the runs named by `reuse_oracle_from` (a run dir, or its oracle/)."""
     runs = OmegaConf.select(cfg, "reuse_oracle_from", default=None) or []
@@ -98,10 +107,9 @@ _ANSWER_NEUTRAL_DOMAIN_KEYS = {"n_threads", "fingertip_features", "selection", "
 def check_same_oracle(cfg: DictConfig, run: Path):
     """A saved answer may stand in for a solve only if the same oracle on the same dynamics gave
     it: the other run's `oracle` and `domain` configs (but keys no answer depends on) must match."""
-    saved = next((p for p in (run / ".hydra" / "config.yaml", run / "config.yaml") if p.exists()), None)
-    if saved is None:
+    other = saved_run_config(run)
+    if other is None:
         raise ConfigError("reuse_oracle_from", str(run), "has no .hydra/config.yaml or config.yaml to compare with")
-    other = OmegaConf.load(saved)
     for group in ("oracle", "domain"):
         mine = OmegaConf.to_container(cfg[group], resolve=True)
         theirs = OmegaConf.to_container(other[group], resolve=True)

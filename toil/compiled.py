@@ -413,16 +413,21 @@ class NotCompilable(Exception):
     """The generator has a part the kernels do not know; the reference path is used."""
 
 
+def _compilable_parts(generator):
+    """(controllers, stacked detector) of a generator the kernels can serve, or NotCompilable."""
+    if not generator.controllers:
+        raise NotCompilable("no controllers")
+    selector = generator.selector
+    if getattr(selector, "kind", None) not in KIND_CODES:
+        raise NotCompilable(f"detector kind {getattr(selector, 'kind', None)!r}")
+    return generator.controllers, selector
+
+
 class CompiledPolicy:
     """A generator's controllers as padded arrays, and the kernels that act on them."""
 
     def __init__(self, generator, spec: HotPathSpec):
-        controllers = generator.controllers
-        if not controllers:
-            raise NotCompilable("no controllers")
-        selector = generator.selector
-        if getattr(selector, "kind", None) not in KIND_CODES:
-            raise NotCompilable(f"detector kind {getattr(selector, 'kind', None)!r}")
+        controllers, selector = _compilable_parts(generator)
         domain = generator.domain
         dx = domain.state_dim
         conds = [np.asarray(c.trajectory.condition, float) for c in controllers]
@@ -516,12 +521,7 @@ class RowKernels:
     """
 
     def __init__(self, generator):
-        controllers = generator.controllers
-        if not controllers:
-            raise NotCompilable("no controllers")
-        selector = generator.selector
-        if getattr(selector, "kind", None) not in KIND_CODES:
-            raise NotCompilable(f"detector kind {getattr(selector, 'kind', None)!r}")
+        controllers, selector = _compilable_parts(generator)
         cond_dim = len(np.atleast_1d(controllers[0].trajectory.condition))
         d = selector.data_np.shape[2]
         self.sel = CompiledPolicy._selection_tables(generator, selector, d, d - cond_dim)
