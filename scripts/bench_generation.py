@@ -4,7 +4,8 @@
     python scripts/bench_generation.py RUN_DIR [--n-oracle 10] [--repeats 3]
 
 RUN_DIR: a `train.py` run directory (or a benchmark's `toil/` sub-directory) holding
-`generator.npz`. Any domain and setting. On one thread, on this machine, now:
+`generator.npz`. Any domain and setting. On this machine, now (the generator on one thread,
+the oracle as the run shipped it, e.g. the hand's `domain.n_threads=2`, unless --oracle-threads):
   1. the generator's generation time per test trajectory (the sum of its per-step policy calls
      in a closed-loop rollout, as `metrics.json` reports it), on the fast path it uses (compiled
      kernels where they apply) and on the reference path (torch MMD, the regressors' own
@@ -54,6 +55,8 @@ def main(argv=None):
     parser.add_argument("run")
     parser.add_argument("--n-oracle", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--oracle-threads", type=int, default=None,
+                        help="the oracle's simulator threads (default: the run's domain.n_threads, as shipped)")
     args = parser.parse_args(argv)
     if args.n_oracle < 1 or args.repeats < 1:
         sys.exit(f"error: --n-oracle {args.n_oracle} and --repeats {args.repeats} must be >= 1")
@@ -69,8 +72,9 @@ def main(argv=None):
     torch.set_num_threads(1)
     cfg = load_run(run)
     domain = build_domain(cfg)
-    if hasattr(domain, "n_threads"):
-        domain.n_threads = 1  # the oracle on one thread too, like the generator
+    oracle_threads = getattr(domain, "n_threads", None)
+    if oracle_threads is not None and args.oracle_threads is not None:
+        domain.n_threads = oracle_threads = args.oracle_threads
     test = make_tasks(domain, cfg)[2]
     generator = TrajectoryGenerator.load(run / "generator.npz", domain)
     fast, rollouts = generation_times(generator, test, int(cfg.max_steps), args.repeats)
@@ -84,13 +88,16 @@ def main(argv=None):
         solve.append(time.perf_counter() - t0)
     solve = np.array(solve)
     result = {"run": str(run), "domain": domain.name, "setting": cfg.setting.name, "n_test": len(test),
+              "oracle_threads": oracle_threads,
               "generation_fast_mean_s": float(fast.mean()), "generation_fast_median_s": float(np.median(fast)),
               "generation_reference_mean_s": float(reference.mean()),
               "generation_reference_median_s": float(np.median(reference)),
               "fast_equals_reference": bool(same), "success": int(sum(r.success for r in rollouts)),
               "oracle_n": len(solve), "oracle_mean_s": float(solve.mean()), "oracle_median_s": float(np.median(solve)),
               "speedup_mean": float(solve.mean() / fast.mean()), "speedup_median": float(np.median(solve) / np.median(fast))}
-    print(f"`python scripts/bench_generation.py {run}` ({domain.name}, {cfg.setting.name}; one thread)\n")
+    threads = "" if oracle_threads is None else f", the oracle's simulator on {oracle_threads} thread(s)"
+    print(f"`python scripts/bench_generation.py {' '.join(sys.argv[1:])}` ({domain.name}, {cfg.setting.name}; "
+          f"the generator on one thread{threads})\n")
     print("| what | mean | median | speed-up vs the online oracle (mean / median) |")
     print("|---|---|---|---|")
     print(f"| online oracle, {len(solve)} solves | {solve.mean():.3f} s | {np.median(solve):.3f} s | 1x |")

@@ -261,3 +261,17 @@ def test_robust_plan_carries_its_states_under_every_sample_and_toil_fits_one_con
     for p in parts:  # each sample's knot states are the plan executed under that sample
         np.testing.assert_array_equal(p.states, domain.knot_states(domain.x0, plan.controls, plan.durations, p.params))
         assert np.array_equal(p.condition, task.condition)
+
+
+def test_compiled_feature_row_equals_features_and_scaling(domain):
+    from toil.generator import FeatureScaler
+
+    rng = np.random.default_rng(4)
+    states = domain.x0 + rng.normal(0.0, 0.2, (50, STATE_DIM))
+    cond = rng.normal(0.0, 0.02, 3)
+    scaler = FeatureScaler(5.0, 3).fit(domain.features(states, cond))
+    fast = domain.feature_row_kernel()
+    for s in states:
+        np.testing.assert_array_equal(fast(s, cond, scaler.mean_, scaler.scale_),
+                                      scaler.transform(domain.features(s[None], cond))[0])
+    assert ManipDomain(fingertip_features=True).feature_row_kernel() is None

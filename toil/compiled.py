@@ -391,6 +391,68 @@ def nearest_controller(row, sel):
 
 
 @njit(cache=True)
+def _rule_select(row, prev, prev_knot, flags, sel):
+    """The stateful selection rule (`SelectionRule`: sticky, progress, fallback) in one call;
+    the same decisions as `TrajectoryGenerator._select_with_rule`. (k, covered, knot)."""
+    data, sizes, thr = sel[1], sel[2], sel[6]
+    sticky, progress, nearest_fallback = flags[0] == 1, flags[1] == 1, flags[3] == 1
+    keep = sticky and 0 <= prev < sizes.shape[0]
+    if keep and score_one(row, prev, sel) <= thr[prev] + _COVER_TOL:
+        k, covered, base_k, base_knot = prev, True, -1, -1
+    else:
+        k, covered = _select(row, sel)
+        base_k, base_knot = k, _nearest_knot(row, k, data, sizes)
+        if keep and not covered:
+            k = prev  # none covers: keep the current one
+        elif not covered and nearest_fallback:
+            k, base_knot = nearest_controller(row, sel)
+            base_k = k
+    if progress and k == prev:
+        knot = min(prev_knot + 1, sizes[k] - 1)
+    elif k == base_k:
+        knot = base_knot
+    else:
+        knot = _nearest_knot(row, k, data, sizes)
+    return k, covered, knot
+
+
+@njit(cache=True)
+def _knot_query_row(row, k, knot, sel, cond_dim):
+    """Controller k's feature row at its knot with the current condition columns."""
+    data, sizes = sel[1], sel[2]
+    q = data[k, min(knot, sizes[k] - 1)].copy()
+    d = q.shape[0]
+    for i in range(d - cond_dim, d):
+        q[i] = row[i]
+    return q
+
+
+@njit(cache=True)
+def rule_step_forest(row, prev, prev_knot, flags, sel, forest, n_out, cond_dim):
+    """Stateful selection + the selected forest's feed-forward (at its knot with `knot_query`)."""
+    k, covered, knot = _rule_select(row, prev, prev_knot, flags, sel)
+    q = _knot_query_row(row, k, knot, sel, cond_dim) if flags[2] == 1 else row
+    w = np.zeros(n_out)
+    _forest_predict(q, k, forest, w)
+    return k, covered, knot, w
+
+
+@njit(cache=True)
+def rule_step_mlp(row, prev, prev_knot, flags, sel, mlp, n_out, cond_dim):
+    k, covered, knot = _rule_select(row, prev, prev_knot, flags, sel)
+    q = _knot_query_row(row, k, knot, sel, cond_dim) if flags[2] == 1 else row
+    w = np.zeros(n_out)
+    _mlp_predict(q, k, mlp, w)
+    return k, covered, knot, w
+
+
+@njit(cache=True)
+def rule_step_plain(row, prev, prev_knot, flags, sel):
+    k, covered, knot = _rule_select(row, prev, prev_knot, flags, sel)
+    return k, covered, knot, np.zeros(0)
+
+
+@njit(cache=True)
 def predict_forest(row, k, forest, n_out):
     w = np.zeros(n_out)
     _forest_predict(row, k, forest, w)
@@ -530,6 +592,25 @@ class RowKernels:
         self._predict = (None, predict_forest, predict_mlp)[self.reg_kind]
         du = controllers[0].trajectory.controls.shape[1]
         self.n_out = du + 1
+        self.cond_dim = cond_dim
+        # the domain's own compiled feature row, if it has one (checked against the reference)
+        hook = getattr(generator.domain, "feature_row_kernel", None)
+        row_fn = hook() if callable(hook) else None
+        scaler = generator.scaler
+        mean, scale = np.array(scaler.mean_, dtype=float), np.array(scaler.scale_, dtype=float)
+        self.feature_row = None if row_fn is None else (lambda x, c: row_fn(x, c, mean, scale))
+        rule = generator.rule
+        self.flags = np.array([int(rule.sticky), int(rule.progress), int(rule.knot_query),
+                               int(rule.fallback == "nearest_knot")], np.int64)
+
+    def rule_step(self, row, prev: int, prev_knot: int):
+        """(k, covered, knot, feed-forward or None): one step of the stateful rule, compiled."""
+        row = _plain(row)
+        if self.reg_kind == 0:
+            k, covered, knot, _ = rule_step_plain(row, int(prev), int(prev_knot), self.flags, self.sel)
+            return k, covered, knot, None
+        step = rule_step_forest if self.reg_kind == 1 else rule_step_mlp
+        return step(row, int(prev), int(prev_knot), self.flags, self.sel, self._reg, self.n_out, self.cond_dim)
 
     def select_row(self, row):
         return select_row(_plain(row), self.sel)

@@ -102,6 +102,11 @@ class LocalController:
     feedback_params: tuple[int, ...] = ()
     origin: dict = field(default_factory=dict)  # why it was made (initial / coverage, which task)
 
+    def __post_init__(self):
+        if self.gains is not None and not np.any(self.gains):
+            # an all-zero law (the hand's default feedback_gain) is no feedback: skip it per step
+            self.gains, self.feedback_params = None, ()
+
     def control(self, domain, state, condition, knot: int, feature_row: np.ndarray, feed_forward=None):
         """(control, duration) at `state`, around knot `knot` (the nearest one).
 
@@ -513,7 +518,15 @@ class TrajectoryGenerator:
         return self._act_rows(state, condition, with_scores, memory, None)
 
     def _act_rows(self, state, condition, with_scores, memory, kernels):
-        row = self.feature_row(state, condition)
+        fast_row = None if kernels is None else kernels.feature_row
+        row = self.feature_row(state, condition) if fast_row is None else fast_row(state, condition)
+        if kernels is not None and self._stateful(memory) and not with_scores:
+            # the whole rule and the feed-forward in one compiled call (tested equal to the rest)
+            k, covered, knot, w = kernels.rule_step(row, memory.index, memory.knot)
+            selection = Selection(k, bool(covered), knot, None)
+            u, dt = self.controllers[k].control(self.domain, np.asarray(state, float), condition, knot, row, w)
+            memory.commit(selection)
+            return u, dt, selection
         if self._stateful(memory):
             selection = self._select_with_rule(np.asarray(row, float), with_scores, memory, kernels)
         elif kernels is not None:
@@ -613,6 +626,13 @@ def check_row_kernels(generator: TrajectoryGenerator, kernels, n_probes: int = 1
     the controllers' knots; a description of the first mismatch."""
     rng = np.random.default_rng(12345)
     sel = generator.selector
+    if kernels.feature_row is not None:  # the domain's compiled feature row
+        for p in range(n_probes):
+            t = generator.controllers[int(rng.integers(len(generator)))].trajectory
+            state = t.states[int(rng.integers(t.n_knots))] + rng.normal(0.0, 0.1, t.states.shape[1])
+            cond = np.asarray(t.condition, float) + rng.normal(0.0, 0.1, len(np.atleast_1d(t.condition)))
+            if not np.allclose(kernels.feature_row(state, cond), generator.feature_row(state, cond), rtol=0, atol=1e-12):
+                return f"probe {p}: the domain's compiled feature row differs from features() + scaling"
     for p in range(n_probes):
         k = int(rng.integers(len(generator)))
         feats = generator.controllers[k].features
@@ -630,5 +650,23 @@ def check_row_kernels(generator: TrajectoryGenerator, kernels, n_probes: int = 1
             w_ref = np.asarray(reg.predict(row[None]), float).reshape(-1)
             if not np.allclose(w, w_ref, rtol=0, atol=1e-9):
                 return f"probe {p}: feed-forward of controller {k}"
+        if generator.rule.stateful:  # the fused rule step against the reference rule
+            memory = SelectionMemory()
+            if p % 3:
+                memory.index, memory.knot = k, int(rng.integers(len(feats)))
+            ref_sel = generator._select_with_rule(row, False, memory, None)
+            got_k, got_cov, got_knot, w = kernels.rule_step(row, memory.index, memory.knot)
+            if (got_k, bool(got_cov), got_knot) != (ref_sel.index, ref_sel.covered, ref_sel.knot):
+                return f"probe {p}: rule step {(got_k, got_cov, got_knot)} vs {tuple(ref_sel[:3])}"
+            chosen = generator.controllers[got_k]
+            if chosen.regressor is not None:
+                query = row
+                if generator.rule.knot_query:
+                    query = chosen.features[min(got_knot, len(chosen.features) - 1)].copy()
+                    n_c = kernels.cond_dim
+                    query[len(query) - n_c:] = row[len(row) - n_c:]
+                w_ref = np.asarray(chosen.regressor.predict(query[None]), float).reshape(-1)
+                if not np.allclose(w, w_ref, rtol=0, atol=1e-9):
+                    return f"probe {p}: rule step feed-forward of controller {got_k}"
     del sel
     return None

@@ -11,7 +11,7 @@ com_clip: 0.95           # observable: alpha uniform over the cylinder's volume 
 posterior_clip: 0.85     # P(alpha | o) is clipped radially to this x r (a COM on the rim balances the cylinder on its edge)
 dt_range: [0.02, 1.0]    # a knot's duration dt, s
 fixed_com: null          # [cx, cy, cz]: every task uses this COM (must lie inside the cylinder)
-feedback_gain: 1.0       # local controllers shift the palm target by this x the cylinder's planar deviation
+feedback_gain: 0.0       # local controllers shift the palm target by this x the cylinder's planar deviation (1.0 measured worse: 44 vs 48/50, docs/manip.md)
 n_threads: 2             # mujoco.rollout threads
 fingertip_features: false  # true: the 3 fingertips' positions relative to the cylinder (9 features, pytorch-kinematics; docs/manip.md)
 tolerances:              # success and violations (docs/manip.md)

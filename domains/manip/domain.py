@@ -66,7 +66,7 @@ class ManipDomain:
 
     def __init__(self, radius=0.035, length=0.16, mass=0.4, goal=(0.2, 0.0),
                  radius_range=(0.03, 0.04), length_range=(0.13, 0.17), dt_range=(0.02, 1.0),
-                 tolerances=None, hand=None, feedback_gain=1.0, fixed_com=None, n_threads=2,
+                 tolerances=None, hand=None, feedback_gain=0.0, fixed_com=None, n_threads=2,
                  posterior_clip=0.85, com_clip=0.95, selection=None, bandwidth_candidates=None,
                  fingertip_features=False):
         self.radius = _number("domain.radius", radius, 0.0, 0.06)
@@ -321,6 +321,15 @@ class ManipDomain:
         out[:, 25 + n_tips:] = cond
         return out
 
+    def feature_row_kernel(self):
+        """(state, condition, mean, scale) -> the standardized feature row, compiled; None with
+        fingertip features (those stay on the numpy path). Equal to `features` + scaling."""
+        if self.fingertip_features:
+            return None
+        from domains.manip.feature_kernel import feature_row
+
+        return feature_row
+
     def state_difference(self, states: np.ndarray, reference: np.ndarray) -> np.ndarray:
         return np.asarray(states, float) - reference
 
@@ -358,7 +367,10 @@ class ManipDomain:
         Linearizing MuJoCo through making and breaking contacts by finite differences costs
         2 x (55 + 15 + 3) rollouts per knot and its gains are meaningless across contact
         events; what a plan needs is to stay registered to the object: shift the palm's
-        target in the plane by the cylinder's deviation from the plan (`feedback_gain`).
+        target in the plane by the cylinder's deviation from the plan (`feedback_gain`). The
+        default is 0: with the nearest-knot fallback and per-sample robust controllers, shifting
+        the palm (gain 1) cost 4 of 50 observable and 5 of 50 partial test instances
+        (docs/manip.md), so the plan is replayed as verified and the feedback stays an option.
         """
         K = np.zeros((trajectory.horizon, N_HAND + 1, STATE_DIM + len(feedback_params)))
         K[:, 0, OBJ_POS.start] = -self.feedback_gain
