@@ -427,6 +427,8 @@ def _knot_query_row(row, k, knot, sel, cond_dim):
     return q
 
 
+# one entry point per regressor kind, as for act_*: a single kernel taking both regressors'
+# tables measured about 3x slower per rollout step (its dispatch unboxes every table)
 @njit(cache=True)
 def rule_step_forest(row, prev, prev_knot, flags, sel, forest, n_out, cond_dim):
     """Stateful selection + the selected forest's feed-forward (at its knot with `knot_query`)."""
