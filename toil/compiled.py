@@ -428,7 +428,7 @@ def _knot_query_row(row, k, knot, sel, cond_dim):
 
 
 # one entry point per regressor kind, as for act_*: a single kernel taking both regressors'
-# tables measured about 3x slower per rollout step (its dispatch unboxes every table)
+# tables measured 1.2 ms against 0.4 ms per hand trajectory (its dispatch unboxes every table)
 @njit(cache=True)
 def rule_step_forest(row, prev, prev_knot, flags, sel, forest, n_out, cond_dim):
     """Stateful selection + the selected forest's feed-forward (at its knot with `knot_query`)."""
