@@ -625,7 +625,6 @@ def check_row_kernels(generator: TrajectoryGenerator, kernels, n_probes: int = 1
     """Compare the row kernels with the reference selection and regressors on probe rows near
     the controllers' knots; a description of the first mismatch."""
     rng = np.random.default_rng(12345)
-    sel = generator.selector
     if kernels.feature_row is not None:  # the domain's compiled feature row
         for p in range(n_probes):
             t = generator.controllers[int(rng.integers(len(generator)))].trajectory
@@ -668,5 +667,4 @@ def check_row_kernels(generator: TrajectoryGenerator, kernels, n_probes: int = 1
                 w_ref = np.asarray(chosen.regressor.predict(query[None]), float).reshape(-1)
                 if not np.allclose(w, w_ref, rtol=0, atol=1e-9):
                     return f"probe {p}: rule step feed-forward of controller {got_k}"
-    del sel
     return None

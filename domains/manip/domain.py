@@ -22,14 +22,14 @@ import math
 import numpy as np
 
 from domains.manip import judge as judging
-from domains.manip.model import (CTRL, N_HAND, NQ, NV, OBJ_LINVEL, OBJ_POS, OBJ_QUAT, STATE_DIM,
+from domains.manip.model import (CTRL, N_HAND, NV, OBJ_LINVEL, OBJ_POS, OBJ_QUAT, STATE_DIM,
                                  TIP_SITES, HandGeometry, ModelCache, Simulator, model_xml, ramp_controls)
 from domains.manip.plans import Scene
 from toil.domain import StepResult, Task
 from toil.errors import ConfigError
 
 # state columns copied into the features as they are: servo targets, palm position, cylinder position
-_PLAIN_FEATURES = np.r_[np.arange(STATE_DIM)[CTRL], 0:3, np.arange(STATE_DIM)[OBJ_POS]]
+PLAIN_FEATURES = np.r_[np.arange(STATE_DIM)[CTRL], 0:3, np.arange(STATE_DIM)[OBJ_POS]]
 
 HOME = np.array([-0.15, 0.0, 0.35, 0.0, 0.0, 0.0] + [0.0] * 8)
 
@@ -310,7 +310,7 @@ class ManipDomain:
                                    s0[OBJ_LINVEL], cond))[None]
         n_tips = 9 if self.fingertip_features else 0
         out = np.empty((len(s), 25 + n_tips + len(cond)))
-        out[:, :20] = s[:, _PLAIN_FEATURES]
+        out[:, :20] = s[:, PLAIN_FEATURES]
         q0, q1, q2, q3 = (s[:, OBJ_QUAT.start + i] for i in range(4))
         out[:, 20] = 2 * (q1 * q3 + q0 * q2)  # the axis's tilt towards x and y
         out[:, 21] = 2 * (q2 * q3 - q0 * q1)

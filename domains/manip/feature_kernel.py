@@ -12,10 +12,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from domains.manip.model import CTRL, OBJ_LINVEL, OBJ_POS, OBJ_QUAT, STATE_DIM
+from domains.manip.domain import PLAIN_FEATURES
+from domains.manip.model import OBJ_LINVEL, OBJ_QUAT
 
-# the state columns copied as they are, in features() order: servo targets, palm, cylinder position
-PLAIN = np.r_[np.arange(STATE_DIM)[CTRL], 0:3, np.arange(STATE_DIM)[OBJ_POS]].astype(np.int64)
+PLAIN = PLAIN_FEATURES.astype(np.int64)  # the state columns features() copies as they are
 QUAT, LINVEL = OBJ_QUAT.start, OBJ_LINVEL.start
 
 
