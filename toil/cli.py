@@ -106,11 +106,12 @@ _ANSWER_NEUTRAL_DOMAIN_KEYS = {"n_threads", "fingertip_features", "selection", "
 
 def check_same_oracle(cfg: DictConfig, run: Path):
     """A saved answer may stand in for a solve only if the same oracle on the same dynamics gave
-    it: the other run's `oracle` and `domain` configs (but keys no answer depends on) must match."""
+    it: the other run's `oracle`, `domain` (but keys no answer depends on) and `setting` (a robust
+    or a plain solve) configs must match."""
     other = saved_run_config(run)
     if other is None:
         raise ConfigError("reuse_oracle_from", str(run), "has no .hydra/config.yaml or config.yaml to compare with")
-    for group in ("oracle", "domain"):
+    for group in ("oracle", "domain", "setting"):
         mine = OmegaConf.to_container(cfg[group], resolve=True)
         theirs = OmegaConf.to_container(other[group], resolve=True)
         for key in sorted(set(mine) | set(theirs)):
