@@ -9,7 +9,8 @@ the oracle as the run shipped it, e.g. the hand's `domain.n_threads=2`, unless -
   1. the generator's generation time per test trajectory (the sum of its per-step policy calls
      in a closed-loop rollout, as `metrics.json` reports it), on the fast path it uses (compiled
      kernels where they apply) and on the reference path (torch MMD, the regressors' own
-     predict), best of --repeats passes over the run's test instances;
+     predict), best of --repeats passes over the run's test instances (and the first pass
+     alone, which is what one evaluation measures);
   2. the online oracle's time per solve on the first --n-oracle of those instances (the robust
      problem in the partial setting, as `algo=trajopt` solves it);
   3. the ratio. Prints a markdown table and writes `bench_generation.json` into RUN_DIR.
@@ -37,17 +38,19 @@ def load_run(run: Path):
     return cfg
 
 
-def generation_times(generator, tasks, max_steps: int, repeats: int) -> tuple[np.ndarray, list]:
-    """Per-trajectory policy time, the best of `repeats` passes (each instance's minimum)."""
+def generation_times(generator, tasks, max_steps: int, repeats: int) -> tuple[np.ndarray, list, np.ndarray]:
+    """Per-trajectory policy time: the best of `repeats` passes (each instance's minimum), the
+    rollouts, and the first pass's times (what a single evaluation, as `metrics.json`, sees)."""
     from toil.rollout import generator_policy, rollout
 
-    best, rollouts = None, None
+    best, rollouts, first = None, None, None
     for _ in range(repeats):
         policy = generator_policy(generator)
         rollouts = [rollout(generator.domain, policy, task, max_steps) for task in tasks]
         t = np.array([r.control_time_s for r in rollouts])
+        first = t if first is None else first
         best = t if best is None else np.minimum(best, t)
-    return best, rollouts
+    return best, rollouts, first
 
 
 def main(argv=None):
@@ -77,8 +80,8 @@ def main(argv=None):
         domain.n_threads = oracle_threads = args.oracle_threads
     test = make_tasks(domain, cfg)[2]
     generator = TrajectoryGenerator.load(run / "generator.npz", domain)
-    fast, rollouts = generation_times(generator, test, int(cfg.max_steps), args.repeats)
-    reference, ref_rollouts = generation_times(generator.with_compiled(False), test, int(cfg.max_steps), args.repeats)
+    fast, rollouts, fast_first = generation_times(generator, test, int(cfg.max_steps), args.repeats)
+    reference, ref_rollouts, _ = generation_times(generator.with_compiled(False), test, int(cfg.max_steps), args.repeats)
     same = all(np.array_equal(a.controls, b.controls) for a, b in zip(rollouts, ref_rollouts))
     oracle = instantiate(cfg.oracle, domain=domain)
     solve = []
@@ -90,6 +93,7 @@ def main(argv=None):
     result = {"run": str(run), "domain": domain.name, "setting": cfg.setting.name, "n_test": len(test),
               "oracle_threads": oracle_threads,
               "generation_fast_mean_s": float(fast.mean()), "generation_fast_median_s": float(np.median(fast)),
+              "generation_fast_first_pass_mean_s": float(fast_first.mean()),
               "generation_reference_mean_s": float(reference.mean()),
               "generation_reference_median_s": float(np.median(reference)),
               "fast_equals_reference": bool(same), "success": int(sum(r.success for r in rollouts)),
@@ -103,6 +107,9 @@ def main(argv=None):
     print(f"| online oracle, {len(solve)} solves | {solve.mean():.3f} s | {np.median(solve):.3f} s | 1x |")
     print(f"| generator, fast path, {len(test)} trajectories | {1e3 * fast.mean():.3f} ms | "
           f"{1e3 * np.median(fast):.3f} ms | {result['speedup_mean']:.0f}x / {result['speedup_median']:.0f}x |")
+    print(f"| generator, fast path, first pass only | {1e3 * fast_first.mean():.3f} ms | "
+          f"{1e3 * np.median(fast_first):.3f} ms | {solve.mean() / fast_first.mean():.0f}x / "
+          f"{np.median(solve) / np.median(fast_first):.0f}x |")
     print(f"| generator, reference path | {1e3 * reference.mean():.3f} ms | {1e3 * np.median(reference):.3f} ms | "
           f"{solve.mean() / reference.mean():.0f}x / {np.median(solve) / np.median(reference):.0f}x |")
     print(f"\nfast path gives the same controls as the reference on every trajectory: {same}; "

@@ -57,8 +57,7 @@ def find_hot_path_spec(domain) -> HotPathSpec | None:
     return module.hot_path_spec(domain) if hasattr(module, "hot_path_spec") else None
 
 
-_EMPTY_FOREST = (np.zeros((0, 1, 1), np.int64), np.zeros((0, 1, 1)), np.zeros((0, 1, 1), np.int64),
-                 np.zeros((0, 1, 1), np.int64), np.zeros((0, 1, 1, 1)), np.zeros(0, np.int64))
+_EMPTY_FOREST = (np.zeros((0, 1, 1, 4)), np.zeros((0, 1, 1, 1)), np.zeros(0, np.int64))
 _EMPTY_MLP = (np.zeros((0, 1, 1, 1)), np.zeros((0, 1, 1)), np.zeros((0, 1, 0, 1, 1)), np.zeros((0, 1, 0, 1)),
               np.zeros((0, 1, 1, 1)), np.zeros((0, 1, 1)), np.zeros((0, 2, 1)), np.zeros((0, 2, 1)),
               np.zeros(1, np.int64))
@@ -188,15 +187,16 @@ def _feedback_and_clip(x, c, k, j, w, ctl):
 
 @njit(cache=True)
 def _forest_predict(row, k, reg, w):
-    feature, threshold, left, right, value, depth = reg
-    T, n_out = feature.shape[1], value.shape[3]
+    nodes, value, depth = reg
+    T, n_out = nodes.shape[1], value.shape[3]
     for r in range(n_out):
         w[r] = 0.0
     for t in range(T):
         node = 0
         for _ in range(depth[k]):
-            xv = np.float64(np.float32(row[feature[k, t, node]]))  # scikit-learn compares in float32
-            node = left[k, t, node] if xv <= threshold[k, t, node] else right[k, t, node]
+            split = nodes[k, t, node]  # (feature, threshold, left, right): one cache line
+            xv = np.float64(np.float32(row[int(split[0])]))  # scikit-learn compares in float32
+            node = int(split[2]) if xv <= split[1] else int(split[3])
         for r in range(n_out):
             w[r] += value[k, t, node, r]
     for r in range(n_out):
@@ -430,21 +430,32 @@ def _knot_query_row(row, k, knot, sel, cond_dim):
 # one entry point per regressor kind, as for act_*: a single kernel taking both regressors'
 # tables measured 1.2 ms against 0.4 ms per hand trajectory (its dispatch unboxes every table)
 @njit(cache=True)
-def rule_step_forest(row, prev, prev_knot, flags, sel, forest, n_out, cond_dim):
-    """Stateful selection + the selected forest's feed-forward (at its knot with `knot_query`)."""
+def _box_clip(w, box):
+    """w = [u..., dt] clipped to the domain's box (2, du + 1), as its clip_control does; a box
+    with no columns leaves w as it is."""
+    for i in range(box.shape[1]):
+        w[i] = min(max(w[i], box[0, i]), box[1, i])
+
+
+@njit(cache=True)
+def rule_step_forest(row, prev, prev_knot, flags, sel, forest, n_out, cond_dim, box):
+    """Stateful selection + the selected forest's feed-forward (at its knot with `knot_query`),
+    clipped to `box` when the domain gives one and there is no feedback to add first."""
     k, covered, knot = _rule_select(row, prev, prev_knot, flags, sel)
     q = _knot_query_row(row, k, knot, sel, cond_dim) if flags[2] == 1 else row
     w = np.zeros(n_out)
     _forest_predict(q, k, forest, w)
+    _box_clip(w, box)
     return k, covered, knot, w
 
 
 @njit(cache=True)
-def rule_step_mlp(row, prev, prev_knot, flags, sel, mlp, n_out, cond_dim):
+def rule_step_mlp(row, prev, prev_knot, flags, sel, mlp, n_out, cond_dim, box):
     k, covered, knot = _rule_select(row, prev, prev_knot, flags, sel)
     q = _knot_query_row(row, k, knot, sel, cond_dim) if flags[2] == 1 else row
     w = np.zeros(n_out)
     _mlp_predict(q, k, mlp, w)
+    _box_clip(w, box)
     return k, covered, knot, w
 
 
@@ -601,18 +612,27 @@ class RowKernels:
         scaler = generator.scaler
         mean, scale = np.array(scaler.mean_, dtype=float), np.array(scaler.scale_, dtype=float)
         self.feature_row = None if row_fn is None else (lambda x, c: row_fn(x, c, mean, scale))
+        # a domain whose clip_control is a box clip may say so (`control_box()`): then, where no
+        # controller adds feedback after the feed-forward, the kernel clips and returns (u, dt)
+        box = getattr(generator.domain, "control_box", None)
+        no_feedback = all(c.gains is None for c in controllers)
+        self.box = (np.ascontiguousarray(box(), dtype=float) if callable(box) and no_feedback and self.reg_kind
+                    else np.zeros((2, 0)))
+        self.clips = self.box.shape[1] > 0
         rule = generator.rule
         self.flags = np.array([int(rule.sticky), int(rule.progress), int(rule.knot_query),
                                int(rule.fallback == "nearest_knot")], np.int64)
 
     def rule_step(self, row, prev: int, prev_knot: int):
-        """(k, covered, knot, feed-forward or None): one step of the stateful rule, compiled."""
+        """(k, covered, knot, feed-forward or None): one step of the stateful rule, compiled; with
+        `clips`, the feed-forward is already the clipped [u..., dt]."""
         row = _plain(row)
         if self.reg_kind == 0:
             k, covered, knot, _ = rule_step_plain(row, int(prev), int(prev_knot), self.flags, self.sel)
             return k, covered, knot, None
         step = rule_step_forest if self.reg_kind == 1 else rule_step_mlp
-        return step(row, int(prev), int(prev_knot), self.flags, self.sel, self._reg, self.n_out, self.cond_dim)
+        return step(row, int(prev), int(prev_knot), self.flags, self.sel, self._reg, self.n_out, self.cond_dim,
+                    self.box)
 
     def select_row(self, row):
         return select_row(_plain(row), self.sel)
@@ -662,15 +682,17 @@ def _forest_tables(forests):
     T = T.pop()
     n = max(a["feature"].shape[1] for a in arrays)
     n_out = arrays[0]["value"].shape[2]
-    feature, left, right = (np.zeros((K, T, n), np.int64) for _ in range(3))
-    threshold, value = np.zeros((K, T, n)), np.zeros((K, T, n, n_out))
+    # a node's split packed in one row (feature and children as exact small floats): a walk
+    # touches one cache line per node instead of four, which counts when the tables are cold
+    nodes, value = np.zeros((K, T, n, 4)), np.zeros((K, T, n, n_out))
     depth = np.zeros(K, np.int64)
     for k, a in enumerate(arrays):
         m = a["feature"].shape[1]
-        feature[k, :, :m], threshold[k, :, :m] = a["feature"], a["threshold"]
-        left[k, :, :m], right[k, :, :m], value[k, :, :m] = a["left"], a["right"], a["value"]
+        nodes[k, :, :m, 0], nodes[k, :, :m, 1] = a["feature"], a["threshold"]
+        nodes[k, :, :m, 2], nodes[k, :, :m, 3] = a["left"], a["right"]
+        value[k, :, :m] = a["value"]
         depth[k] = int(a["depth"])
-    return feature, threshold, left, right, value, depth
+    return nodes, value, depth
 
 
 def _mlp_tables(mlps):

@@ -524,7 +524,10 @@ class TrajectoryGenerator:
             # the whole rule and the feed-forward in one compiled call (tested equal to the rest)
             k, covered, knot, w = kernels.rule_step(row, memory.index, memory.knot)
             selection = Selection(k, bool(covered), knot, None)
-            u, dt = self.controllers[k].control(self.domain, np.asarray(state, float), condition, knot, row, w)
+            if kernels.clips:  # no feedback, the domain's box clip done in the kernel
+                u, dt = w[:-1], float(w[-1])
+            else:
+                u, dt = self.controllers[k].control(self.domain, np.asarray(state, float), condition, knot, row, w)
             memory.commit(selection)
             return u, dt, selection
         if self._stateful(memory):
@@ -665,6 +668,9 @@ def check_row_kernels(generator: TrajectoryGenerator, kernels, n_probes: int = 1
                     n_c = kernels.cond_dim
                     query[len(query) - n_c:] = row[len(row) - n_c:]
                 w_ref = np.asarray(chosen.regressor.predict(query[None]), float).reshape(-1)
+                if kernels.clips:  # the kernel's box clip against the domain's own clip_control
+                    u_ref, dt_ref = generator.domain.clip_control(w_ref[:-1], w_ref[-1], 1.0)
+                    w_ref = np.concatenate([u_ref, [dt_ref]])
                 if not np.allclose(w, w_ref, rtol=0, atol=1e-9):
                     return f"probe {p}: rule step feed-forward of controller {got_k}"
     return None

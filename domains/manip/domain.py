@@ -353,6 +353,11 @@ class ManipDomain:
         fine, _, _ = self.sim.run(models, states, ramps)
         return fine[:, -1]
 
+    def control_box(self) -> np.ndarray:
+        """(2, 15): the box `clip_control` clips [u..., dt] to (it ignores the nominal duration),
+        so compiled kernels can clip in the same call."""
+        return np.vstack([np.append(self._ctrl_low, self.dt_range[0]), np.append(self._ctrl_high, self.dt_range[1])])
+
     def clip_control(self, control, duration, nominal_duration):
         u = np.minimum(np.maximum(np.asarray(control, float), self._ctrl_low), self._ctrl_high)
         return u, min(max(float(duration), self.dt_range[0]), self.dt_range[1])
