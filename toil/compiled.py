@@ -643,9 +643,6 @@ class RowKernels:
     def nearest_knot(self, row, k: int) -> int:
         return nearest_knot(_plain(row), int(k), self.sel)
 
-    def nearest_controller(self, row) -> tuple[int, int]:
-        return nearest_controller(_plain(row), self.sel)
-
     def predict(self, row, k: int):
         """Controller k's regressor at `row` ([u..., dt]), or None when it has none."""
         if self._predict is None:

@@ -344,11 +344,16 @@ class TrajectoryGenerator:
     @property
     def compiled_policy(self):
         """The numba kernels for these controllers, or None where the reference path must run."""
+        return self._built("_policy", self._build_compiled_policy)
+
+    def _built(self, attr: str, build):
+        """A fast path built once (None when `compiled=False`); built after the selector, which
+        resets it when the controllers change."""
         selector = self.selector
-        if self._policy is _UNBUILT:
-            self._policy = self._build_compiled_policy() if self.compiled else None
+        if getattr(self, attr) is _UNBUILT:
+            setattr(self, attr, build() if self.compiled else None)
             self._selector = selector
-        return self._policy
+        return getattr(self, attr)
 
     def _build_compiled_policy(self):
         from toil.compiled import CompiledPolicy, NotCompilable, find_hot_path_spec
@@ -372,11 +377,7 @@ class TrajectoryGenerator:
         """Compiled selection + feed-forward on feature rows (`toil.compiled.RowKernels`): the
         path of a domain without a full compiled policy (the hand) and of the stateful rules;
         None where they cannot run or disagree with the reference on probes."""
-        selector = self.selector
-        if self._rows is _UNBUILT:
-            self._rows = self._build_row_kernels() if self.compiled else None
-            self._selector = selector
-        return self._rows
+        return self._built("_rows", self._build_row_kernels)
 
     def _build_row_kernels(self):
         from toil.compiled import NotCompilable, RowKernels
@@ -424,20 +425,13 @@ class TrajectoryGenerator:
             return self._select_with_rule(np.asarray(feature_row, float), with_scores, memory)
         return self._select_paper(feature_row, with_scores)
 
-    def _select_with_rule(self, row, with_scores, memory, kernels=None) -> Selection:
+    def _select_with_rule(self, row, with_scores, memory) -> Selection:
+        """The reference of the stateful rule (compiled: `RowKernels.rule_step`)."""
         thresholds, prev = self.selector.thresholds, memory.index
         keep = self.rule.sticky and 0 <= prev < len(self.controllers)
-        if keep and not with_scores and self._covers(prev, row, kernels):
+        if keep and not with_scores and self._covers(prev, row):
             base = None  # the current controller still covers: keep it, no other is scored
             k, covered = prev, True
-        elif kernels is not None and not with_scores:  # compiled; prev (if kept) does not cover
-            k, covered, knot = kernels.select_row(row)
-            base = Selection(k, covered, knot, None)
-            if keep and not covered:
-                k, covered = prev, False  # none covers: keep the current one, not the least score
-            elif not covered and self.rule.fallback == "nearest_knot":
-                k, knot = kernels.nearest_controller(row)
-                base = Selection(k, False, knot, None)
         else:
             base = self._select_paper(row, True)
             scores = base.scores
@@ -454,18 +448,14 @@ class TrajectoryGenerator:
             knot = min(memory.knot + 1, len(self.controllers[k].features) - 1)  # advance along its plan
         elif base is not None and k == base.index:
             knot = base.knot
-        elif kernels is not None:
-            knot = kernels.nearest_knot(row, k)
         else:
             knot = int(np.argmin(((self.controllers[k].features - row) ** 2).sum(-1)))
         return Selection(k, covered, knot, base.scores if with_scores else None)
 
-    def _covers(self, k, row, kernels=None) -> bool:
+    def _covers(self, k, row) -> bool:
         """Whether controller k alone covers `row` (the detector's own score, numpy)."""
         sel = self.selector
-        if kernels is not None:
-            score = kernels.score(row, k)
-        elif isinstance(sel, StackedMMD):
+        if isinstance(sel, StackedMMD):
             d2 = ((self.controllers[k].features - row) ** 2).sum(-1)
             gamma, gram = sel.kernel_terms()
             v = 1.0 - 2.0 * float(np.mean(np.exp(-gamma * d2))) + float(gram[k])
@@ -506,7 +496,8 @@ class TrajectoryGenerator:
         """(control, duration, selection) for one state: SelectLocalTrajGenerator + predict.
 
         `memory`: the rollout's `SelectionMemory`, read and updated when the rule is stateful
-        (sticky / progress); such steps run on the reference path (the kernels are stateless)."""
+        (sticky / progress / fallback); such steps run on the row kernels (`RowKernels.rule_step`),
+        as does a domain without a full compiled policy."""
         policy = None if with_scores or self._stateful(memory) else self.compiled_policy
         if policy is None:  # the domain's features, compiled selection and feed-forward
             return self._act_rows(state, condition, with_scores, memory, None if with_scores else self.row_kernels)
@@ -531,7 +522,7 @@ class TrajectoryGenerator:
             memory.commit(selection)
             return u, dt, selection
         if self._stateful(memory):
-            selection = self._select_with_rule(np.asarray(row, float), with_scores, memory, kernels)
+            selection = self._select_with_rule(np.asarray(row, float), with_scores, memory)
         elif kernels is not None:
             k, covered, knot = kernels.select_row(row)
             selection = Selection(k, covered, knot, None)
@@ -656,7 +647,7 @@ def check_row_kernels(generator: TrajectoryGenerator, kernels, n_probes: int = 1
             memory = SelectionMemory()
             if p % 3:
                 memory.index, memory.knot = k, int(rng.integers(len(feats)))
-            ref_sel = generator._select_with_rule(row, False, memory, None)
+            ref_sel = generator._select_with_rule(row, False, memory)
             got_k, got_cov, got_knot, w = kernels.rule_step(row, memory.index, memory.knot)
             if (got_k, bool(got_cov), got_knot) != (ref_sel.index, ref_sel.covered, ref_sel.knot):
                 return f"probe {p}: rule step {(got_k, got_cov, got_knot)} vs {tuple(ref_sel[:3])}"
