@@ -11,9 +11,10 @@ defaults:
   - log: none           # log=rerun writes RUN_DIR/rollouts.rrd (toil/recording.py)
   - _self_
   - experiment: null   # e.g. experiment=paper (files in conf/experiment/)
+  - instances: dev     # dev: choose on test_seed below; final: report (docs/protocol.md)
 
 seed: 0            # training tasks and everything random in training
-test_seed: 1       # the held-out test tasks have a seed of their own (same for every algo)
+test_seed: 1       # the held-out test tasks have a seed of their own (same for every algo); 1 = development
 n_train: 30        # training tasks (oracle calls from x0)
 n_test: 50
 n_val: 30          # validation tasks for choosing the bandwidth (rollouts only, no oracle calls)

@@ -70,7 +70,13 @@ def test_benchmark_writes_tables_json_and_figure(tmp_path):
             assert key in r
         assert (tmp_path / r["algo"] / "rollouts.npz").is_file()
     md = (tmp_path / "benchmark.md").read_text()
-    assert md.startswith("`python scripts/benchmark.py") and "| Trajectory Generation Time |" in md
+    assert md.startswith("`python scripts/benchmark.py") and "McNemar p vs TOIL" in md and "nearest" in md
+    for r in results:  # every row: its interval; every row but TOIL's: the paired test against it
+        lo, hi = r["success_ci"]
+        assert 0 <= lo <= r["success_rate"] <= hi <= 1 and len(r["instance_success"]) == r["n_test"] == 3
+        assert ("p_vs_toil" in r) == (r["algo"] != "toil")
+        if r["algo"] != "toil":
+            assert 0 <= r["p_vs_toil"] <= 1
     assert (tmp_path / "success.png").stat().st_size > 1000
     # later algorithms reuse toil's initial answers (same training tasks), and are charged their time
     by_algo = {r["algo"]: r for r in results}

@@ -1,0 +1,120 @@
+"""Several algorithms (or variants of one) on the same tasks, with the statistics that make the
+comparison readable: what `scripts/benchmark.py`, `scripts/budget.py` and `scripts/ablation.py`
+share.
+
+Every row carries the success rate with its Wilson 95% interval (`success_ci`), the per-instance
+outcomes (`instance_success`, so anyone can redo a paired test), and every row but the reference
+(TOIL) an exact McNemar p-value against it on the paired instances (`p_vs_toil`). Generation
+times are one pass over the same test instances for every algorithm: mean and median per
+trajectory.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from omegaconf import OmegaConf
+
+from toil.stats import format_p, format_rate, mcnemar_exact, wilson_interval
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One row: an algorithm with its own overrides (`algo.max_passes=0`: TOIL without its loop)."""
+
+    name: str
+    algo: str
+    overrides: tuple[str, ...] = field(default_factory=tuple)
+
+
+def split_algo_overrides(overrides: list[str], algo_keys) -> list[str]:
+    """`algo.KEY=VALUE` applies to the algorithms that have KEY (e.g. algo.iterations: DAgger only)."""
+    return [o for o in overrides if o.startswith("algo.") and o.split("=", 1)[0][5:] in algo_keys]
+
+
+def compose_variant(variant: Variant, common: list[str], algo_overrides: list[str]):
+    """The config of one row; needs Hydra initialized (inside `hydra.main` or `initialize_config_dir`)."""
+    from hydra import compose
+
+    base = [o for o in common if not o.startswith(("benchmark_algos=", "algo=", "algo."))]
+    algo_keys = compose("config", overrides=base + [f"algo={variant.algo}"]).algo
+    own = split_algo_overrides(algo_overrides, algo_keys)
+    return compose("config", overrides=base + [f"algo={variant.algo}"] + own + list(variant.overrides))
+
+
+def run_variant(cfg, sub: Path, name: str, reuse_from=()) -> dict:
+    """Train and evaluate one config in `sub`; its metrics row (not yet with paired statistics)."""
+    from toil.cli import ALGORITHMS, charge_reused_calls, prepare
+    from toil.evaluation import rollout_metrics, save_json, save_rollouts
+
+    sub.mkdir(parents=True, exist_ok=True)
+    (sub / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+    ctx = prepare(cfg, sub, reuse_from=reuse_from)
+    t0 = time.perf_counter()
+    try:
+        rollouts, metrics, _ = ALGORITHMS[cfg.algo.name](ctx)
+    finally:
+        ctx.ledger.close()
+    wall = time.perf_counter() - t0
+    metrics = {"name": name, "algo": cfg.algo.name, "domain": ctx.domain.name, "setting": cfg.setting.name,
+               "learner": metrics.pop("learner", ctx.spec.name), "n_train": cfg.n_train,
+               "test_seed": cfg.test_seed, **metrics, **rollout_metrics(rollouts),
+               "oracle_build_time_s": getattr(ctx.ledger.oracle, "build_time_s", None)}
+    evaluation_wall = wall - metrics["training_time_s"]
+    metrics["simulation_time_s"] = max(evaluation_wall / len(rollouts) - metrics["generation_time_s"], 0.0)
+    # an answer reused from an earlier row (same question) is still this row's oracle call: its
+    # solve time is charged as if it were solved again
+    charge_reused_calls(metrics, ctx.ledger)
+    calls = metrics["oracle_calls"] + metrics.get("online_oracle_calls", 0)
+    solve_time = ctx.ledger.solve_time_s + ctx.ledger.reused_time_s
+    metrics["oracle_time_per_call_s"] = solve_time / calls if calls else None
+    metrics["total_oracle_calls"] = calls
+    metrics["instance_success"] = [int(r.success) for r in rollouts]
+    save_rollouts(sub / "rollouts.npz", ctx.domain, rollouts, cfg.setting.name)
+    save_json(sub / "metrics.json", metrics)
+    return metrics
+
+
+def add_paired_statistics(rows: list[dict], reference: str = "toil") -> list[dict]:
+    """`success_ci` on every row; `p_vs_toil` (exact McNemar against the reference row on the same
+    instances) on every other row, None where there is no reference row."""
+    ref = next((r for r in rows if r["name"] == reference), None)
+    for r in rows:
+        outcome = np.asarray(r["instance_success"], bool)
+        r["success_ci"] = list(wilson_interval(int(outcome.sum()), len(outcome)))
+        if r is ref:
+            continue
+        if ref is None:
+            r["p_vs_toil"] = None
+            continue
+        if len(ref["instance_success"]) != len(outcome) or r["test_seed"] != ref["test_seed"]:
+            raise ValueError(f"{r['name']} and {reference} were not run on the same instances")
+        r["p_vs_toil"] = mcnemar_exact(outcome, np.asarray(ref["instance_success"], bool))
+    return rows
+
+
+def speedup(row: dict, online: dict | None, stat: str) -> str:
+    """Generation time of the online oracle over this row's (`stat`: mean or median), as text."""
+    key = "generation_time_s" if stat == "mean" else "generation_time_median_s"
+    if online is None or row is online or not row.get(key):
+        return "-"
+    return f"{online[key] / row[key]:.0f}x"
+
+
+def results_table(rows: list[dict]) -> list[str]:
+    """Markdown rows: success with interval, paired p, calls, generation mean/median, speed-ups."""
+    online = next((r for r in rows if r["algo"] == "trajopt"), None)
+    lines = ["| algorithm | success [Wilson 95%] | McNemar p vs TOIL | oracle calls | generation / trajectory, "
+             "mean | median | speed-up vs online oracle (mean / median) | training |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        calls = (f"{r.get('online_oracle_calls', 0)} online" if r["algo"] == "trajopt" else str(r["oracle_calls"]))
+        lines.append(f"| {r['name']}{'/' + r['learner'] if r.get('learner') else ''} | "
+                     f"{format_rate(r['n_success'], r['n_test'])} | {format_p(r.get('p_vs_toil'))} | {calls} | "
+                     f"{1e3 * r['generation_time_s']:.3f} ms | {1e3 * r['generation_time_median_s']:.3f} ms | "
+                     f"{speedup(r, online, 'mean')} / {speedup(r, online, 'median')} | "
+                     f"{r['training_time_s']:.1f} s |")
+    return lines
