@@ -1,19 +1,22 @@
 #!/usr/bin/env python
-"""Generation time against the online oracle, on the same test instances, in one run.
+"""Generation time against the online oracle and the look-up table: the same instances, the
+same number of passes on every side, in one run.
 
-    python scripts/bench_generation.py RUN_DIR [--n-oracle 10] [--repeats 3]
+    python scripts/bench_generation.py RUN_DIR [--instances N] [--passes P]
 
 RUN_DIR: a `train.py` run directory (or a benchmark's `toil/` sub-directory) holding
 `generator.npz`. Any domain and setting. On this machine, now (the generator on one thread,
-the oracle as the run shipped it, e.g. the hand's `domain.n_threads=2`, unless --oracle-threads):
-  1. the generator's generation time per test trajectory (the sum of its per-step policy calls
-     in a closed-loop rollout, as `metrics.json` reports it), on the fast path it uses (compiled
-     kernels where they apply) and on the reference path (torch MMD, the regressors' own
-     predict), best of --repeats passes over the run's test instances (and the first pass
-     alone, which is what one evaluation measures);
-  2. the online oracle's time per solve on the first --n-oracle of those instances (the robust
-     problem in the partial setting, as `algo=trajopt` solves it);
-  3. the ratio. Prints a markdown table and writes `bench_generation.json` into RUN_DIR.
+the oracle as the run shipped it, e.g. the hand's `domain.n_threads=2`, unless --oracle-threads),
+over the first N of the run's test instances (default: all of them), P passes each (default 1):
+  1. the generator's generation time per trajectory (the sum of its per-step policy calls in a
+     closed-loop rollout, as `metrics.json` reports it), on the fast path it uses (compiled
+     kernels where they apply) and on the reference path (torch MMD, the regressors' own predict);
+  2. the online oracle's time per solve (the robust problem in the partial setting, as
+     `algo=trajopt` solves it);
+  3. the look-up table's time per trajectory (nearest stored plan by condition, over the
+     generator's own plans);
+  4. the ratios of means and of medians, each over all N x P measurements. Prints a markdown
+     table and writes `bench_generation.json` into RUN_DIR (`python scripts/report.py collect`).
 """
 
 from __future__ import annotations
@@ -38,31 +41,59 @@ def load_run(run: Path):
     return cfg
 
 
-def generation_times(generator, tasks, max_steps: int, repeats: int) -> tuple[np.ndarray, list, np.ndarray]:
-    """Per-trajectory policy time: the best of `repeats` passes (each instance's minimum), the
-    rollouts, and the first pass's times (what a single evaluation, as `metrics.json`, sees)."""
+def generation_times(generator, tasks, max_steps: int, passes: int) -> tuple[np.ndarray, list]:
+    """Per-trajectory policy time of every pass (passes x n) and the last pass's rollouts."""
     from toil.rollout import generator_policy, rollout
 
-    best, rollouts, first = None, None, None
-    for _ in range(repeats):
+    times, rollouts = [], None
+    for _ in range(passes):
         policy = generator_policy(generator)
         rollouts = [rollout(generator.domain, policy, task, max_steps) for task in tasks]
-        t = np.array([r.control_time_s for r in rollouts])
-        first = t if first is None else first
-        best = t if best is None else np.minimum(best, t)
-    return best, rollouts, first
+        times.append([r.control_time_s for r in rollouts])
+    return np.array(times), rollouts
+
+
+def oracle_times(oracle, domain, tasks, passes: int) -> np.ndarray:
+    times = []
+    for _ in range(passes):
+        row = []
+        for task in tasks:
+            t0 = time.perf_counter()
+            oracle.solve(np.asarray(domain.x0, float), task)
+            row.append(time.perf_counter() - t0)
+        times.append(row)
+    return np.array(times)
+
+
+def lookup_times(generator, tasks, passes: int) -> np.ndarray:
+    from toil.algorithms.nearest import NearestPlanPolicy
+
+    table = NearestPlanPolicy([c.trajectory for c in generator.controllers])
+    times = []
+    for _ in range(passes):
+        row = []
+        for task in tasks:
+            t0 = time.perf_counter()
+            table.plan_for(task.condition)
+            row.append(time.perf_counter() - t0)
+        times.append(row)
+    return np.array(times)
+
+
+def stats_of(prefix: str, t: np.ndarray) -> dict:
+    return {f"{prefix}_mean_s": float(t.mean()), f"{prefix}_median_s": float(np.median(t))}
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("run")
-    parser.add_argument("--n-oracle", type=int, default=10)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--instances", type=int, default=None, help="the first N test instances (default: all)")
+    parser.add_argument("--passes", type=int, default=1, help="passes over them, the same on every side")
     parser.add_argument("--oracle-threads", type=int, default=None,
                         help="the oracle's simulator threads (default: the run's domain.n_threads, as shipped)")
     args = parser.parse_args(argv)
-    if args.n_oracle < 1 or args.repeats < 1:
-        sys.exit(f"error: --n-oracle {args.n_oracle} and --repeats {args.repeats} must be >= 1")
+    if (args.instances is not None and args.instances < 1) or args.passes < 1:
+        sys.exit(f"error: --instances {args.instances} and --passes {args.passes} must be >= 1")
     run = Path(args.run)
     if not (run / "generator.npz").exists():
         sys.exit(f"error: {run} holds no generator.npz (train with algo=toil and save_generator=true)")
@@ -78,41 +109,36 @@ def main(argv=None):
     oracle_threads = getattr(domain, "n_threads", None)
     if oracle_threads is not None and args.oracle_threads is not None:
         domain.n_threads = oracle_threads = args.oracle_threads
-    test = make_tasks(domain, cfg)[2]
+    test = make_tasks(domain, cfg)[2][:args.instances]
     generator = TrajectoryGenerator.load(run / "generator.npz", domain)
-    fast, rollouts, fast_first = generation_times(generator, test, int(cfg.max_steps), args.repeats)
-    reference, ref_rollouts, _ = generation_times(generator.with_compiled(False), test, int(cfg.max_steps), args.repeats)
-    same = all(np.array_equal(a.controls, b.controls) for a, b in zip(rollouts, ref_rollouts))
-    oracle = instantiate(cfg.oracle, domain=domain)
-    solve = []
-    for task in test[:args.n_oracle]:
-        t0 = time.perf_counter()
-        oracle.solve(np.asarray(domain.x0, float), task)
-        solve.append(time.perf_counter() - t0)
-    solve = np.array(solve)
-    result = {"run": str(run), "domain": domain.name, "setting": cfg.setting.name, "n_test": len(test),
+    fast, rollouts = generation_times(generator, test, int(cfg.max_steps), args.passes)
+    reference, ref_rollouts = generation_times(generator.with_compiled(False), test, int(cfg.max_steps), args.passes)
+    # the compiled kernels sum in another order: equal to rounding, not bit for bit
+    difference = max(float(np.max(np.abs(a.controls - b.controls), initial=0.0)) for a, b in zip(rollouts, ref_rollouts))
+    same = difference <= 1e-9
+    solve = oracle_times(instantiate(cfg.oracle, domain=domain), domain, test, args.passes)
+    lookup = lookup_times(generator, test, args.passes)
+    command = "python scripts/bench_generation.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    result = {"run": str(run), "command": command, "domain": domain.name, "setting": cfg.setting.name,
+              "test_seed": int(cfg.test_seed), "n_instances": len(test), "passes": args.passes,
               "oracle_threads": oracle_threads,
-              "generation_fast_mean_s": float(fast.mean()), "generation_fast_median_s": float(np.median(fast)),
-              "generation_fast_first_pass_mean_s": float(fast_first.mean()),
-              "generation_reference_mean_s": float(reference.mean()),
-              "generation_reference_median_s": float(np.median(reference)),
-              "fast_equals_reference": bool(same), "success": int(sum(r.success for r in rollouts)),
-              "oracle_n": len(solve), "oracle_mean_s": float(solve.mean()), "oracle_median_s": float(np.median(solve)),
-              "speedup_mean": float(solve.mean() / fast.mean()), "speedup_median": float(np.median(solve) / np.median(fast))}
+              **stats_of("generation_fast", fast), **stats_of("generation_reference", reference),
+              **stats_of("oracle", solve), **stats_of("lookup", lookup),
+              "fast_equals_reference": bool(same), "fast_reference_max_control_difference": difference, "success": int(sum(r.success for r in rollouts)),
+              "speedup_mean": float(solve.mean() / fast.mean()),
+              "speedup_median": float(np.median(solve) / np.median(fast))}
     threads = "" if oracle_threads is None else f", the oracle's simulator on {oracle_threads} thread(s)"
-    print(f"`python scripts/bench_generation.py {' '.join(sys.argv[1:])}` ({domain.name}, {cfg.setting.name}; "
-          f"the generator on one thread{threads})\n")
+    print(f"`{command}` ({domain.name}, {cfg.setting.name}, test_seed {cfg.test_seed}: {len(test)} instances x "
+          f"{args.passes} pass(es) on every side; the generator on one thread{threads})\n")
     print("| what | mean | median | speed-up vs the online oracle (mean / median) |")
     print("|---|---|---|---|")
-    print(f"| online oracle, {len(solve)} solves | {solve.mean():.3f} s | {np.median(solve):.3f} s | 1x |")
-    print(f"| generator, fast path, {len(test)} trajectories | {1e3 * fast.mean():.3f} ms | "
-          f"{1e3 * np.median(fast):.3f} ms | {result['speedup_mean']:.0f}x / {result['speedup_median']:.0f}x |")
-    print(f"| generator, fast path, first pass only | {1e3 * fast_first.mean():.3f} ms | "
-          f"{1e3 * np.median(fast_first):.3f} ms | {solve.mean() / fast_first.mean():.0f}x / "
-          f"{np.median(solve) / np.median(fast_first):.0f}x |")
-    print(f"| generator, reference path | {1e3 * reference.mean():.3f} ms | {1e3 * np.median(reference):.3f} ms | "
-          f"{solve.mean() / reference.mean():.0f}x / {np.median(solve) / np.median(reference):.0f}x |")
-    print(f"\nfast path gives the same controls as the reference on every trajectory: {same}; "
+    print(f"| online oracle | {solve.mean():.4f} s | {np.median(solve):.4f} s | 1x |")
+    for label, t in (("generator, fast path", fast), ("generator, reference path", reference),
+                     ("look-up table", lookup)):
+        print(f"| {label} | {1e3 * t.mean():.4f} ms | {1e3 * np.median(t):.4f} ms | "
+              f"{solve.mean() / t.mean():.0f}x / {np.median(solve) / np.median(t):.0f}x |")
+    print(f"\nfast path gives the same controls as the reference (to 1e-9) on every trajectory: {same} "
+          f"(largest difference {difference:.1e}); "
           f"success {result['success']}/{len(test)}")
     (run / "bench_generation.json").write_text(json.dumps(result, indent=2) + "\n")
 

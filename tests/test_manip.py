@@ -211,12 +211,13 @@ def test_tiny_train_run_end_to_end(tmp_path):
     (row,) = __import__("json").loads((run_dir / "push_lift.json").read_text())
     assert row["n"] == len(rollouts["success"]) and row["success"] == int(rollouts["success"].sum())
     assert 0 <= row["lifted"] <= row["n"] and row["pushed_and_succeeded"] + row["lifted_and_succeeded"] == row["success"]
-    out = subprocess.run([sys.executable, "scripts/bench_generation.py", str(run_dir), "--n-oracle", "1",
-                          "--repeats", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    out = subprocess.run([sys.executable, "scripts/bench_generation.py", str(run_dir), "--instances", "2",
+                          "--passes", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     bench = __import__("json").loads((run_dir / "bench_generation.json").read_text())
     assert bench["fast_equals_reference"] and bench["success"] == row["success"]
     assert bench["oracle_mean_s"] > bench["generation_fast_mean_s"] > 0
+    assert bench["n_instances"] == 2 and bench["passes"] == 1 and bench["lookup_mean_s"] > 0
 
 
 def test_oracle_plan_does_not_depend_on_earlier_solves():

@@ -1,0 +1,262 @@
+#!/usr/bin/env python
+"""The reported results, generated: `docs/results.md` and the README's headline block, from the
+JSON files under `results/` that the measuring scripts wrote.
+
+    python scripts/report.py collect RUN_DIR [RUN_DIR ...]   # publish a run's JSON into results/
+    python scripts/report.py                                  # write docs/results.md and the README block
+    python scripts/report.py --check                          # exit 1 if either does not match results/
+
+`collect` copies a run directory's `benchmark.json`, `budget.json`, `ablation.json` or
+`bench_generation.json` byte for byte to `results/<kind>-<domain>-<setting>.json`, and refuses
+results measured on development instances (docs/protocol.md): only final instances are reported.
+Nothing in docs/results.md or the README block is typed by hand; edit the generator, not the output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from toil.benchmarking import results_table  # noqa: E402
+from toil.stats import format_p, format_rate  # noqa: E402
+
+RESULTS = ROOT / "results"
+DOCS = ROOT / "docs" / "results.md"
+README = ROOT / "README.md"
+BEGIN, END = "<!-- results:begin (scripts/report.py writes this block) -->", "<!-- results:end -->"
+KINDS = ("benchmark", "budget", "ablation", "bench_generation")
+FINAL_TEST_SEED = 1000  # conf/instances/final.yaml
+SETTINGS_ORDER = [("airplane", "observable"), ("airplane", "partial"), ("manip", "observable"), ("manip", "partial")]
+TITLES = {"airplane": "airplane", "manip": "hand (manip)"}
+
+
+class ReportError(Exception):
+    pass
+
+
+# -- collect ------------------------------------------------------------------------------------------
+def rows_of(data) -> list[dict]:
+    return data if isinstance(data, list) else [data]
+
+
+def collect(run_dirs: list[Path], results: Path = RESULTS) -> list[Path]:
+    written = []
+    for run in run_dirs:
+        found = [k for k in KINDS if (run / f"{k}.json").is_file()]
+        if not found:
+            raise ReportError(f"{run} holds none of {', '.join(k + '.json' for k in KINDS)}")
+        for kind in found:
+            src = run / f"{kind}.json"
+            rows = rows_of(json.loads(src.read_text()))
+            seeds = {r.get("test_seed") for r in rows}
+            if seeds != {FINAL_TEST_SEED}:
+                raise ReportError(f"{src}: measured on test_seed {sorted(map(str, seeds))}, not the final instances "
+                                  f"(test_seed={FINAL_TEST_SEED}, instances=final): development results are not reported")
+            domain, setting = rows[0]["domain"], rows[0]["setting"]
+            results.mkdir(parents=True, exist_ok=True)
+            dst = results / f"{kind}-{domain}-{setting}.json"
+            shutil.copyfile(src, dst)
+            for png in {"budget": ["budget.png"], "ablation": ["ablation.png"], "benchmark": ["success.png"]}.get(kind, []):
+                if (run / png).is_file():
+                    shutil.copyfile(run / png, results / f"{kind}-{domain}-{setting}.png")
+            written.append(dst)
+    return written
+
+
+# -- render ---------------------------------------------------------------------------------------------
+def load(results: Path, kind: str) -> dict[tuple[str, str], object]:
+    out = {}
+    for domain, setting in SETTINGS_ORDER:
+        path = results / f"{kind}-{domain}-{setting}.json"
+        if path.is_file():
+            out[(domain, setting)] = json.loads(path.read_text())
+    return out
+
+
+def by_name(rows: list[dict]) -> dict[str, dict]:
+    return {r.get("name", r["algo"]): r for r in rows}
+
+
+def rate(r: dict) -> str:
+    return format_rate(r["n_success"], r["n_test"])
+
+
+def verdict(toil: dict, other: dict, label: str) -> str:
+    """How TOIL stands against another row, in words the numbers support."""
+    p = other.get("p_vs_toil")
+    diff = toil["success_rate"] - other["success_rate"]
+    if p is None or p >= 0.05:
+        return f"within noise of {label} (McNemar p = {format_p(p)})"
+    return f"{'ahead of' if diff > 0 else 'BEHIND'} {label} by {abs(100 * diff):.1f} points (McNemar p = {format_p(p)})"
+
+
+def headline(domain: str, setting: str, rows: list[dict]) -> str:
+    rows = by_name(rows)
+    toil = rows.get("toil")
+    if toil is None:
+        return f"- {TITLES[domain]}, {setting}: no TOIL row"
+    parts = [f"**{TITLES[domain]}, {setting}** ({toil['n_test']} final instances): TOIL {rate(toil)}"]
+    if "nearest" in rows:
+        parts.append(f"look-up table {rate(rows['nearest'])}: TOIL is {verdict(toil, rows['nearest'], 'the table')}")
+    if "trajopt" in rows:
+        online = rows["trajopt"]
+        speed = online["generation_time_median_s"] / toil["generation_time_median_s"]
+        parts.append(f"online oracle {rate(online)}; TOIL is {verdict(toil, online, 'the oracle')}, "
+                     f"{1e3 * toil['generation_time_median_s']:.2f} ms against {1e3 * online['generation_time_median_s']:.0f} ms "
+                     f"per trajectory (median, {speed:.0f}x)")
+    return "- " + "; ".join(parts) + "."
+
+
+def budget_headline(domain: str, setting: str, rows: list[dict]) -> str:
+    toil = sorted((r for r in rows if r["name"] == "toil"), key=lambda r: r["n_train"])
+    if not toil:
+        return ""
+    small = toil[0]
+    same = [r for r in rows if r["n_train"] == small["n_train"] and r["name"] != "toil"]
+    others = ", ".join(f"{r['name']} {rate(r)} with {r['oracle_calls']} calls" for r in same)
+    return (f"- **Budget, {TITLES[domain]} {setting}**: with n_train = {small['n_train']}, TOIL {rate(small)} "
+            f"with {small['oracle_calls']} oracle calls; {others} (docs/results.md has the whole curve).")
+
+
+def headline_block(results: Path) -> str:
+    lines = [BEGIN, "", "Final instances only (docs/protocol.md); success with its Wilson 95% interval, "
+             "paired exact McNemar tests. Generated by `python scripts/report.py` from `results/*.json`.", ""]
+    benches = load(results, "benchmark")
+    for key, rows in benches.items():
+        lines.append(headline(*key, rows))
+    for key, rows in load(results, "budget").items():
+        text = budget_headline(*key, rows)
+        if text:
+            lines.append(text)
+    if len(lines) == 4:
+        lines.append("- (no results published yet: `python scripts/report.py collect RUN_DIR`)")
+    return "\n".join(lines + ["", END])
+
+
+def benchmark_section(domain: str, setting: str, rows: list[dict]) -> list[str]:
+    first = rows[0]
+    return [f"### {TITLES[domain]}, {setting}", "", f"`{first.get('command', '?')}`", "",
+            f"{first['n_test']} final instances (test_seed={first['test_seed']}), {first['n_train']} training tasks, "
+            "every row on the same instances.", "", *results_table(rows), ""]
+
+
+def budget_section(domain: str, setting: str, rows: list[dict]) -> list[str]:
+    names = list(dict.fromkeys(r["name"] for r in rows))
+    budgets = sorted({r["n_train"] for r in rows})
+    cell = {(r["name"], r["n_train"]): r for r in rows}
+    lines = [f"### {TITLES[domain]}, {setting}: success against oracle calls", "",
+             f"`{rows[0].get('command', '?')}`", "",
+             f"{rows[0]['n_test']} final instances (test_seed={rows[0]['test_seed']}). Each cell: success "
+             "[Wilson 95%] (count), oracle calls in training, McNemar p against TOIL at the same n_train.", "",
+             "| n_train | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for b in budgets:
+        cells = []
+        for n in names:
+            r = cell.get((n, b))
+            cells.append("-" if r is None else f"{rate(r)}, {r['oracle_calls']} calls"
+                         + ("" if n == "toil" else f", p {format_p(r.get('p_vs_toil'))}"))
+        lines.append(f"| {b} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def ablation_section(domain: str, setting: str, rows: list[dict]) -> list[str]:
+    lines = [f"### {TITLES[domain]}, {setting}: what each part contributes", "",
+             f"`{rows[0].get('command', '?')}`", "",
+             f"{rows[0]['n_test']} final instances (test_seed={rows[0]['test_seed']}); each row changes one thing "
+             "from TOIL's defaults; McNemar p against the default row.", "",
+             "| row | overrides | success [Wilson 95%] | McNemar p vs TOIL | oracle calls | controllers |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['name']} | `{' '.join(r.get('overrides', [])) or '-'}` | {rate(r)} | "
+                     f"{format_p(r.get('p_vs_toil'))} | {r['oracle_calls']} | {r.get('n_controllers', '-')} |")
+    return lines + [""]
+
+
+def generation_section(domain: str, setting: str, g: dict) -> list[str]:
+    return [f"### {TITLES[domain]}, {setting}: generation time against the online oracle", "",
+            f"`{g.get('command', 'python scripts/bench_generation.py')}`", "",
+            f"The same {g['n_instances']} instances and {g['passes']} pass(es) on both sides; the generator on "
+            "one thread.", "",
+            "| what | mean | median | speed-up (mean / median) |", "|---|---|---|---|",
+            f"| online oracle | {g['oracle_mean_s'] * 1e3:.1f} ms | {g['oracle_median_s'] * 1e3:.1f} ms | 1x |",
+            f"| TOIL, fast path | {g['generation_fast_mean_s'] * 1e3:.3f} ms | {g['generation_fast_median_s'] * 1e3:.3f} ms "
+            f"| {g['speedup_mean']:.0f}x / {g['speedup_median']:.0f}x |",
+            f"| TOIL, reference path | {g['generation_reference_mean_s'] * 1e3:.3f} ms | "
+            f"{g['generation_reference_median_s'] * 1e3:.3f} ms | "
+            f"{g['oracle_mean_s'] / g['generation_reference_mean_s']:.0f}x / "
+            f"{g['oracle_median_s'] / g['generation_reference_median_s']:.0f}x |",
+            f"| look-up table | {g['lookup_mean_s'] * 1e3:.4f} ms | {g['lookup_median_s'] * 1e3:.4f} ms | "
+            f"{g['oracle_mean_s'] / g['lookup_mean_s']:.0f}x / {g['oracle_median_s'] / g['lookup_median_s']:.0f}x |",
+            "", f"Fast path equals the reference path on every trajectory: {g['fast_equals_reference']}.", ""]
+
+
+def results_markdown(results: Path) -> str:
+    lines = ["# Results", "",
+             "Generated by `python scripts/report.py` from the JSON files in `results/` (each written by the "
+             "script named in its command; `python scripts/report.py collect RUN_DIR` publishes one). Every "
+             "number is measured on the final instances of docs/protocol.md, which no choice was tuned on. "
+             "Success rates carry their Wilson 95% interval; comparisons an exact two-sided McNemar test on the "
+             "paired instances. Timings were measured on the 2-core CPU machine the project is developed on.",
+             "", "## Headlines", "", *headline_block(results).splitlines()[4:-2], ""]
+    sections = (("Benchmarks: every algorithm on the same instances", "benchmark", benchmark_section),
+                ("Budget curves", "budget", budget_section),
+                ("Ablations", "ablation", ablation_section),
+                ("Generation time", "bench_generation", generation_section))
+    for title, kind, render in sections:
+        found = load(results, kind)
+        lines += [f"## {title}", ""]
+        if not found:
+            lines += ["(none published yet)", ""]
+        for key, data in found.items():
+            lines += render(*key, data)
+            png = results / f"{kind}-{key[0]}-{key[1]}.png"
+            if png.is_file():
+                lines += [f"![{kind} {key[0]} {key[1]}](../results/{png.name})", ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def readme_with_block(readme: str, block: str) -> str:
+    if BEGIN not in readme or END not in readme:
+        raise ReportError(f"README.md has no results block ({BEGIN} ... {END})")
+    head, rest = readme.split(BEGIN, 1)
+    return head + block + rest.split(END, 1)[1]
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("command", nargs="?", choices=["collect", "write"], default="write")
+    parser.add_argument("run_dirs", nargs="*", type=Path)
+    parser.add_argument("--check", action="store_true", help="exit 1 if docs/results.md or the README block is stale")
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "collect":
+            for path in collect(args.run_dirs):
+                print(f"published {path.relative_to(ROOT)}")
+        doc = results_markdown(RESULTS)
+        readme = readme_with_block(README.read_text(), headline_block(RESULTS))
+    except (ReportError, KeyError, json.JSONDecodeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.check:
+        stale = [p.relative_to(ROOT) for p, text in ((DOCS, doc), (README, readme))
+                 if not p.is_file() or p.read_text() != text]
+        if stale:
+            print(f"stale: {', '.join(map(str, stale))} do not match results/*.json; run python scripts/report.py",
+                  file=sys.stderr)
+            return 1
+        print("docs/results.md and README.md match results/*.json")
+        return 0
+    DOCS.write_text(doc)
+    README.write_text(readme)
+    print(f"wrote {DOCS.relative_to(ROOT)} and the README's results block")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

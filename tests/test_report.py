@@ -1,0 +1,60 @@
+"""scripts/report.py: published results come from final-instance JSON, and the docs match them."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "scripts"))
+import report  # noqa: E402
+
+
+def rows(test_seed=1000, toil_ok=(1, 1, 1, 0), nearest_ok=(1, 0, 0, 0)):
+    from toil.benchmarking import add_paired_statistics
+
+    def row(name, algo, ok, gen):
+        return {"name": name, "algo": algo, "domain": "airplane", "setting": "observable", "learner": None,
+                "n_train": 30, "test_seed": test_seed, "instance_success": list(ok), "n_success": sum(ok),
+                "n_test": len(ok), "success_rate": sum(ok) / len(ok), "oracle_calls": 30, "training_time_s": 1.0,
+                "generation_time_s": gen, "generation_time_median_s": gen, "command": "python scripts/benchmark.py x"}
+    out = [row("trajopt", "trajopt", (1, 1, 1, 1), 0.1), row("toil", "toil", toil_ok, 1e-4),
+           row("nearest", "nearest", nearest_ok, 1e-5)]
+    return add_paired_statistics(out)
+
+
+def test_collect_refuses_development_instances(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "benchmark.json").write_text(json.dumps(rows(test_seed=1)))
+    with pytest.raises(report.ReportError, match="not the final instances"):
+        report.collect([run], tmp_path / "results")
+    assert not (tmp_path / "results").exists()
+
+
+def test_collect_and_render_a_final_benchmark(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "benchmark.json").write_text(json.dumps(rows()))
+    (dst,) = report.collect([run], tmp_path / "results")
+    assert dst.name == "benchmark-airplane-observable.json" and dst.read_bytes() == (run / "benchmark.json").read_bytes()
+    doc = report.results_markdown(tmp_path / "results")
+    assert "0.75 [" in doc and "(3/4)" in doc and "McNemar p vs TOIL" in doc and "nearest" in doc
+    block = report.headline_block(tmp_path / "results")
+    assert "look-up table 0.25" in block and "within noise of the table" in block
+    readme = report.readme_with_block(f"top\n{report.BEGIN}\nold\n{report.END}\nbottom\n", block)
+    assert readme.startswith("top\n") and readme.endswith("bottom\n") and "old" not in readme
+
+
+def test_a_table_that_wins_is_named_as_winning():
+    toil = {"success_rate": 0.5}
+    nearest = {"success_rate": 0.9, "p_vs_toil": 0.001}
+    assert report.verdict(toil, nearest, "the table").startswith("BEHIND the table by 40.0 points")
+
+
+def test_the_repository_docs_match_its_results():
+    out = subprocess.run([sys.executable, "scripts/report.py", "--check"], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert len((ROOT / "README.md").read_text().splitlines()) <= 150
