@@ -87,13 +87,18 @@ def rate(r: dict) -> str:
     return format_rate(r["n_success"], r["n_test"])
 
 
+def p_text(p: float | None) -> str:
+    text = format_p(p)
+    return f"McNemar p {text[0]} {text[1:]}" if text.startswith("<") else f"McNemar p = {text}"
+
+
 def verdict(toil: dict, other: dict, label: str) -> str:
     """How TOIL stands against another row, in words the numbers support."""
     p = other.get("p_vs_toil")
     diff = toil["success_rate"] - other["success_rate"]
     if p is None or p >= 0.05:
-        return f"within noise of {label} (McNemar p = {format_p(p)})"
-    return f"{'ahead of' if diff > 0 else 'BEHIND'} {label} by {abs(100 * diff):.1f} points (McNemar p = {format_p(p)})"
+        return f"within noise of {label} ({p_text(p)})"
+    return f"{'ahead of' if diff > 0 else 'BEHIND'} {label} by {abs(100 * diff):.1f} points ({p_text(p)})"
 
 
 def headline(domain: str, setting: str, rows: list[dict]) -> str:
