@@ -1,25 +1,46 @@
 #!/usr/bin/env python
-"""An outside check of a run's success verdicts, independent of the toil package.
-
-Re-simulates every rollout in RUN_DIR/rollouts.npz from its first state and its
-executed controls and durations with scipy's adaptive integrator (not the project's
-RK4), samples the path every `sample_dt` seconds, and judges it with the geometry in
-RUN_DIR/.hydra/config.yaml: success = the path enters the goal disk before any point
-lies inside an obstacle, and |u| <= u_max. Prints agreement with the stored verdicts
-and exits 1 on any disagreement.
+"""An outside check of a run's success verdicts, independent of the toil and domains packages.
 
     python scripts/check_rollouts.py RUN_DIR [sample_dt=0.005]
+
+It reads RUN_DIR/.hydra/config.yaml and RUN_DIR/rollouts.npz, re-simulates every stored rollout
+from its first state and its stored controls and durations with a simulator of its own, judges
+the result with its own judge, prints per domain how many verdicts agree (and every one that does
+not), and exits 1 on any disagreement (2 on a domain it does not serve). Domains served
+(dispatched on the config's `domain._target_`):
+
+- airplane: scipy's adaptive integrator (DOP853, not the project's RK4), the path sampled every
+  `sample_dt` seconds; success = the path enters the goal disk before any point lies inside an
+  obstacle, and |u| <= u_max.
+- manip (the hand): MuJoCo stepped here one physics step at a time (`mj_step`, not the project's
+  batched `mujoco.rollout`), on the instance's model compiled from the MJCF template
+  domains/manip/hand_cylinder.xml (read as a data file, filled in here with the stored alpha and
+  size), from the stored first state (qpos, qvel, servo target). Each knot ramps the servo
+  target linearly from the previous knot's target to its own over round(dt / timestep) steps.
+  Judged at every physics step: no NaN / MuJoCo warning, cylinder tilt <= max_tilt, no contact
+  deeper than max_penetration, hand-on-table force <= max_table_force (both from MuJoCo's
+  contact list), cylinder on the table; at every knot end: at the goal = base centre within
+  goal_tolerance of the goal in the plane and on the table, tilt <= final_tilt, speed <=
+  rest_speed. The episode ends at the first violation or the first knot at the goal; a goal is
+  a success only if the hand then holds its last target for `domain.hold_s` seconds with no
+  violation and the cylinder still at the goal at the end. Every replayed knot state is compared
+  with the stored one (the largest difference is printed: expected 0).
 """
 
 import sys
 from pathlib import Path
+from string import Template
 
 import numpy as np
 import yaml
-from scipy.integrate import solve_ivp
+
+SUPPORTED = ("airplane", "manip")
 
 
+# -- airplane ------------------------------------------------------------------------------------
 def judge(run_dir: Path, sample_dt: float = 0.005):
+    from scipy.integrate import solve_ivp
+
     cfg = yaml.safe_load((run_dir / ".hydra" / "config.yaml").read_text())["domain"]
     goal, goal_r = np.array(cfg["goal"], float), float(cfg["goal_radius"])
     obstacles = np.array(cfg["obstacles"], float).reshape(-1, 3)
@@ -58,12 +79,7 @@ def judge(run_dir: Path, sample_dt: float = 0.005):
     return np.array(verdicts), data["success"].astype(bool), np.array(knot_errors)
 
 
-def main(argv):
-    if not argv:
-        print("usage: check_rollouts.py RUN_DIR [sample_dt=0.005]", file=sys.stderr)
-        return 2
-    run_dir = Path(argv[0])
-    sample_dt = float(argv[1].split("=", 1)[1]) if len(argv) > 1 else 0.005
+def check_airplane(run_dir: Path, sample_dt: float) -> int:
     mine, stored, err = judge(run_dir, sample_dt)
     agree = mine == stored
     print(f"{run_dir}: {int(agree.sum())}/{len(agree)} verdicts agree "
@@ -72,6 +88,247 @@ def main(argv):
     for i in np.flatnonzero(~agree):
         print(f"  instance {i}: outside check says {mine[i]}, stored says {stored[i]}")
     return 0 if agree.all() else 1
+
+
+# -- manip: the hand and the cylinder (MuJoCo) -----------------------------------------------------
+MJCF_TEMPLATE = Path(__file__).resolve().parent.parent / "domains" / "manip" / "hand_cylinder.xml"
+
+# What the template's placeholders are filled with besides the cylinder (the hand's sizes and servo
+# gains): the documented defaults, overridden by a `domain.hand` mapping in the run's config.
+HAND = {"prox_len": 0.07, "dist_len": 0.058, "finger_radius": 0.011, "mount_radius": 0.025,
+        "finger_friction": 1.0, "table_friction": 0.3, "kp_slide": 2000.0, "f_slide": 60.0,
+        "kp_wrist": 200.0, "f_wrist": 20.0, "kp_finger": 20.0, "f_finger": 4.0, "timestep": 0.002,
+        "table_half": 0.5}
+FINGERS_12_ANGLE_DEG = 140.0  # fingers 1 and 2 sit at +-140 deg from the thumb about the palm axis
+# success and violations, overridden by `domain.tolerances`
+TOLERANCES = {"goal_tolerance": 0.02, "final_tilt": 10.0, "max_tilt": 25.0, "rest_speed": 0.05,
+              "max_penetration": 0.006, "max_table_force": 30.0}
+ON_TABLE = 0.005  # m: "resting on the table" = the base centre at most this far from z = 0
+# the order in which violations at the same physics step are named
+VIOLATIONS = ("invalid", "tipped", "collision", "off_table")
+# what a judge can say; another stored outcome (trajopt's "oracle_failure": no plan to execute) is
+# compared by its success alone
+JUDGE_OUTCOMES = {"goal", "timeout", *VIOLATIONS, *(f"hold_{v}" for v in (*VIOLATIONS, "unsettled"))}
+
+
+def instance_mjcf(template: str, radius, length, com, mass, goal, hand) -> str:
+    """The template with one cylinder (size, centre of mass in the base-centre frame) filled in.
+
+    The centre of mass goes in as the body's `<inertial pos>` before compiling: a model compiled
+    with another offset and `body_ipos` written afterwards is not the same model (the compiler
+    derives per-dof quantities from the inertia, which the constraint solver uses)."""
+    angle = np.deg2rad(FINGERS_12_ANGLE_DEG)
+    values = dict(hand)
+    values.update(radius=radius, half_length=length / 2, com_x=com[0], com_y=com[1], com_z=com[2], mass=mass,
+                  ixx=mass * (3 * radius ** 2 + length ** 2) / 12.0, izz=mass * radius ** 2 / 2.0,
+                  goal_x=goal[0], goal_y=goal[1], f12_x=hand["mount_radius"] * np.cos(angle),
+                  f12_y=hand["mount_radius"] * np.sin(angle), f1_yaw=angle)
+    return Template(template).substitute({k: repr(float(v)) for k, v in values.items()})
+
+
+class HandChecker:
+    """The hand's physics and judge, from the MJCF and the run's config."""
+
+    def __init__(self, cfg: dict):
+        import mujoco
+
+        self.mj = mujoco
+        self.template = MJCF_TEMPLATE.read_text()
+        self.hand = {**HAND, **dict(cfg.get("hand") or {})}
+        tol = dict(cfg.get("tolerances") or {})
+        self.tol = {k: float(tol.get(k, v)) for k, v in TOLERANCES.items()}
+        self.mass, self.goal = float(cfg["mass"]), np.asarray(cfg["goal"], float)
+        self.has_hold = "hold_s" in cfg
+        self.hold_s = float(cfg.get("hold_s") or 0.0)  # a run from before the hold was judged without one
+        self._models = {}
+
+    def model(self, params):
+        cx, cy, cz, r, l = (float(v) for v in params)
+        key = (cx, cy, cz, r, l)
+        if key not in self._models:
+            m = self.mj.MjModel.from_xml_string(
+                instance_mjcf(self.template, r, l, (cx, cy, cz), self.mass, self.goal, self.hand))
+            self._models = {key: (m, self._layout(m))}  # one instance at a time
+        return self._models[key]
+
+    def _layout(self, m) -> dict:
+        obj = m.joint("object")
+        palm = m.body("palm").id
+        in_hand = np.zeros(m.nbody, bool)
+        for b in range(m.nbody):  # the palm's subtree: palm and every finger link
+            a = b
+            while a > 0 and a != palm:
+                a = m.body_parentid[a]
+            in_hand[b] = a == palm
+        table = m.geom("table").id
+        return {"pos": int(obj.qposadr[0]), "vel": int(obj.dofadr[0]), "table": table,
+                "hand_geom": in_hand[m.geom_bodyid], "table_half": np.asarray(m.geom_size[table, :2], float),
+                "ctrl_range": np.asarray(m.actuator_ctrlrange, float), "nq": m.nq, "nv": m.nv, "nu": m.nu}
+
+    # -- measurements of one physics step -------------------------------------------------
+    @staticmethod
+    def tilt_deg(quat) -> float:
+        w, x, y, z = np.asarray(quat, float) / np.linalg.norm(quat)
+        axis_z = 1.0 - 2.0 * (x * x + y * y)  # the cylinder axis's vertical component
+        return float(np.degrees(np.arccos(np.clip(axis_z, -1.0, 1.0))))
+
+    def _contacts(self, m, d, lay):
+        """(deepest penetration, |net force of the hand on the table|) at this step's contacts."""
+        n = d.ncon
+        if n == 0:
+            return 0.0, 0.0
+        con = d.contact
+        depth = float(max(0.0, -np.min(con.dist)))
+        g1, g2 = np.asarray(con.geom1), np.asarray(con.geom2)
+        hand_table = np.flatnonzero(((g1 == lay["table"]) & lay["hand_geom"][g2])
+                                    | ((g2 == lay["table"]) & lay["hand_geom"][g1]))
+        net = np.zeros(3)
+        f6 = np.zeros(6)
+        for i in hand_table:
+            self.mj.mj_contactForce(m, d, int(i), f6)  # in the contact frame: normal, tangent 1, tangent 2
+            frame = np.asarray(con.frame[i], float).reshape(3, 3)
+            world = frame.T @ f6[:3]  # the force geom1 exerts on geom2, in world coordinates
+            net += world if g2[i] == lay["table"] else -world  # on the table
+        return depth, float(np.linalg.norm(net))
+
+    def _violation(self, d, lay, depth, force, warned) -> str | None:
+        p = lay["pos"]
+        state = np.concatenate([d.qpos, d.qvel])
+        if warned or not (np.all(np.isfinite(state)) and np.isfinite(depth) and np.isfinite(force)):
+            return "invalid"
+        if self.tilt_deg(d.qpos[p + 3:p + 7]) > self.tol["max_tilt"]:
+            return "tipped"
+        if depth > self.tol["max_penetration"] or force > self.tol["max_table_force"]:
+            return "collision"
+        if np.any(np.abs(d.qpos[p:p + 2]) > lay["table_half"]):
+            return "off_table"
+        return None
+
+    def at_goal(self, d, lay) -> bool:
+        p, v = lay["pos"], lay["vel"]
+        base = np.asarray(d.qpos[p:p + 3], float)
+        return bool(np.hypot(base[0] - self.goal[0], base[1] - self.goal[1]) <= self.tol["goal_tolerance"]
+                    and abs(base[2]) <= ON_TABLE
+                    and self.tilt_deg(d.qpos[p + 3:p + 7]) <= self.tol["final_tilt"]
+                    and np.linalg.norm(d.qvel[v:v + 3]) <= self.tol["rest_speed"])
+
+    def _steps(self, m, d, lay, commands) -> str | None:
+        """Step once per row of servo commands (all of them: a knot runs to its end, where its
+        state is stored); the first violation, or None."""
+        mj, first = self.mj, None
+        for ctrl in commands:
+            d.ctrl[:] = ctrl
+            before = [w.number for w in d.warning]
+            t_before = d.time
+            mj.mj_step(m, d)
+            warned = d.time < t_before or any(w.number > b for w, b in zip(d.warning, before))
+            depth, force = self._contacts(m, d, lay)
+            if first is None:
+                first = self._violation(d, lay, depth, force, warned)
+        return first
+
+    def replay(self, params, x0, controls, durations, n_steps):
+        """(outcome, knot states (k + 1, nq + nv + nu), knots executed) of one stored rollout."""
+        mj = self.mj
+        m, lay = self.model(params)
+        nq, nv, nu = lay["nq"], lay["nv"], lay["nu"]
+        ts = float(m.opt.timestep)
+        d = mj.MjData(m)
+        mj.mj_resetData(m, d)
+        d.qpos[:], d.qvel[:] = x0[:nq], x0[nq:nq + nv]
+        previous = np.asarray(x0[nq + nv:nq + nv + nu], float)  # the servo target at the start
+        knots, outcome = [np.concatenate([d.qpos, d.qvel, previous])], "timeout"
+        lo, hi = lay["ctrl_range"][:, 0], lay["ctrl_range"][:, 1]
+        for k in range(int(n_steps)):
+            target, dt = np.asarray(controls[k], float), float(durations[k])
+            if not (np.isfinite(dt) and dt > 0 and np.all(np.isfinite(target))
+                    and np.all(target >= lo - 1e-9) and np.all(target <= hi + 1e-9)):
+                outcome = "invalid"  # nothing simulated; the state stays
+                knots.append(knots[-1].copy())
+                break
+            n = max(1, int(round(dt / ts)))
+            frac = (np.arange(1, n + 1) / n)[:, None]
+            commands = previous + frac * (target - previous)
+            commands[-1] = target  # the ramp ends on the target itself
+            status = self._steps(m, d, lay, commands)
+            previous = target
+            knots.append(np.concatenate([d.qpos, d.qvel, target]))
+            if status is None and self.at_goal(d, lay):
+                status = "goal"
+            if status is not None:
+                outcome = status
+                break
+        if outcome == "goal" and self.hold_s > 0:  # the hand keeps still: its last target, hold_s seconds
+            status = self._steps(m, d, lay, np.repeat(previous[None], max(1, int(round(self.hold_s / ts))), 0))
+            if status is not None:
+                outcome = "hold_" + status
+            elif not self.at_goal(d, lay):
+                outcome = "hold_unsettled"
+        return outcome, np.array(knots), len(knots) - 1
+
+
+def check_manip(run_dir: Path, cfg: dict) -> int:
+    try:
+        checker = HandChecker(cfg["domain"])
+    except ImportError as e:
+        print(f"{run_dir}: the hand's check needs MuJoCo ({e})", file=sys.stderr)
+        return 2
+    data = np.load(run_dir / "rollouts.npz", allow_pickle=False)
+    n = len(data["success"])
+    stored_ok = data["success"].astype(bool)
+    stored_outcome = data["outcome"].astype(str) if "outcome" in data.files else np.where(stored_ok, "goal", "?")
+    mine, gaps, problems = [], [], []
+    for i in range(n):
+        n_steps = int(data["n_steps"][i])
+        outcome, knots, executed = checker.replay(data["params"][i], data["states"][i, 0], data["controls"][i],
+                                                  data["durations"][i], n_steps)
+        mine.append(outcome)
+        gaps.append(float(np.max(np.abs(knots - data["states"][i, :len(knots)]))))
+        why = []
+        if (outcome == "goal") != stored_ok[i]:
+            why.append(f"success {outcome == 'goal'} vs stored {bool(stored_ok[i])}")
+        if outcome != stored_outcome[i] and stored_outcome[i] in JUDGE_OUTCOMES:
+            why.append(f"outcome {outcome} vs stored {stored_outcome[i]}")
+        if executed != n_steps:
+            why.append(f"episode ends after knot {executed}, stored after {n_steps}")
+        if why:
+            problems.append((i, "; ".join(why)))
+    mine = np.array(mine)
+    agree = n - len(problems)
+    hold = f"hold {checker.hold_s:g} s" if checker.has_hold else "no domain.hold_s in the config: no hold, as the run was judged"
+    print(f"{run_dir}: {agree}/{n} verdicts agree (hand, MuJoCo replay; {hold}; outside check: "
+          f"{int(np.sum(mine == 'goal'))} successes, stored: {int(stored_ok.sum())}); "
+          f"max knot state difference {max(gaps) if gaps else 0.0:.2e}")
+    for i in range(n):
+        mark = "ok" if all(i != j for j, _ in problems) else "DISAGREES"
+        print(f"  instance {i}: {mark}: outside check {mine[i]}, stored {stored_outcome[i]}, "
+              f"{int(data['n_steps'][i])} knots, knot states differ by {gaps[i]:.2e}")
+    for i, why in problems:
+        print(f"  instance {i} disagrees: {why}")
+    return 0 if not problems else 1
+
+
+def run_domain(run_dir: Path) -> str:
+    cfg = yaml.safe_load((run_dir / ".hydra" / "config.yaml").read_text())
+    target = str((cfg.get("domain") or {}).get("_target_", ""))
+    parts = target.split(".")
+    return parts[1] if len(parts) > 2 and parts[0] == "domains" else target
+
+
+def main(argv):
+    if not argv:
+        print("usage: check_rollouts.py RUN_DIR [sample_dt=0.005]", file=sys.stderr)
+        return 2
+    run_dir = Path(argv[0])
+    sample_dt = float(argv[1].split("=", 1)[1]) if len(argv) > 1 else 0.005
+    domain = run_domain(run_dir)
+    if domain == "airplane":
+        return check_airplane(run_dir, sample_dt)
+    if domain == "manip":
+        return check_manip(run_dir, yaml.safe_load((run_dir / ".hydra" / "config.yaml").read_text()))
+    print(f"{run_dir}: domain {domain!r} is not served by this checker (it serves: {', '.join(SUPPORTED)})",
+          file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ fixed_com: null          # [cx, cy, cz]: every task uses this COM (must lie insi
 feedback_gain: 0.0       # local controllers shift the palm target by this x the cylinder's planar deviation (1.0 measured worse: 44 vs 48/50, docs/manip.md)
 n_threads: 2             # mujoco.rollout threads
 fingertip_features: false  # true: the 3 fingertips' positions relative to the cylinder (9 features, pytorch-kinematics; docs/manip.md)
+hold_s: 1.0              # s: a goal counts only if, after the last knot, the hand keeps its last target this long and the cylinder stays at the goal, upright, at rest (0: no hold; docs/manip.md)
 tolerances:              # success and violations (docs/manip.md)
   goal_tolerance: 0.02   # base centre within this of the goal (m), resting on the table
   final_tilt: 10.0       # deg, at the end

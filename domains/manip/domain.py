@@ -68,7 +68,7 @@ class ManipDomain:
                  radius_range=(0.03, 0.04), length_range=(0.13, 0.17), dt_range=(0.02, 1.0),
                  tolerances=None, hand=None, feedback_gain=0.0, fixed_com=None, n_threads=2,
                  posterior_clip=0.85, com_clip=0.95, selection=None, bandwidth_candidates=None,
-                 fingertip_features=False):
+                 fingertip_features=False, hold_s=1.0):
         self.radius = _number("domain.radius", radius, 0.0, 0.06)
         self.length = _number("domain.length", length, 0.0, 0.2)
         self.mass = _number("domain.mass", mass, 0.0, 5.0)
@@ -88,6 +88,8 @@ class ManipDomain:
         self.posterior_clip = _number("domain.posterior_clip", posterior_clip, 0.0, 1.0)
         self.com_clip = _number("domain.com_clip", com_clip, 0.0, 1.0)
         self.n_threads = int(_number("domain.n_threads", n_threads, 0.0, 64))
+        # a goal counts only if the cylinder stays there while the hand keeps its last target this long
+        self.hold_s = _number("domain.hold_s", hold_s, 0.0, 10.0, strict_lo=False)
         self.selection = self._validate_selection(selection)
         self.bandwidth_candidates = self._validate_candidates(bandwidth_candidates)
         if not isinstance(fingertip_features, bool):
@@ -240,6 +242,25 @@ class ManipDomain:
         fine, sensors, reset = self.sim.run(models, states, controls)
         return fine, sensors, reset, np.cumsum(steps, axis=1) - 1
 
+    def hold_steps(self) -> int:
+        """Physics steps of the hold after a knot at the goal (0: no hold)."""
+        return self.n_substeps(self.hold_s) if self.hold_s > 0 else 0
+
+    def hold_verdicts(self, knot_states, params_list) -> list[str]:
+        """The success test's hold, for B knot-end states at the goal: from each, the hand keeps
+        its servo target (the state's last target) for `hold_s` seconds; "goal" where nothing is
+        violated meanwhile and the cylinder is still at the goal, upright and at rest, at the
+        end, else why not (`judge.HOLD_FAILURES`). One batched simulation."""
+        knot_states = np.asarray(knot_states, float).reshape(-1, STATE_DIM)
+        n = self.hold_steps()
+        if n == 0 or not len(knot_states):
+            return ["goal"] * len(knot_states)
+        controls = np.repeat(knot_states[:, None, CTRL], n, axis=1)
+        models = [self.model_for(p) for p in np.atleast_2d(params_list)]
+        fine, sensors, reset = self.sim.run(models, knot_states, controls)
+        return [judging.hold_verdict(fine[b], sensors[b], reset[b], self.goal, self.tol, self.hand.table_half)
+                for b in range(len(knot_states))]
+
     def targets_valid(self, targets) -> bool:
         t = np.atleast_2d(targets)
         return bool(np.all(np.isfinite(t)) and np.all(t >= self.ranges[:, 0] - 1e-9)
@@ -247,7 +268,8 @@ class ManipDomain:
 
     def judge_fine(self, fine, sensors, reset, knot_ends, params, start_index: int = 0):
         """(status, index of the knot where the episode ended or -1): the first violation wins,
-        otherwise the first knot end at the goal."""
+        otherwise the first knot end at the goal ("goal" here is before the hold: callers that
+        decide success pass that knot's state to `hold_verdicts`)."""
         if reset:
             return "invalid", 0
         status, where = judging.first_violation(fine, sensors, self.tol, self.hand.table_half)
@@ -341,6 +363,8 @@ class ManipDomain:
             return StepResult(state, "invalid")
         fine, sensors, reset, ends = self.simulate([params], state[None], control[None, None], [[duration]])
         status, _ = self.judge_fine(fine[0], sensors[0], reset[0], ends[0], params)
+        if status == "goal":  # the episode ends here; it succeeds only if the cylinder stays through the hold
+            status = self.hold_verdicts(fine[0, -1:], [params])[0]
         return StepResult(fine[0, -1].copy(), status)
 
     def step_batch(self, states, controls, durations, params, n_substeps: int) -> np.ndarray:
@@ -385,7 +409,9 @@ class ManipDomain:
     def judge_plan(self, x0, controls, durations, params):
         """Judge an open-loop plan: (status, fine path (T, 55), knot states (n + 1, 55)).
 
-        The knots end where the episode ends (a violation or the first knot at the goal)."""
+        The knots end where the episode ends (a violation or the first knot at the goal); a goal
+        is "goal" only if the hold after that knot keeps it (`hold_verdicts`; the fine path and
+        the knots stop at the knot, the hold is not part of them)."""
         controls = np.asarray(controls, float).reshape(len(durations), N_HAND)
         durations = np.asarray(durations, float)
         x0 = np.asarray(x0, float)
@@ -393,6 +419,8 @@ class ManipDomain:
             return "invalid", x0[None], x0[None]
         fine, sensors, reset, ends = self.simulate([params], x0[None], controls[None], durations[None])
         status, k = self.judge_fine(fine[0], sensors[0], reset[0], ends[0], params)
+        if status == "goal":
+            status = self.hold_verdicts(fine[0][ends[0][k]][None], [params])[0]
         last = len(durations) - 1 if k < 0 else k
         knots = np.vstack([x0[None], fine[0][ends[0][:last + 1]]])
         return status, fine[0][:ends[0][last] + 1], knots

@@ -5,6 +5,11 @@ deeper than `max_penetration`, the hand never presses the table harder than
 `max_table_force`, everything finite, the cylinder stays on the table. Success is checked at
 knot ends: the cylinder's base centre within `goal_tolerance` of the goal (in the plane, and
 resting on the table), tilt under `final_tilt`, speed under `rest_speed`.
+
+A knot at the goal is a success only after the hold (`hold_verdict`, `domain.hold_s`): the hand
+keeps its last target for that long, nothing may be violated meanwhile, and the cylinder must
+still be at the goal, upright and at rest, at the end. A failed hold is `hold_<violation>` or
+`hold_unsettled` (no violation, but no longer at the goal at the end).
 """
 
 from __future__ import annotations
@@ -65,3 +70,18 @@ def at_goal(state: np.ndarray, goal, tol: Tolerances) -> bool:
 
 def goal_distance(state: np.ndarray, goal) -> float:
     return float(np.hypot(*(state[OBJ_POS][:2] - np.asarray(goal))))
+
+
+HOLD_FAILURES = tuple(f"hold_{v}" for v in ("invalid", "tipped", "collision", "off_table", "unsettled"))
+
+
+def hold_verdict(states: np.ndarray, sensors: np.ndarray, reset: bool, goal, tol: Tolerances,
+                 table_half: float) -> str:
+    """The verdict after the hold that follows a knot at the goal, from the hold's fine path:
+    "goal", or why the hold failed (`HOLD_FAILURES`)."""
+    if reset:
+        return "hold_invalid"
+    status, _ = first_violation(states, sensors, tol, table_half)
+    if status is not None:
+        return f"hold_{status}"
+    return "goal" if at_goal(states[-1], goal, tol) else "hold_unsettled"

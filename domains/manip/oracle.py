@@ -9,8 +9,10 @@ problem, Eqn. 3) in one `mujoco.rollout` call on `domain.n_threads` threads. A c
 score is its effort (integral of |qdot|^2, angles weighted, plus finger torque^2) averaged
 over samples, plus a failure penalty with shaped terms for every sample it fails on.
 
-Only a plan re-judged by `domain.judge_plan` as reaching the goal under every sample is
-returned (for a known alpha: the true one); otherwise an `OracleFailure`. A robust plan
+A candidate succeeds under a sample as the domain's judge says, the hold after the goal
+included (`domain.hold_verdicts`, `domain.hold_s`). Only a plan re-judged by
+`domain.judge_plan` as reaching the goal (and holding it) under every sample is returned (for
+a known alpha: the true one); otherwise an `OracleFailure`. A robust plan
 carries its knot states under every sample (`info["sample_states"]`, `info["posterior_samples"]`):
 TOIL fits one local controller per sample, so a rollout under any of them is tracked by the
 controller whose states it follows, not only by the sample mean's.
@@ -99,12 +101,20 @@ class ManipCMAOracle:
         fine, sensors, reset, ends = dom.simulate(np.tile(samples, (P, 1)), np.repeat(x0[None], P * S, 0),
                                                   targets[reps], durations[reps])
         dt = dom.hand.timestep
+        judged = [dom.judge_fine(fine[i, :ends[i][-1] + 1], sensors[i, :ends[i][-1] + 1], reset[i], ends[i],
+                                 samples[i % S]) for i in range(P * S)]
+        # a knot at the goal succeeds only through the domain's hold (one batched simulation for all)
+        at_goal = [i for i, (status, _) in enumerate(judged) if status == "goal"]
+        held = dom.hold_verdicts([fine[i, ends[i][judged[i][1]]] for i in at_goal], samples[[i % S for i in at_goal]])
+        statuses = [status for status, _ in judged]
+        for i, verdict in zip(at_goal, held):
+            statuses[i] = verdict
         scores, success, efforts = np.zeros(P), np.ones(P, bool), np.zeros(P)
         for i in range(P * S):
             c = reps[i]
             end = ends[i][-1]
             path, sens = fine[i, :end + 1], sensors[i, :end + 1]
-            status, _ = dom.judge_fine(path, sens, reset[i], ends[i], samples[i % S])
+            status = statuses[i]
             torque = float(np.sum(sens[:, judging.SENS_FINGER] ** 2) * dt)
             effort = plans.effort(targets[c], durations[c], x0[plans.NQ + plans.NV:]) \
                 + self.finger_torque_weight * torque
