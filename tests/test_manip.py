@@ -215,7 +215,7 @@ def test_tiny_train_run_end_to_end(tmp_path):
                           "--passes", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     bench = __import__("json").loads((run_dir / "bench_generation.json").read_text())
-    assert bench["fast_equals_reference"] and bench["success"] == row["success"]
+    assert bench["fast_equals_reference"] and bench["success"] == int(rollouts["success"][:2].sum())
     assert bench["oracle_mean_s"] > bench["generation_fast_mean_s"] > 0
     assert bench["n_instances"] == 2 and bench["passes"] == 1 and bench["lookup_mean_s"] > 0
 
