@@ -11,7 +11,7 @@ com_clip: 0.95           # observable: alpha uniform over the cylinder's volume 
 posterior_clip: 0.85     # P(alpha | o) is clipped radially to this x r (a COM on the rim balances the cylinder on its edge)
 dt_range: [0.02, 1.0]    # a knot's duration dt, s
 fixed_com: null          # [cx, cy, cz]: every task uses this COM (must lie inside the cylinder)
-feedback_gain: 0.0       # local controllers shift the palm target by this x the cylinder's planar deviation (1.0 measured worse: 44 vs 48/50, docs/manip.md)
+feedback_gain: 0.0       # local controllers shift the palm target by this x the cylinder's planar deviation (chosen on development instances, test_seed=1: 1.0 gave 44/50, 0.0 48/50; docs/manip.md)
 n_threads: 2             # mujoco.rollout threads
 fingertip_features: false  # true: the 3 fingertips' positions relative to the cylinder (9 features, pytorch-kinematics; docs/manip.md)
 hold_s: 1.0              # s: a goal counts only if, after the last knot, the hand keeps its last target this long and the cylinder stays at the goal, upright, at rest (0: no hold; docs/manip.md)
@@ -23,8 +23,8 @@ tolerances:              # success and violations (docs/manip.md)
   max_penetration: 0.006 # m, any contact at any step
   max_table_force: 30.0  # N, hand on table at any step
   lift_height: 0.01      # m: a rollout "lifted" if the base rose above this (push/lift report)
-bandwidth_candidates: [0.125*median, 0.25*median, 0.5*median]   # what detector.bandwidth=auto tries here (the airplane's list picked the median: 17/50)
-selection:               # TOIL's selection variant here (detector.<key>=... wins; docs/manip.md has the measurements)
+bandwidth_candidates: [0.125*median, 0.25*median, 0.5*median]   # what detector.bandwidth=auto tries here (chosen on development instances, test_seed=1: the airplane's list picked the median, 17/50)
+selection:               # TOIL's selection variant here, chosen on development instances (test_seed=1; detector.<key>=... wins; docs/manip.md has the measurements)
   condition_weight: 5.0  # alpha's 3 standardized columns x 5 against the 25 state columns (paper: 1)
   sticky: true           # keep the current controller while it covers, and when none covers (paper: false)
   progress: true         # a kept controller's knot advances along its plan (paper: nearest knot by state)

@@ -14,4 +14,4 @@ max_steps: 20
 setting:
   n_samples: 2
 oracle:
-  robust_samples: 12   # the robust problem over 12 centres of mass (the task's 2 + 10 drawn from P(alpha | o)); 6 gave TOIL 41/50 (docs/manip.md)
+  robust_samples: 12   # the robust problem over 12 centres of mass (the task's 2 + 10 drawn from P(alpha | o)); chosen on development instances (test_seed=1): 6 gave TOIL 41/50, 12 50/50 (docs/manip.md)
