@@ -10,6 +10,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from toil.cli import evaluate_main  # noqa: E402
+from toil.interrupt import stop_cleanly  # noqa: E402
 
 if __name__ == "__main__":
-    evaluate_main(sys.argv[1:])
+    with stop_cleanly(anywhere=True):  # nothing to keep part-way: Ctrl-C is one line, exit 130
+        evaluate_main(sys.argv[1:])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 import sys
 import time
 from dataclasses import dataclass
@@ -41,22 +42,52 @@ def check_group_choices(argv: list[str], conf_dir: Path = CONF_DIR):
                 fail(f"invalid {key}={choice!r}: valid options are {', '.join(groups[key])}")
 
 
-def check_overrides(argv: list[str], conf_dir: Path = CONF_DIR):
-    """Compose the config once up front, so a typo'd key is one line and exit 2, not a traceback."""
+def check_overrides(argv: list[str], conf_dir: Path = CONF_DIR) -> str | None:
+    """Compose the config once up front, so a typo'd key is one line and exit 2, not a traceback.
+    Returns the run directory Hydra will use (None for a multirun or if it cannot be told)."""
     check_group_choices(argv, conf_dir)
     if any(a in ("-m", "--multirun") for a in argv) or any(a.startswith("-") for a in argv):
-        return  # multirun lists and hydra flags: Hydra checks them itself
+        return None  # multirun lists and hydra flags: Hydra checks them itself
     from hydra import compose, initialize_config_dir
 
-    overrides = [a for a in argv if not a.startswith(("hydra.", "hydra/"))]
+    overrides = [a for a in argv if not a.startswith(("hydra.", "hydra/")) or a.startswith("hydra.run.dir=")]
     try:
         with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
-            compose("config", overrides=overrides)
+            cfg = compose("config", overrides=overrides, return_hydra_config=True)
+            return _resolved_run_dir(cfg)
     except Exception as exc:  # Hydra's own message, folded onto one line
         text = str(exc) + ("\n" + str(exc.__cause__) if exc.__cause__ else "")
         lines = [ln.strip() for ln in text.splitlines()
                  if ln.strip() and not ln.strip().startswith(("full_key", "object_type", "To append", "reference_type"))]
         fail(f"invalid override: {' '.join(lines)}")
+
+
+def _resolved_run_dir(cfg) -> str | None:
+    try:
+        return str(OmegaConf.select(cfg, "hydra.run.dir", throw_on_missing=True))
+    except Exception:  # an interpolation only Hydra's own run can resolve: no early lock then
+        return None
+
+
+_PLAIN_PATH = re.compile(r"[A-Za-z0-9_./:+-]+")
+
+
+def claim_run_dir(argv: list[str], run_dir: str | None) -> list[str]:
+    """Lock the run directory before Hydra writes into it (a second run must not overwrite the
+    first one's .hydra/), refuse one that holds another run unless `resume=`; argv with
+    hydra.run.dir pinned to that directory (a default with a timestamp would be resolved again
+    by Hydra, maybe a second later). One line and exit 2 if the directory is taken."""
+    from toil import runlock
+
+    if run_dir is None:
+        return argv
+    resume = any(a.startswith("resume=") and a != "resume=null" for a in argv)
+    try:
+        runlock.claim_run_dir(run_dir, resume)
+    except ConfigError as exc:
+        fail(str(exc))
+    quoted = run_dir if _PLAIN_PATH.fullmatch(run_dir) else "'" + run_dir.replace("\\", "\\\\").replace("'", "\\'") + "'"
+    return [a for a in argv if not a.startswith("hydra.run.dir=")] + [f"hydra.run.dir={quoted}"]
 
 
 def resume_argv(argv: list[str]) -> list[str]:
@@ -136,8 +167,6 @@ def validate_config(cfg: DictConfig):
     for key, lo in (("n_train", 1), ("n_test", 1), ("n_val", 1), ("max_steps", 1), ("seed", 0),
                     ("test_seed", 0)):
         _int_at_least(cfg, key, lo)
-    if cfg.algo.name == "toil":
-        _int_at_least(cfg, "algo.max_passes", 0)
     if cfg.setting.name not in SETTINGS:
         raise ConfigError("setting", cfg.setting.name, f"valid settings are {', '.join(SETTINGS)}")
     if cfg.setting.name == "partial":
@@ -167,6 +196,79 @@ def validate_config(cfg: DictConfig):
     FeatureScaler(1.0 if weight is None else weight)  # a positive number or null
     for c in cfg.detector.get("candidates", None) or []:
         bandwidth_candidate(c, 1.0)
+    check_groups(cfg)
+
+
+# -- the plug-point groups other than the domain's: every key before any work -----------------
+def _number_in(cfg, key: str, lo: float, hi: float = float("inf"), lo_open: bool = False):
+    value = OmegaConf.select(cfg, key)
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value == value
+    ok = ok and (value > lo if lo_open else value >= lo) and value <= hi
+    if not ok:
+        bound = f"> {lo:g}" if lo_open else f">= {lo:g}"
+        raise ConfigError(key, value, f"expected a number {bound}" + (f" and <= {hi:g}" if hi < float("inf") else ""))
+    return value
+
+
+def _boolean(cfg, key: str):
+    value = OmegaConf.select(cfg, key)
+    if not isinstance(value, bool):
+        raise ConfigError(key, value, "expected true or false")
+
+
+def _optional_int_at_least(cfg, key: str, lo: int, null_means: str):
+    value = OmegaConf.select(cfg, key)
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < lo):
+        raise ConfigError(key, value, f"expected an integer >= {lo}, or null ({null_means})")
+
+
+def check_algo_group(cfg):
+    """Each algorithm's own keys (the regressors are fitted on a few rows in `prepare`)."""
+    name = cfg.algo.name
+    if name == "toil":
+        _int_at_least(cfg, "algo.max_passes", 0)
+        coverage = cfg.algo.get("coverage", "sequential")
+        if coverage not in ("sequential", "batched"):
+            raise ConfigError("algo.coverage", coverage, "valid loops are sequential (the paper's) and batched")
+    elif name == "dagger":
+        _int_at_least(cfg, "algo.iterations", 1)
+        _number_in(cfg, "algo.beta0", 0.0, 1.0)
+        _number_in(cfg, "algo.beta_decay", 0.0, 1.0)
+        _int_at_least(cfg, "algo.min_intervals", 1)
+        _optional_int_at_least(cfg, "algo.tasks_per_iteration", 1, "every training task")
+
+
+def check_log_group(cfg):
+    """`log=none` or `log=rerun` with a file name, booleans and a positive frame rate; a named
+    oracle run must hold the rollouts it will be drawn from."""
+    name = OmegaConf.select(cfg, "log.name", default="none")
+    if name not in ("none", "rerun"):
+        raise ConfigError("log", name, "valid options are none, rerun")
+    if name != "rerun":
+        return
+    file = cfg.log.get("file", "rollouts.rrd")
+    if not isinstance(file, str) or not file.strip() or file.endswith(("/", ".")):
+        raise ConfigError("log.file", file, "expected a file name inside the run directory, e.g. rollouts.rrd")
+    _boolean(cfg, "log.spawn")
+    _number_in(cfg, "log.fps", 0.0, lo_open=True)
+    oracle_run = cfg.log.get("oracle_run")
+    if oracle_run is not None and not (Path(str(oracle_run)) / "rollouts.npz").is_file():
+        raise ConfigError("log.oracle_run", oracle_run, "expected null or a run directory of algo=trajopt "
+                                                        "holding rollouts.npz")
+
+
+def check_groups(cfg):
+    """`algo`, `log` and `parallel` (a Ray address is probed with a short timeout), like the
+    domain keys: one line and exit 2 before any oracle call. Groups a config leaves out are
+    skipped (tests build small configs by hand)."""
+    from toil.parallel import check_parallel_config
+
+    check_algo_group(cfg)
+    if OmegaConf.select(cfg, "log") is not None:
+        check_log_group(cfg)
+    parallel = OmegaConf.select(cfg, "parallel")
+    if parallel is not None:
+        check_parallel_config(OmegaConf.to_container(parallel, resolve=True))
 
 
 def instantiate_checked(node, **kwargs):
@@ -280,10 +382,12 @@ def prepare(cfg: DictConfig, run_dir: Path, reuse_from=()) -> RunContext:
 
     `reuse_from`: oracle directories of earlier runs whose answers to identical questions are
     reused (and their solve time charged) instead of solved again: the benchmark's algorithms."""
+    from toil import runlock
     from toil.oracle_store import OracleLedger
     from toil.parallel import OracleFactory, make_backend
 
     try:
+        runlock.acquire(run_dir)  # one writer per run directory (held until this process ends)
         validate_config(cfg)
         domain = build_domain(cfg)
         check_setting(domain, cfg.setting)
@@ -309,9 +413,14 @@ def prepare(cfg: DictConfig, run_dir: Path, reuse_from=()) -> RunContext:
 
 
 def train_main(cfg: DictConfig, run_dir: Path) -> dict:
+    from toil import runlock
     from toil.evaluation import rollout_metrics, save_json, save_rollouts
     from toil.oracle_store import ResumeError
 
+    try:  # already claimed by scripts/train.py; here for a multirun's jobs and in-process callers
+        runlock.claim_run_dir(run_dir, resume=OmegaConf.select(cfg, "resume", default=None) is not None)
+    except ConfigError as exc:
+        fail(str(exc))
     ctx = prepare(cfg, run_dir)
     recording = OmegaConf.select(cfg, "log.name") == "rerun"
     if recording:  # fail on a missing rerun-sdk before any oracle call
@@ -331,6 +440,7 @@ def train_main(cfg: DictConfig, run_dir: Path) -> dict:
     metrics.update(algo_metrics)
     charge_reused_calls(metrics, ctx.ledger)
     metrics["oracle_calls_replayed"] = ctx.ledger.replayed
+    metrics["oracle_calls_resolved_damaged"] = ctx.ledger.resolved_damaged
     metrics["parallel"] = ctx.ledger.backend.name
     metrics.update(rollout_metrics(rollouts))
     save_rollouts(run_dir / "rollouts.npz", ctx.domain, rollouts, cfg.setting.name)

@@ -1,14 +1,19 @@
 """Every oracle call goes through an `OracleLedger`: counted, timed, and saved at once.
 
 Oracle trajectories are the expensive data, so each one is written to the run
-directory (`oracle/NNNN.npz`, temp file + rename) as soon as it is computed, and each
-failure is appended to `oracle/failures.jsonl`.
+directory (`oracle/NNNN.npz`, temp file + rename, with a SHA-256 of its arrays) as soon as it
+is computed, and each failure is appended to `oracle/failures.jsonl`. On resume a saved call
+that cannot be read or fails its checksum is set aside (`NNNN.npz.damaged`) and solved again.
+A call cut short by a stop signal (toil/interrupt.py) is never recorded.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 import os
+import re
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -16,7 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from toil import interrupt
 from toil.types import OracleFailure, Trajectory
+
+log = logging.getLogger(__name__)
 
 
 def _jsonable(obj):
@@ -47,21 +55,50 @@ def atomic_write_bytes(path: Path, data: bytes):
         raise
 
 
+def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 over every array's name, dtype, shape and bytes (as generator files carry)."""
+    h = hashlib.sha256()
+    for key in sorted(arrays):
+        a = np.ascontiguousarray(arrays[key])
+        h.update(key.encode())
+        h.update(str(a.dtype).encode())
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+class DamagedCallError(ValueError):
+    """A saved oracle call that cannot be trusted: unreadable, truncated or modified."""
+
+
 def save_trajectory(path: Path, traj: Trajectory, extra: dict | None = None):
     import io
 
     buf = io.BytesIO()
     meta = json.dumps(_jsonable({"info": traj.info, **(extra or {})}))
-    np.savez(buf, states=traj.states, controls=traj.controls, durations=traj.durations,
-             params=traj.params, condition=traj.condition, meta=np.array(meta))
+    arrays = {"states": traj.states, "controls": traj.controls, "durations": traj.durations,
+              "params": traj.params, "condition": traj.condition, "meta": np.array(meta)}
+    np.savez(buf, sha256=np.array(arrays_digest(arrays)), **arrays)
     atomic_write_bytes(path, buf.getvalue())
 
 
 def load_trajectory(path: Path) -> tuple[Trajectory, dict]:
-    with np.load(path, allow_pickle=False) as z:
-        meta = json.loads(str(z["meta"]))
-        traj = Trajectory(states=z["states"], controls=z["controls"], durations=z["durations"],
-                          params=z["params"], condition=z["condition"], info=meta.pop("info", {}))
+    """A saved trajectory and its metadata; DamagedCallError (naming the file) if it cannot be
+    read or its checksum fails. Files saved before checksums existed load unchecked."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as exc:  # zip, zlib, header or I/O errors: whichever, the file is unusable
+        raise DamagedCallError(f"{path}: unreadable ({type(exc).__name__}: {exc})") from None
+    digest = arrays.pop("sha256", None)
+    if digest is not None and str(digest) != arrays_digest(arrays):
+        raise DamagedCallError(f"{path}: checksum mismatch, modified after it was saved")
+    try:
+        meta = json.loads(str(arrays["meta"]))
+        traj = Trajectory(states=arrays["states"], controls=arrays["controls"], durations=arrays["durations"],
+                          params=arrays["params"], condition=arrays["condition"], info=meta.pop("info", {}))
+    except (KeyError, ValueError, TypeError, AttributeError) as exc:
+        raise DamagedCallError(f"{path}: inconsistent contents ({type(exc).__name__}: {exc})") from None
     return traj, meta
 
 
@@ -85,20 +122,58 @@ class ResumeError(RuntimeError):
     """A resumed run asked the oracle something the interrupted run did not."""
 
 
-def load_saved_calls(directory: Path) -> dict[int, tuple[Trajectory | OracleFailure, dict]]:
-    """Every call an earlier run completed: call index -> (result, its event)."""
-    saved = {}
+@dataclass(frozen=True)
+class DamagedRecord:
+    """A saved call that could not be used: solved again on resume."""
+
+    path: Path
+    call: int | None  # from the file name or the line, when it can be told
+    reason: str
+
+
+def _saved_npz(path: Path) -> tuple[int, tuple[Trajectory, dict]]:
+    traj, meta = load_trajectory(path)
+    try:
+        call = int(meta["event"]["call"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DamagedCallError(f"{path}: no call number in its metadata ({exc})") from None
+    if path.stem.isdigit() and call != int(path.stem):
+        raise DamagedCallError(f"{path}: holds call {call}, not the call its name says")
+    return call, (traj, meta["event"])
+
+
+def _saved_failure(line: str) -> tuple[int, tuple[OracleFailure, dict]]:
+    event = json.loads(line)
+    if not isinstance(event, dict) or not isinstance(event.get("call"), int):
+        raise ValueError("no call number")
+    return event["call"], (OracleFailure(event.get("failure", "failed"), info=event), event)
+
+
+def load_saved_calls(directory: Path, damaged: list | None = None) -> dict[int, tuple[Trajectory | OracleFailure, dict]]:
+    """Every call an earlier run completed: call index -> (result, its event). A file or line
+    that cannot be used is left out (that call is solved again) and, if `damaged` is a list,
+    described there; never an exception."""
+    saved, damaged = {}, damaged if damaged is not None else []
     for path in sorted(Path(directory).glob("[0-9][0-9][0-9][0-9]*.npz")):
-        traj, meta = load_trajectory(path)
-        saved[int(meta["event"]["call"])] = (traj, meta["event"])
+        try:
+            call, entry = _saved_npz(path)
+        except DamagedCallError as exc:
+            damaged.append(DamagedRecord(path, int(path.stem) if path.stem.isdigit() else None, str(exc)))
+            continue
+        saved[call] = entry
     failures = Path(directory) / "failures.jsonl"
     if failures.exists():
-        for line in failures.read_text().splitlines():
+        lines = failures.read_text(errors="replace").splitlines()
+        for k, line in enumerate(lines):
             try:
-                event = json.loads(line)
-            except json.JSONDecodeError:  # a line cut short by a kill: that call was not finished
+                call, entry = _saved_failure(line)
+            except ValueError as exc:  # JSONDecodeError included
+                if k < len(lines) - 1:  # the last line cut short by a kill is an unfinished call
+                    number = re.search(r'"call":\s*(\d+)', line)
+                    damaged.append(DamagedRecord(failures, int(number.group(1)) if number else None,
+                                                 f"{failures}: line {k + 1} unreadable ({exc})"))
                 continue
-            saved[int(event["call"])] = (OracleFailure(event.get("failure", "failed"), info=event), event)
+            saved[call] = entry
     return saved
 
 
@@ -138,7 +213,10 @@ class OracleLedger:
         self.replayed = 0
         self.solve_time_s = 0.0  # wall time of the calls (a batch's wall time when parallel)
         self.events: list[dict] = []  # one per call: from which state, why, what came back
-        self._saved = load_saved_calls(self.directory) if resume and self.directory else {}
+        self.damaged: list[DamagedRecord] = []  # saved calls found unusable on resume
+        self._saved = load_saved_calls(self.directory, self.damaged) if resume and self.directory else {}
+        self._set_aside_damaged()
+        self.resolved_damaged = 0  # calls solved again because their saved record was damaged
         # answers another run already computed for the very same question (a benchmark's
         # algorithms share their training tasks): reused, saved here too, and their solve time
         # is charged to this run (`reused_time_s`), as if solved again
@@ -149,6 +227,15 @@ class OracleLedger:
     @property
     def oracle(self):
         return self.factory.get(None)
+
+    def _set_aside_damaged(self):
+        """A damaged file is renamed NNNN.npz.damaged (kept to look at, never loaded again), so
+        the call solved again writes a fresh NNNN.npz; each is one warning naming the file."""
+        for record in self.damaged:
+            if record.path.suffix == ".npz":
+                os.replace(record.path, record.path.with_name(record.path.name + ".damaged"))
+            log.warning("damaged saved oracle call, solved again: %s", record.reason)
+        self._damaged_calls = {r.call for r in self.damaged if r.call is not None}
 
     def _replay(self, index: int, spec: CallSpec):
         result, event = self._saved.pop(index)
@@ -189,26 +276,36 @@ class OracleLedger:
         backend = self._local if local else self.backend
         computed = backend.solve_iter([OracleRequest(first + i, np.asarray(specs[i].x0, float), specs[i].task,
                                                      specs[i].n_knots) for i in todo])
-        results = []
-        for i, spec in enumerate(specs):  # in request order; each saved the moment it is known
-            if first + i in self._saved:
-                result, event = self._replay(first + i, spec)
-                self.events.append(event)
-            elif i in reused:
-                result, event = reused[i]
-                self.reused += 1
-                self.reused_time_s += float(event.get("time_s", 0.0))
-                self._record(first + i, spec, result, float(event.get("time_s", 0.0)), reused_from=event.get("source"))
-            else:
-                t0 = time.perf_counter()
-                result = next(computed)
-                elapsed = time.perf_counter() - t0
-                self.solve_time_s += elapsed
-                self._record(first + i, spec, result, elapsed)
-            self.calls += 1
-            self.failures += not result
-            results.append(result)
-        return results
+        try:
+            return [self._next_result(first + i, spec, reused.get(i), computed)
+                    for i, spec in enumerate(specs)]  # in request order; each saved the moment it is known
+        except interrupt.Interrupted as exc:  # a stop signal: what is recorded stays, nothing else is
+            exc.calls, exc.directory = self.calls, self.directory
+            raise
+
+    def _next_result(self, index: int, spec: CallSpec, reused, computed):
+        if index in self._saved:
+            result, event = self._replay(index, spec)
+            self.events.append(event)
+        elif reused is not None:
+            result, event = reused
+            self.reused += 1
+            self.reused_time_s += float(event.get("time_s", 0.0))
+            self._record(index, spec, result, float(event.get("time_s", 0.0)), reused_from=event.get("source"))
+        else:
+            t0 = time.perf_counter()
+            # a stop while this call is in flight abandons it; one that the oracle survived
+            # (IPOPT ends its solve and reports a failure) is caught by the check after it:
+            # either way an interrupted call is never recorded, as a failure or otherwise
+            result = interrupt.abandonable(next, computed)
+            interrupt.check()
+            elapsed = time.perf_counter() - t0
+            self.solve_time_s += elapsed
+            self.resolved_damaged += index in self._damaged_calls
+            self._record(index, spec, result, elapsed)
+        self.calls += 1
+        self.failures += not result
+        return result
 
     def _record(self, index: int, spec: CallSpec, result, time_s: float, reused_from: str | None = None):
         info_time = (result.info or {}).get("solve_time_s") if hasattr(result, "info") else None
@@ -234,4 +331,8 @@ class OracleLedger:
                 os.fsync(f.fileno())
 
     def close(self):
-        self.backend.close()
+        """Shut the backend down; after a stop signal its workers are ended, not waited for."""
+        if interrupt.requested() is not None:
+            self.backend.abandon()
+        else:
+            self.backend.close()

@@ -6,17 +6,22 @@ worker builds its own oracle once from an `OracleFactory` (plain config dicts, s
 cheaply) and keeps it: an NLP is built once per worker, not once per task.
 
 A call that raises is a failed call; a worker that dies is replaced and its calls are retried
-once, then counted as failed. Nothing hangs and nothing is dropped silently.
+once, then counted as failed. Nothing hangs and nothing is dropped silently. Workers ignore
+Ctrl-C (the parent stops the run, toil/interrupt.py) and are ended by `abandon()` on a stop.
+The `parallel` group is checked (`check_parallel_config`) before any worker starts.
 """
 
 from __future__ import annotations
 
 import logging
+import socket
 from dataclasses import dataclass
+from urllib.parse import urlsplit
 
 import numpy as np
 
 from toil.domain import Task
+from toil.errors import ConfigError
 from toil.types import OracleFailure
 
 log = logging.getLogger(__name__)
@@ -89,6 +94,9 @@ class SerialBackend:
     def close(self):
         pass
 
+    def abandon(self):
+        pass  # a call in flight here was cut short by the stop itself
+
 
 def ordered_with_retry(requests, submit, wait, died, restart, what: str):
     """Results in request order, each as soon as it and those before it are done (so the ledger
@@ -123,6 +131,9 @@ def _init_worker(factory: OracleFactory):
     global _WORKER_FACTORY
     import os
 
+    from toil.interrupt import ignore_in_worker
+
+    ignore_in_worker()  # a terminal's Ctrl-C reaches every worker too: the parent decides
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")  # one core per worker: the pool is the parallelism
     _WORKER_FACTORY = factory
@@ -171,6 +182,16 @@ class ProcessBackend:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
+    def abandon(self):
+        """After a stop: end the workers and their solves in flight now (waiting for them could
+        take a whole oracle call, and none of their answers would be recorded)."""
+        if self._pool is None:
+            return
+        for process in list((getattr(self._pool, "_processes", None) or {}).values()):
+            process.terminate()
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = None
+
 
 class RayBackend:
     """Ray actors, each holding its own oracle: `address=auto` joins a running cluster."""
@@ -181,13 +202,16 @@ class RayBackend:
         try:
             import ray
         except ImportError:
-            from toil.errors import ConfigError
-
             raise ConfigError("parallel", "ray", "Ray is not installed: pip install '.[ray]'") from None
         self.ray = ray
         if not ray.is_initialized():
             kwargs = {"address": address} if address else {"num_cpus": n_workers}
-            ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
+            try:
+                ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
+            except Exception as exc:  # Ray's own reason (no cluster at `auto`, refused...), one line
+                where = "parallel.address" if address else "parallel"
+                raise ConfigError(where, address or "ray", f"Ray did not start: {' '.join(str(exc).split())[:300]}") \
+                    from None
         self.n_workers = int(n_workers or ray.cluster_resources().get("CPU", 1))
 
         @ray.remote(num_cpus=1)
@@ -219,16 +243,97 @@ class RayBackend:
             self.ray.kill(a)
         self._actors = []
 
+    def abandon(self):
+        self.close()  # killing the actors does not wait for their solves
+
+
+BACKENDS = ("serial", "processes", "ray")
+REACH_TIMEOUT_S = 3.0  # how long a Ray address may take to answer before it is called unreachable
+
+
+def check_workers(value):
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        raise ConfigError("parallel.n_workers", value, "expected an integer >= 1, or null for all cores")
+
+
+def ray_host_port(address: str) -> tuple[str, int] | None:
+    """(host, port) of a Ray address to probe, or None for `auto`/`local` (Ray finds those)."""
+    if address in ("auto", "local"):
+        return None
+    parts = urlsplit(address if "://" in address else f"ray://{address}")
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if not parts.hostname or port is None:
+        raise ConfigError("parallel.address", address, "expected null (a local Ray), auto, host:port or "
+                                                       "ray://host:port")
+    return parts.hostname, port
+
+
+# HTTP/2's client preface and an empty SETTINGS frame: any HTTP/2 server answers with a frame of
+# its own, SETTINGS (type 4) first. Ray's GCS and Ray Client servers are gRPC, i.e. HTTP/2.
+_HTTP2_HELLO = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
+def _answers_http2(sock: socket.socket, timeout_s: float) -> bool:
+    sock.settimeout(timeout_s)
+    header = b""
+    try:
+        sock.sendall(_HTTP2_HELLO)
+        while len(header) < 9:
+            chunk = sock.recv(9 - len(header))
+            if not chunk:
+                break
+            header += chunk
+    except (TimeoutError, ConnectionError):  # connected, but no HTTP/2 reply: not a Ray server
+        return False
+    return len(header) == 9 and header[3] == 4
+
+
+def check_reachable(address: str, timeout_s: float = REACH_TIMEOUT_S):
+    """A gRPC server must answer at the address within `timeout_s`: a TCP connection alone is not
+    enough, since `ray.init` at a port where something else listens hangs without a word (tried:
+    a plain HTTP server), and at one where nothing does it retries for long before a traceback."""
+    target = ray_host_port(address)
+    if target is None:
+        return
+    where = f"{target[0]}:{target[1]}"
+    try:
+        with socket.create_connection(target, timeout=timeout_s) as sock:
+            grpc = _answers_http2(sock, timeout_s)
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ConfigError("parallel.address", address,
+                          f"cannot reach {where} within {timeout_s:g} s ({reason}); start the "
+                          "cluster there, or use parallel.address=null for a local Ray") from None
+    if not grpc:
+        raise ConfigError("parallel.address", address,
+                          f"something answers at {where} but not a Ray cluster (no gRPC reply within "
+                          f"{timeout_s:g} s); check the port, or use parallel.address=null for a local Ray")
+
+
+def check_parallel_config(parallel_cfg):
+    """The `parallel` group, before any worker or cluster starts: a known backend, a worker
+    count that is an integer >= 1 (or null: all cores), a Ray address that answers."""
+    name = parallel_cfg.get("name", "serial")
+    if name not in BACKENDS:
+        raise ConfigError("parallel", name, f"valid backends are {', '.join(BACKENDS)}")
+    check_workers(parallel_cfg.get("n_workers"))
+    address = parallel_cfg.get("address")
+    if name == "ray" and address is not None:
+        if not isinstance(address, str) or not address:
+            raise ConfigError("parallel.address", address, "expected null (a local Ray), auto, host:port or "
+                                                           "ray://host:port")
+        check_reachable(address)
+
 
 def make_backend(parallel_cfg, factory: OracleFactory):
+    check_parallel_config(parallel_cfg)
     name = parallel_cfg.get("name", "serial")
     workers = parallel_cfg.get("n_workers")
     if name == "serial":
         return SerialBackend(factory)
     if name == "processes":
         return ProcessBackend(factory, workers)
-    if name == "ray":
-        return RayBackend(factory, parallel_cfg.get("address"), workers)
-    from toil.errors import ConfigError
-
-    raise ConfigError("parallel", name, "valid backends are serial, processes, ray")
+    return RayBackend(factory, parallel_cfg.get("address"), workers)
