@@ -144,4 +144,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    from toil.interrupt import stop_cleanly
+
+    with stop_cleanly(anywhere=True):  # Ctrl-C / SIGTERM: one line, exit 130 / 143
+        main()

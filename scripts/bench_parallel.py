@@ -107,4 +107,7 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    from toil.interrupt import stop_cleanly
+
+    with stop_cleanly(anywhere=True):  # Ctrl-C / SIGTERM: one line, exit 130 / 143
+        main(sys.argv[1:])

@@ -27,7 +27,8 @@ import numpy as np  # noqa: E402
 from hydra.core.hydra_config import HydraConfig  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
-from toil.cli import CONF_DIR, check_group_choices, fail  # noqa: E402
+from toil.cli import CONF_DIR, check_group_choices, check_overrides, claim_run_dir, fail  # noqa: E402
+from toil.interrupt import stop_cleanly  # noqa: E402
 
 # `algo.KEY=VALUE` arguments, taken out of argv so the top-level compose does not reject them
 ALGO_OVERRIDES: list[str] = []
@@ -144,4 +145,6 @@ if __name__ == "__main__":
     sys.argv[1:] = [a for a in sys.argv[1:] if not a.startswith("algo.")]
     if not any(a.startswith("hydra.run.dir=") for a in sys.argv[1:]):
         sys.argv.append("hydra.run.dir=benchmarks/${domain._target_}-${setting.name}/${now:%Y-%m-%d_%H-%M-%S}")
-    main()
+    with stop_cleanly():  # Ctrl-C / SIGTERM: stop at the next oracle call, one line, exit 130 / 143
+        sys.argv[1:] = claim_run_dir(sys.argv[1:], check_overrides(sys.argv[1:]))  # one writer per run dir
+        main()
