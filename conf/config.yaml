@@ -4,7 +4,7 @@ defaults:
   - domain: airplane
   - setting: observable
   - algo: toil
-  - learner: tvlqr        # best measured on the airplane (see README)
+  - learner: tvlqr        # best measured on the airplane, on development instances (test_seed=1; docs/history/readme.md)
   - detector: mmd
   - oracle: ${domain}      # each domain's default: conf/oracle/<domain>.yaml (airplane: casadi, manip: cma)
   - parallel: serial     # where oracle calls run: serial | processes | ray
@@ -24,6 +24,10 @@ resume: null       # resume=DIR continues an interrupted run (scripts/train.py)
 reuse_oracle_from: []   # run dirs whose oracle answers to identical questions are reused (time charged): ablations
 inject_oracle_failures: 0   # k > 0: every k-th oracle call raises (fault-injection testing)
 benchmark_algos: [trajopt, toil, dagger, supervised, nearest]   # scripts/benchmark.py runs these
+budget_grid: [1, 2, 5, 10, 20, 40]   # scripts/budget.py: the n_train values (training budgets) it runs every algorithm at
+budget_algos: [toil, toil_no_coverage, nearest, supervised, dagger]   # scripts/budget.py's rows (toil_no_coverage: algo.max_passes=0)
+budget_dagger_max_n_train: null   # scripts/budget.py: DAgger only up to this n_train (its labels are oracle calls); null: the whole grid
+ablation_rows: [toil, no_feedback, no_coverage, paper_selection, median_bandwidth, learner_tvlqr, learner_rf, learner_mlp, detector_knn, nearest]   # scripts/ablation.py (rows equal to toil on a domain are skipped)
 
 hydra:
   run:

@@ -118,3 +118,29 @@ def results_table(rows: list[dict]) -> list[str]:
                      f"{speedup(r, online, 'mean')} / {speedup(r, online, 'median')} | "
                      f"{r['training_time_s']:.1f} s |")
     return lines
+
+
+# -- shared by the comparison scripts (budget.py, ablation.py) -----------------------------------
+def script_argv(argv: list[str], default_run_dir: str) -> tuple[list[str], list[str], list[str]]:
+    """What a comparison script does with its command line before `hydra.main`: checks the group
+    choices, takes the `algo.KEY=VALUE` overrides out (the top-level compose would reject a key
+    the default algorithm lacks; `compose_variant` gives each to the algorithms that have it) and
+    adds `hydra.run.dir=default_run_dir` unless one is given. Returns (the arguments for Hydra,
+    the algo overrides, the arguments of the recorded command)."""
+    from toil.cli import check_group_choices
+
+    check_group_choices(argv)
+    algo_overrides = [a for a in argv if a.startswith("algo.")]
+    command_args = [a for a in argv if not a.startswith("hydra.run.dir=${")]
+    hydra_args = [a for a in argv if not a.startswith("algo.")]
+    if not any(a.startswith("hydra.run.dir=") for a in hydra_args):
+        hydra_args.append(f"hydra.run.dir={default_run_dir}")
+    return hydra_args, algo_overrides, command_args
+
+
+def progress_line(done: int, total: int, row: dict, started: float, label: str | None = None) -> str:
+    """One plain line per finished row: count/total, the row, its success and interval, calls, elapsed."""
+    lo, hi = wilson_interval(row["n_success"], row["n_test"])
+    return (f"[{done}/{total}] {label or row['name']}: success {row['n_success']}/{row['n_test']} "
+            f"[{lo:.2f}, {hi:.2f}], oracle calls {row['oracle_calls']}, training {row['training_time_s']:.1f} s, "
+            f"elapsed {time.perf_counter() - started:.0f} s")
