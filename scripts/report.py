@@ -167,7 +167,22 @@ def budget_section(domain: str, setting: str, rows: list[dict]) -> list[str]:
             cells.append("-" if r is None else f"{rate(r)}, {r['oracle_calls']} calls"
                          + ("" if n == "toil" else f", p {format_p(r.get('p_vs_toil'))}"))
         lines.append(f"| {b} | " + " | ".join(cells) + " |")
-    return lines + [""]
+    return lines + ["", *coverage_observation(cell, budgets), ""]
+
+
+def coverage_observation(cell: dict, budgets: list[int]) -> list[str]:
+    """What the coverage loop added at these budgets, from the rows themselves (active calls
+    against the same initial trajectories without them)."""
+    pairs = [(cell[("toil", b)], cell[("toil_no_coverage", b)]) for b in budgets
+             if ("toil", b) in cell and ("toil_no_coverage", b) in cell]
+    if not pairs:
+        return []
+    extra = sum(t["oracle_calls"] - n["oracle_calls"] for t, n in pairs)
+    gaps = [(100 * (t["success_rate"] - n["success_rate"]), n.get("p_vs_toil"), t["n_train"]) for t, n in pairs]
+    widest = max(gaps, key=lambda g: abs(g[0]))
+    return [f"The coverage loop's own oracle calls, summed over these {len(pairs)} budgets: {extra}. "
+            f"TOIL with it against TOIL without it (the same initial trajectories): the widest gap is "
+            f"{widest[0]:+.1f} points at n_train = {widest[2]} ({p_text(widest[1])})."]
 
 
 def ablation_section(domain: str, setting: str, rows: list[dict]) -> list[str]:
