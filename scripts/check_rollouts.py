@@ -41,7 +41,7 @@ SUPPORTED = ("airplane", "manip")
 def judge(run_dir: Path, sample_dt: float = 0.005):
     from scipy.integrate import solve_ivp
 
-    cfg = yaml.safe_load((run_dir / ".hydra" / "config.yaml").read_text())["domain"]
+    cfg = run_config(run_dir)["domain"]
     goal, goal_r = np.array(cfg["goal"], float), float(cfg["goal_radius"])
     obstacles = np.array(cfg["obstacles"], float).reshape(-1, 3)
     u_max, gain_cfg = float(cfg["u_max"]), float(cfg.get("gain", 1.0))
@@ -308,8 +308,17 @@ def check_manip(run_dir: Path, cfg: dict) -> int:
     return 0 if not problems else 1
 
 
+def run_config(run_dir: Path) -> dict:
+    """A train.py run's `.hydra/config.yaml`, or a benchmark sub-directory's `config.yaml`."""
+    for path in (run_dir / ".hydra" / "config.yaml", run_dir / "config.yaml"):
+        if path.is_file():
+            return yaml.safe_load(path.read_text())
+    print(f"error: {run_dir} has no .hydra/config.yaml or config.yaml (not a run directory)", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def run_domain(run_dir: Path) -> str:
-    cfg = yaml.safe_load((run_dir / ".hydra" / "config.yaml").read_text())
+    cfg = run_config(run_dir)
     target = str((cfg.get("domain") or {}).get("_target_", ""))
     parts = target.split(".")
     return parts[1] if len(parts) > 2 and parts[0] == "domains" else target
@@ -325,7 +334,7 @@ def main(argv):
     if domain == "airplane":
         return check_airplane(run_dir, sample_dt)
     if domain == "manip":
-        return check_manip(run_dir, yaml.safe_load((run_dir / ".hydra" / "config.yaml").read_text()))
+        return check_manip(run_dir, run_config(run_dir))
     print(f"{run_dir}: domain {domain!r} is not served by this checker (it serves: {', '.join(SUPPORTED)})",
           file=sys.stderr)
     return 2
