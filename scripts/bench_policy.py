@@ -9,7 +9,9 @@ On the airplane (observable, default layout and seeds) it prints:
      of the training solutions) and the generator's generation time for each learner (tvlqr,
      rf, mlp; compiled hot path, and the reference path for comparison), with the ratios;
   2. per-step latency (median, p99) split into selection and regression, K in --ks;
-  3. batched throughput (control queries per second of `act_batch`), B in --batches.
+  3. batched throughput (control queries per second of `act_batch`), B in --batches;
+  4. the exported ONNX graph (toil/export.py) of the tvlqr and mlp generators in onnxruntime:
+     latency per step (B = 1) and per batch, its parity with `act` (skipped without onnxruntime).
 Everything runs on one thread (torch.set_num_threads(1); the kernels are single-threaded).
 Oracle trajectories are solved once and cached under DIR/cache (delete it to re-solve).
 Generators use the training speeds of `seed=0` and the bandwidth `auto` picks there (0.1).
@@ -150,6 +152,59 @@ def throughput(gen, X, C, B, min_time=0.3) -> float:
             return n * B / elapsed
 
 
+def onnx_section(generators, test_tasks, max_steps, batches, out_dir: Path) -> list:
+    """Per-step and per-batch latency of each exportable generator's ONNX graph (one thread)."""
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        print("\n(onnxruntime not installed: no ONNX rows; pip install -e \".[export]\")")
+        return []
+    from toil.export import ExportError, export_onnx, onnx_act, onnx_session, parity
+
+    rows = []
+    print(f"\n## Exported graph in onnxruntime (one thread; µs per call), {len(next(iter(generators.values())))} "
+          "controllers, states visited on the test rollouts")
+    print("| learner | step median | step p99 | act step median | " + " | ".join(f"B = {b} per call" for b in batches)
+          + " | max abs diff vs act |")
+    print("|---|---|---|---|" + "---|" * len(batches) + "---|")
+    for name, gen in generators.items():
+        try:
+            path = export_onnx(gen, out_dir / f"{name}.onnx")
+        except ExportError as exc:
+            print(f"| {name} | not exported: {exc} |")
+            continue
+        session = onnx_session(path)
+        X, C = visited_queries(gen, test_tasks, max_steps)
+        check = parity(gen, session, X, C)
+        one, ref = [], []
+        for _ in range(2):  # the first pass warms caches
+            one.clear(), ref.clear()
+            for x, c in zip(X, C):
+                xb, cb = x[None], c[None]
+                t0 = time.perf_counter_ns()
+                onnx_act(session, xb, cb)
+                t1 = time.perf_counter_ns()
+                gen.act(x, c)
+                one.append((t1 - t0) / 1e3), ref.append((time.perf_counter_ns() - t1) / 1e3)
+        per_batch = []
+        for B in batches:
+            reps = int(np.ceil(B / len(X)))
+            Xb, Cb = np.tile(X, (reps, 1))[:B], np.tile(C, (reps, 1))[:B]
+            onnx_act(session, Xb, Cb)
+            n, t0 = 0, time.perf_counter()
+            while time.perf_counter() - t0 < 0.3 or n < 3:
+                onnx_act(session, Xb, Cb)
+                n += 1
+            per_batch.append((time.perf_counter() - t0) / n * 1e6)
+        diff = max(check["max_abs_control"], check["max_abs_duration"])
+        print(f"| {name} | {pct(one, 50):.1f} | {pct(one, 99):.1f} | {pct(ref, 50):.1f} | "
+              + " | ".join(f"{t:,.0f}" for t in per_batch) + f" | {diff:.1e} |")
+        rows.append({"learner": name, "step_median_us": pct(one, 50), "step_p99_us": pct(one, 99),
+                     "act_step_median_us": pct(ref, 50), "parity": check,
+                     **{f"B{b}_us_per_call": t for b, t in zip(batches, per_batch)}})
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("outputs/bench_policy"))
@@ -233,6 +288,9 @@ def main(argv=None) -> int:
         qps = [throughput(gen, X, C, b) for b in batches]
         print(f"| {name} | " + " | ".join(f"{q:,.0f}" for q in qps) + " |")
         results["throughput"].append({"learner": name, **{f"B{b}": q for b, q in zip(batches, qps)}})
+
+    # 4. the exported graph in onnxruntime ------------------------------------------------------
+    results["onnx"] = onnx_section(generators, test_tasks, cfg.max_steps, batches, args.out)
 
     results["bench_time_s"] = time.perf_counter() - t_start
     args.out.mkdir(parents=True, exist_ok=True)

@@ -29,7 +29,7 @@ from toil.learners.tvlqr import tvlqr_gains
 from toil.types import Trajectory
 
 log = logging.getLogger(__name__)
-FIT_ON = ("knots", "tube")
+FIT_ON = ("knots", "tube", "sobolev", "sobolev_feedforward")
 
 
 @dataclass
@@ -42,6 +42,11 @@ class ControllerSpec:
     (`tube_samples` per knot, state noise `tube_scale` x the trajectory's own spread per
     state column, condition noise `tube_condition_scale` x |condition|) and is then the whole
     controller: the gains teach it, they are not applied again online.
+    `fit_on="sobolev"`: the regressor (an MLP ensemble) is fit at the knots to [u, dt] and to
+    its Jacobian -K_j, the TVLQR law's (`toil.learners.mlp.sobolev_targets`), and is then the
+    whole controller, as with the tube. `fit_on="sobolev_feedforward"`: the same fit with a zero
+    Jacobian target (a feed-forward that is flat across the plan, so it does not fight the
+    TVLQR correction, which is added online as with `knots`).
     """
 
     name: str = "tvlqr"
@@ -55,9 +60,9 @@ class ControllerSpec:
     def __post_init__(self):
         if self.fit_on not in FIT_ON:
             raise ConfigError("learner.fit_on", self.fit_on, f"expected one of {', '.join(FIT_ON)}")
-        if self.fit_on == "tube" and (self.regressor is None or not self.feedback):
-            raise ConfigError("learner.fit_on", self.fit_on, "tube needs a regressor and feedback: true "
-                              "(the TVLQR law labels the tube)")
+        if self.fit_on != "knots" and (self.regressor is None or not self.feedback):
+            raise ConfigError("learner.fit_on", self.fit_on, f"{self.fit_on} needs a regressor and feedback: true "
+                              "(the TVLQR law labels it)")
 
 
 class FeatureScaler:
@@ -146,8 +151,13 @@ def build_local_controller(domain, trajectory: Trajectory, scaler: FeatureScaler
             X, Y = tvlqr_tube(domain, trajectory, scaler, gains, feedback_params, spec)
         else:
             X, Y = feats[:-1], np.column_stack([trajectory.controls, trajectory.durations])
-        regressor = clone(spec.regressor).fit(X, Y)
-    online_gains = None if spec.fit_on == "tube" else gains
+        fit_kw = {}
+        if spec.fit_on.startswith("sobolev"):  # the TVLQR law's Jacobian at every knot (or zero), too
+            from toil.learners.mlp import sobolev_targets
+            law = gains if spec.fit_on == "sobolev" else np.zeros_like(gains)
+            fit_kw = sobolev_targets(domain, trajectory, scaler, law, feedback_params)
+        regressor = clone(spec.regressor).fit(X, Y, **fit_kw)
+    online_gains = None if spec.fit_on in ("tube", "sobolev") else gains
     return LocalController(trajectory=trajectory, features=feats, gains=online_gains, regressor=regressor,
                            feedback_params=tuple(feedback_params) if online_gains is not None else (),
                            origin=dict(origin or {}))

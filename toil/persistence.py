@@ -5,7 +5,8 @@ JSON string: format name and version, the learner spec, the detector (by name, f
 fixed list: nothing named in a file is imported), and a SHA-256 of every array, so a
 truncated, tampered or incompatible file fails with a clear `GeneratorFileError`.
 Regressors are stored as their arrays: a forest's flattened trees, an MLP ensemble's
-weights. Version 1 files (MMD only, no MLP) still load.
+weights; so are the ensemble detector's fitted members (`c{k}_detector_*`). Version 1 files
+(MMD only, no MLP) still load.
 """
 
 from __future__ import annotations
@@ -82,6 +83,8 @@ def _rebuild_regressor(cm, arrays, k):
 
 def save_generator(generator: TrajectoryGenerator, path):
     arrays = {"scaler_mean": generator.scaler.mean_, "scaler_scale": generator.scaler.scale_}
+    # a detector with fitted state of its own per controller (the ensemble's members)
+    detector_arrays = getattr(generator.selector, "member_arrays", None) if generator.controllers else None
     controllers = []
     for k, c in enumerate(generator.controllers):
         t = c.trajectory
@@ -93,6 +96,9 @@ def save_generator(generator: TrajectoryGenerator, path):
         if c.regressor is not None:
             for key, a in _regressor_arrays(c.regressor).items():
                 arrays[f"c{k}_{key}"] = a
+        if detector_arrays is not None:
+            for key, a in detector_arrays(k).items():
+                arrays[f"c{k}_detector_{key}"] = a
         controllers.append({"regressor": _regressor_meta(c.regressor), "has_gains": c.gains is not None,
                             "feedback_params": list(c.feedback_params), "origin": c.origin})
     spec = generator.spec
@@ -151,6 +157,14 @@ def _rebuild(meta, arrays, domain) -> TrajectoryGenerator:
     if det_meta["kind"] not in DETECTORS:
         raise ValueError(f"unknown detector kind {det_meta['kind']!r}")
     detector = DETECTORS[det_meta["kind"]](**det_meta["params"])
+    if det_meta["kind"] == "ensemble":  # its fitted members, so loading does not refit them
+        from toil.detectors.ensemble import remember
+
+        for k in range(len(meta["controllers"])):
+            prefix = f"c{k}_detector_"
+            stored = {key[len(prefix):]: a for key, a in arrays.items() if key.startswith(prefix)}
+            if stored:
+                remember(detector.get_params(), arrays[f"c{k}_features"], stored)
     selection = meta.get("selection") or {}  # absent: the paper's rule
     rule = SelectionRule(**{k: bool(v) for k, v in selection.items() if k in ("sticky", "progress", "knot_query")},
                          fallback=str(selection.get("fallback", "least_score")))

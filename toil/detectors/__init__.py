@@ -5,18 +5,20 @@ The contract every detector follows (scikit-learn style, so `clone` works):
   - `score(Q)` -> (n,) anomaly scores, `score > threshold_` means "not covered";
   - `stack(datasets)` -> the same test for K data sets at once, with `score(Q)` -> (B, K),
     `thresholds` (K,), `sizes`, `data_np` (K, n_max, d) and `kernel_terms()` for the
-    compiled selection kernel (toil/compiled.py), which knows each `kind` by name.
+    compiled selection kernel (toil/compiled.py), which knows each `kind` by name (a kind it
+    does not know, like `ensemble`, runs on the reference path).
 """
 
+from toil.detectors.ensemble import EnsembleDisagreement, StackedEnsemble
 from toil.detectors.knn import KNNDistance, StackedKNN
 from toil.detectors.mmd import GaussianMMD, StackedMMD, median_heuristic
 from toil.errors import ConfigError
 
 # saved generators name their detector by one of these keys; nothing else is ever imported
-DETECTORS = {"mmd": GaussianMMD, "knn": KNNDistance}
+DETECTORS = {"mmd": GaussianMMD, "knn": KNNDistance, "ensemble": EnsembleDisagreement}
 
-__all__ = ["DETECTORS", "GaussianMMD", "KNNDistance", "StackedKNN", "StackedMMD", "detector_from_config",
-           "median_heuristic"]
+__all__ = ["DETECTORS", "EnsembleDisagreement", "GaussianMMD", "KNNDistance", "StackedEnsemble", "StackedKNN",
+           "StackedMMD", "detector_from_config", "median_heuristic"]
 
 
 def detector_from_config(cfg) -> object:

@@ -1,0 +1,83 @@
+#!/usr/bin/env python
+"""Export a trained generator for deployment: DIR/generator.onnx (docs/neural.md).
+
+    python scripts/export.py run_dir=DIR [out=FILE] [check=true|false]
+
+The graph is the stateless selection rule (Algorithm 2) and the control, in float64:
+inputs `state` (B, state_dim), `condition` (B, condition_dim); outputs `control`
+(B, control_dim), `duration` (B,), `controller` (B,) int64. With check=true (the default)
+it is loaded in a fresh onnxruntime session and compared with `TrajectoryGenerator.act` on
+every state the run's test rollouts acted on (rollouts.npz); a difference above 1e-5 exits 1.
+A generator the graph cannot represent (the hand's stateful rule and features, a forest,
+the ensemble detector) is refused with the reason, exit 2. Needs `pip install -e ".[export]"`.
+"""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # runnable from a checkout
+
+TOLERANCE = 1e-5
+
+
+def _bool(text: str) -> bool:
+    if text.lower() in ("true", "1", "yes"):
+        return True
+    if text.lower() in ("false", "0", "no"):
+        return False
+    raise ValueError(text)
+
+
+_bool.__name__ = "true or false"
+
+
+def main(argv) -> int:
+    from omegaconf import OmegaConf
+
+    from toil.cli import build_domain, fail, parse_key_values
+    from toil.errors import ConfigError, GeneratorFileError
+
+    args = parse_key_values(argv, {"run_dir": Path, "out": Path, "check": _bool})
+    if "run_dir" not in args:
+        fail("missing run_dir=DIR (a directory written by scripts/train.py)")
+    run_dir = args["run_dir"]
+    cfg_path = run_dir / ".hydra" / "config.yaml"
+    if not cfg_path.is_file() or not (run_dir / "generator.npz").is_file():
+        fail(f"invalid run_dir={str(run_dir)!r}: expected .hydra/config.yaml and generator.npz there "
+             "(a scripts/train.py run of algo=toil)")
+    try:
+        import onnx  # noqa: F401
+        import onnxruntime  # noqa: F401
+    except ImportError as exc:
+        fail(f"export needs onnx and onnxruntime ({exc}): pip install -e \".[export]\"")
+    from toil.export import ExportError, export_onnx, onnx_session, parity, rollout_queries
+    from toil.generator import TrajectoryGenerator
+
+    cfg = OmegaConf.load(cfg_path)
+    try:
+        domain = build_domain(cfg)
+        generator = TrajectoryGenerator.load(run_dir / "generator.npz", domain)
+        out = args.get("out", run_dir / "generator.onnx")
+        export_onnx(generator, out)
+    except (ConfigError, GeneratorFileError, ExportError) as exc:
+        fail(str(exc))
+    print(f"wrote {out} ({Path(out).stat().st_size / 1e3:.0f} kB): {len(generator)} controllers, "
+          f"learner {generator.spec.name}, detector {generator.selector.kind}")
+    if not args.get("check", True):
+        return 0
+    rollouts = run_dir / "rollouts.npz"
+    if not rollouts.is_file():
+        print(f"no {rollouts}: parity not checked")
+        return 0
+    states, conditions = rollout_queries(rollouts)
+    result = parity(generator, onnx_session(out), states, conditions)  # a fresh session on the file
+    worst = max(result["max_abs_control"], result["max_abs_duration"])
+    ok = worst <= TOLERANCE and result["controller_mismatches"] == 0
+    print(f"parity on {result['n_states']} test-rollout states: max |control| diff {result['max_abs_control']:.2e}, "
+          f"max |duration| diff {result['max_abs_duration']:.2e}, controller mismatches "
+          f"{result['controller_mismatches']} -> {'ok' if ok else 'FAILED'} (tolerance {TOLERANCE:g})")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
