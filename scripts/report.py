@@ -119,14 +119,20 @@ def headline(domain: str, setting: str, rows: list[dict]) -> str:
 
 
 def budget_headline(domain: str, setting: str, rows: list[dict]) -> str:
+    """TOIL against the look-up table at the smallest and the largest budget of the curve."""
     toil = sorted((r for r in rows if r["name"] == "toil"), key=lambda r: r["n_train"])
+    table = {r["n_train"]: r for r in rows if r["name"] == "nearest"}
     if not toil:
         return ""
-    small = toil[0]
-    same = [r for r in rows if r["n_train"] == small["n_train"] and r["name"] != "toil"]
-    others = ", ".join(f"{r['name']} {rate(r)} with {r['oracle_calls']} calls" for r in same)
-    return (f"- **Budget, {TITLES[domain]} {setting}**: with n_train = {small['n_train']}, TOIL {rate(small)} "
-            f"with {small['oracle_calls']} oracle calls; {others} (docs/results.md has the whole curve).")
+    parts = []
+    for t in dict.fromkeys([toil[0]["n_train"], toil[-1]["n_train"]]):
+        mine = next(r for r in toil if r["n_train"] == t)
+        text = f"n_train = {t}: TOIL {rate(mine)} with {mine['oracle_calls']} oracle calls"
+        if t in table:
+            text += (f", look-up table {rate(table[t])} with {table[t]['oracle_calls']}: TOIL is "
+                     f"{verdict(mine, table[t], 'the table')}")
+        parts.append(text)
+    return f"- **Budget, {TITLES[domain]} {setting}**: " + "; ".join(parts) + " (the whole curve: docs/results.md)."
 
 
 def headline_block(results: Path) -> str:
