@@ -115,6 +115,8 @@ def headline(domain: str, setting: str, rows: list[dict]) -> str:
         parts.append(f"online oracle {rate(online)}; TOIL is {verdict(toil, online, 'the oracle')}, "
                      f"{1e3 * toil['generation_time_median_s']:.2f} ms against {1e3 * online['generation_time_median_s']:.0f} ms "
                      f"per trajectory (median, {speed:.0f}x)")
+    else:
+        parts.append("no online-oracle row in this benchmark (see its command)")
     return "- " + "; ".join(parts) + "."
 
 
