@@ -24,18 +24,18 @@ def plan(n=15, seed=0):
     return np.column_stack([np.sin(3 * s), 2 * s, np.cos(2 * s), np.full(n, rng.normal())])
 
 
-def test_estimator_contract_and_the_threshold_is_calibrated_on_the_plan_midpoints():
+def test_estimator_contract_and_the_threshold_is_calibrated_on_the_plan_itself():
     det = EnsembleDisagreement(**SMALL)
     assert clone(det).get_params() == det.get_params() and not hasattr(clone(det), "threshold_")
     D = plan()
     assert det.fit(D) is det
     mid = 0.5 * (D[1:] + D[:-1])
-    assert det.threshold_ == pytest.approx(det.score(mid).max(), rel=1e-12)
+    assert det.threshold_ == pytest.approx(max(det.score(mid).max(), det.score(D).max()), rel=1e-12)
     assert EnsembleDisagreement(**SMALL, margin=2.0).fit(D).threshold_ == pytest.approx(2 * det.threshold_, rel=1e-12)
     assert det.score(D).shape == (len(D),) and det.score(D[0]).shape == (1,)
-    assert np.mean(~det.is_anomaly(D)) >= 0.8  # the plan itself is (mostly) covered
+    assert not det.is_anomaly(D).any() and not det.is_anomaly(mid).any()  # the plan covers itself
     far = D + np.array([3.0, -3.0, 3.0, 2.0])
-    assert det.is_anomaly(far).all() and det.score(far).min() > 3 * det.threshold_
+    assert det.is_anomaly(far).all() and det.score(far).min() > 2 * det.threshold_
 
 
 def test_stacked_scores_equal_one_set_at_a_time_and_fits_are_cached(monkeypatch):

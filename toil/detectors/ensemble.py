@@ -6,9 +6,10 @@ has for free: the knot's progress along its plan, s_i = i / (n - 1). Where the k
 the members down they agree; away from the plan each member extrapolates its own way.
 
     score(x, D) = standard deviation of the members' predictions of s at x
-    threshold_  = margin x max over the plan's own segment midpoints of score
+    threshold_  = margin x max of score over the plan's own knots and segment midpoints
                   (calibrated on its own trajectory: the midpoint of each pair of
-                  consecutive knots is on the plan but was not fit, as a leave-out point)
+                  consecutive knots is on the plan but was not fit, a leave-out point;
+                  with the knots, a plan always covers itself)
 
 A query is an anomaly for D when score(x, D) > threshold_. The detector fits its own
 ensemble, whatever the learner (`learner=tvlqr`, `rf` or `mlp`), so the learner's fit is
@@ -60,7 +61,8 @@ def _ensemble(params: dict):
 
     return MLPEnsemble(n_members=int(params["n_members"]), hidden=int(params["hidden"]), depth=int(params["depth"]),
                        activation="tanh", max_iter=int(params["max_iter"]),
-                       learning_rate=float(params["learning_rate"]), random_state=int(params["random_state"]))
+                       learning_rate=float(params["learning_rate"]), random_state=int(params["random_state"]),
+                       ignore_constant=False)  # a plan's constant condition column: members disagree off it
 
 
 def fit_members(params: dict, D: np.ndarray):
@@ -83,10 +85,11 @@ def remember(params: dict, D: np.ndarray, arrays: dict[str, np.ndarray]):
     _CACHE[_key(params, np.asarray(D, dtype=float))] = {k: np.asarray(v, float) for k, v in arrays.items()}
 
 
-def midpoints(D: np.ndarray) -> np.ndarray:
-    """The plan's own leave-out points: the midpoint of each pair of consecutive knots."""
+def calibration_points(D: np.ndarray) -> np.ndarray:
+    """The plan's own points: its knots and the midpoint of each pair of consecutive knots
+    (on the plan, but not fit: leave-out points)."""
     D = np.asarray(D, dtype=float)
-    return 0.5 * (D[1:] + D[:-1]) if len(D) > 1 else D
+    return np.vstack([D, 0.5 * (D[1:] + D[:-1])]) if len(D) > 1 else D
 
 
 def _disagreement(model, Q) -> np.ndarray:
@@ -115,7 +118,7 @@ class EnsembleDisagreement(BaseEstimator):
         if D.ndim != 2 or len(D) == 0:
             raise ValueError(f"EnsembleDisagreement.fit expects a non-empty 2-D array, got shape {D.shape}")
         self.model_ = fit_members(params, D)
-        self.threshold_ = float(self.margin) * float(_disagreement(self.model_, midpoints(D)).max())
+        self.threshold_ = float(self.margin) * float(_disagreement(self.model_, calibration_points(D)).max())
         return self
 
     def score(self, Q) -> np.ndarray:
@@ -149,7 +152,7 @@ class StackedEnsemble:
         for k, D in enumerate(datasets):
             self.data_np[k, :len(D)] = D
         margin = float(params["margin"])
-        self.thresholds = np.array([margin * float(_disagreement(m, midpoints(D)).max())
+        self.thresholds = np.array([margin * float(_disagreement(m, calibration_points(D)).max())
                                     for m, D in zip(self.models, datasets)])
         self._stack()
 

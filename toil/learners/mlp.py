@@ -61,7 +61,7 @@ class MLPEnsemble(RegressorMixin, BaseEstimator):
     def __init__(self, n_members: int = 5, hidden: int = 32, depth: int = 2, activation: str = "tanh",
                  max_iter: int = 600, learning_rate: float = 0.01, weight_decay: float = 0.0,
                  random_state: int | None = 0, jacobian_weight: float = 1.0, refit_output: bool = False,
-                 device: str = "cpu", n_threads: int | None = 1):
+                 ignore_constant: bool = True, device: str = "cpu", n_threads: int | None = 1):
         self.n_members = n_members
         self.hidden = hidden
         self.depth = depth
@@ -72,6 +72,7 @@ class MLPEnsemble(RegressorMixin, BaseEstimator):
         self.random_state = random_state
         self.jacobian_weight = jacobian_weight
         self.refit_output = refit_output
+        self.ignore_constant = ignore_constant
         self.device = device
         self.n_threads = n_threads
 
@@ -118,9 +119,10 @@ class MLPEnsemble(RegressorMixin, BaseEstimator):
             D = (np.broadcast_to(np.eye(X.shape[1]), (len(X), X.shape[1], X.shape[1])) if directions is None
                  else np.asarray(directions, dtype=float).reshape(len(X), X.shape[1], -1))  # (N, d, p)
         # a column constant over the rows, which no slope target asks about, tells the fit nothing:
-        # the members ignore it (zero input weights), as a forest does, instead of keeping the
-        # random initial weights on it (a condition constant along a plan, queried at another one)
-        inert = X.std(axis=0) <= 1e-12
+        # with `ignore_constant` the members ignore it (zero input weights), as a forest does,
+        # instead of keeping the random initial weights on it (a condition constant along a plan,
+        # queried at another one); the ensemble detector keeps them, as its members' disagreement
+        inert = (X.std(axis=0) <= 1e-12) & bool(self.ignore_constant)
         if J is not None:  # a column some direction with a nonzero slope target moves
             asked = np.any(np.abs(J) > 0, axis=1)  # (N, p)
             inert &= ~np.any((np.abs(D) > 0) & asked[:, None, :], axis=(0, 2))
