@@ -30,8 +30,10 @@ def test_estimator_contract_and_the_threshold_is_calibrated_on_the_plan_itself()
     D = plan()
     assert det.fit(D) is det
     mid = 0.5 * (D[1:] + D[:-1])
-    assert det.threshold_ == pytest.approx(max(det.score(mid).max(), det.score(D).max()), rel=1e-12)
-    assert EnsembleDisagreement(**SMALL, margin=2.0).fit(D).threshold_ == pytest.approx(2 * det.threshold_, rel=1e-12)
+    assert det.threshold_ == 1.0 and max(det.score(mid).max(), det.score(D).max()) == pytest.approx(1.0, rel=1e-12)
+    raw = EnsembleDisagreement(**SMALL, relative=False, margin=2.0).fit(D)
+    assert raw.threshold_ == pytest.approx(2 * det.scale_, rel=1e-12)
+    np.testing.assert_allclose(raw.score(D + 0.3), det.score(D + 0.3) * det.scale_, rtol=1e-12)
     assert det.score(D).shape == (len(D),) and det.score(D[0]).shape == (1,)
     assert not det.is_anomaly(D).any() and not det.is_anomaly(mid).any()  # the plan covers itself
     far = D + np.array([3.0, -3.0, 3.0, 2.0])
@@ -69,7 +71,7 @@ def test_same_parameters_and_data_same_fit_even_after_the_cache_is_cleared():
 
 
 @pytest.mark.parametrize("bad", [{"n_members": 1}, {"hidden": 0}, {"max_iter": 2.5}, {"margin": -1.0},
-                                 {"margin": "wide"}, {"learning_rate": 0}])
+                                 {"margin": "wide"}, {"learning_rate": 0}, {"relative": "yes"}])
 def test_bad_parameters_are_config_errors(bad):
     with pytest.raises(ConfigError):
         EnsembleDisagreement(**{**SMALL, **bad}).fit(plan())

@@ -10,6 +10,7 @@ depth: 2
 max_iter: 300
 learning_rate: 0.01
 margin: 1.0
+relative: true     # score = disagreement / its largest on the plan itself (false: the raw disagreement)
 random_state: 0
 # selection variants, as in mmd.yaml (null: the domain's choice, else the paper's)
 condition_weight: null

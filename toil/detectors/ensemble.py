@@ -5,11 +5,15 @@ its own small MLP ensemble (`toil.learners.mlp.MLPEnsemble`), fit to a label eve
 has for free: the knot's progress along its plan, s_i = i / (n - 1). Where the knots pin
 the members down they agree; away from the plan each member extrapolates its own way.
 
-    score(x, D) = standard deviation of the members' predictions of s at x
-    threshold_  = margin x max of score over the plan's own knots and segment midpoints
+    score(x, D) = standard deviation of the members' predictions of s at x, over m(D)
+    m(D)        = the largest such deviation on the plan's own knots and segment midpoints
                   (calibrated on its own trajectory: the midpoint of each pair of
                   consecutive knots is on the plan but was not fit, a leave-out point;
                   with the knots, a plan always covers itself)
+    threshold_  = margin (1: as spread out as anywhere on its own plan)
+
+so a score says how far outside its own plan's spread a query lies, comparable from plan to
+plan (`relative=false`: the raw deviation, threshold margin x m(D)).
 
 A query is an anomaly for D when score(x, D) > threshold_. The detector fits its own
 ensemble, whatever the learner (`learner=tvlqr`, `rf` or `mlp`), so the learner's fit is
@@ -34,6 +38,8 @@ _CACHE_LIMIT = 4096
 
 
 def _check(params: dict):
+    if not isinstance(params.get("relative", True), bool):
+        raise ConfigError("detector.relative", params["relative"], "expected true or false")
     for key in ("n_members", "hidden", "depth", "max_iter"):
         value = params[key]
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -49,8 +55,12 @@ def _check(params: dict):
             raise ConfigError(f"detector.{key}", params[key], "expected a positive number")
 
 
+_FIT_KEYS = ("n_members", "hidden", "depth", "max_iter", "learning_rate", "random_state")
+
+
 def _key(params: dict, D: np.ndarray) -> str:
-    h = hashlib.sha256(json.dumps(params, sort_keys=True, default=str).encode())
+    fit = {k: params[k] for k in _FIT_KEYS}  # what the fit depends on (not margin / relative)
+    h = hashlib.sha256(json.dumps(fit, sort_keys=True, default=str).encode())
     h.update(str(D.shape).encode())
     h.update(np.ascontiguousarray(D, dtype=float).tobytes())
     return h.hexdigest()
@@ -96,19 +106,29 @@ def _disagreement(model, Q) -> np.ndarray:
     return model.predict_members(Q)[..., 0].std(axis=0)
 
 
+def _calibrate(model, D, params) -> tuple[float, float]:
+    """(score scale, threshold): the largest disagreement on the plan's own points, m. Relative
+    scores are disagreement / m with threshold `margin` (plans compare by how far outside their
+    own spread a query is); absolute ones are the disagreement itself, threshold margin x m."""
+    m = max(float(_disagreement(model, calibration_points(D)).max()), 1e-12)
+    margin = float(params["margin"])
+    return (m, margin) if params.get("relative", True) else (1.0, margin * m)
+
+
 class EnsembleDisagreement(BaseEstimator):
     """Anomaly detector for one data set, scikit-learn style: `fit(D)` returns self."""
 
     kind = "ensemble"
 
     def __init__(self, n_members: int = 5, hidden: int = 16, depth: int = 2, max_iter: int = 300,
-                 learning_rate: float = 0.01, margin: float = 1.0, random_state: int = 0):
+                 learning_rate: float = 0.01, margin: float = 1.0, relative: bool = True, random_state: int = 0):
         self.n_members = n_members
         self.hidden = hidden
         self.depth = depth
         self.max_iter = max_iter
         self.learning_rate = learning_rate
         self.margin = margin
+        self.relative = relative
         self.random_state = random_state
 
     def fit(self, D, y=None):
@@ -118,12 +138,12 @@ class EnsembleDisagreement(BaseEstimator):
         if D.ndim != 2 or len(D) == 0:
             raise ValueError(f"EnsembleDisagreement.fit expects a non-empty 2-D array, got shape {D.shape}")
         self.model_ = fit_members(params, D)
-        self.threshold_ = float(self.margin) * float(_disagreement(self.model_, calibration_points(D)).max())
+        self.scale_, self.threshold_ = _calibrate(self.model_, D, params)
         return self
 
     def score(self, Q) -> np.ndarray:
         Q = np.asarray(Q, dtype=float)
-        return _disagreement(self.model_, Q[None] if Q.ndim == 1 else Q)
+        return _disagreement(self.model_, Q[None] if Q.ndim == 1 else Q) / self.scale_
 
     def is_anomaly(self, Q) -> np.ndarray:
         return self.score(Q) > self.threshold_
@@ -151,9 +171,8 @@ class StackedEnsemble:
         self.data_np = np.zeros((len(datasets), n_max, d))
         for k, D in enumerate(datasets):
             self.data_np[k, :len(D)] = D
-        margin = float(params["margin"])
-        self.thresholds = np.array([margin * float(_disagreement(m, calibration_points(D)).max())
-                                    for m, D in zip(self.models, datasets)])
+        scale, thresholds = zip(*[_calibrate(m, D, params) for m, D in zip(self.models, datasets)])
+        self.scales, self.thresholds = np.array(scale), np.array(thresholds)
         self._stack()
 
     def _stack(self):
@@ -162,7 +181,7 @@ class StackedEnsemble:
         self._b = [np.stack([m.biases_[i] for m in ms])[:, :, None, :] for i in range(len(ms[0].biases_))]
         self._x_mean = np.stack([m.x_mean_ for m in ms])[:, None, None, :]  # (K, 1, 1, d)
         self._x_scale = np.stack([m.x_scale_ for m in ms])[:, None, None, :]
-        self._y_scale = np.stack([m.y_scale_[0] for m in ms])  # (K,)
+        self._y_scale = np.stack([m.y_scale_[0] for m in ms]) / self.scales  # (K,): scores in calibrated units
 
     @property
     def n_sets(self) -> int:
