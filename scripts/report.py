@@ -209,7 +209,7 @@ def ablation_section(domain: str, setting: str, rows: list[dict]) -> list[str]:
 def generation_section(domain: str, setting: str, g: dict) -> list[str]:
     return [f"### {TITLES[domain]}, {setting}: generation time against the online oracle", "",
             f"`{g.get('command', 'python scripts/bench_generation.py')}`", "",
-            f"The same {g['n_instances']} instances and {g['passes']} pass(es) on both sides; the generator on "
+            f"The same {g['n_instances']} instances and {g['passes']} pass(es) on every side (oracle, generator, look-up table); the generator on "
             "one thread.", "",
             "| what | mean | median | speed-up (mean / median) |", "|---|---|---|---|",
             f"| online oracle | {g['oracle_mean_s'] * 1e3:.1f} ms | {g['oracle_median_s'] * 1e3:.1f} ms | 1x |",
