@@ -9,7 +9,8 @@
 # Default sobolev_feedforward with jacobian_weight 1 and refit_output (each member's output layer
 # solved so the knots are reproduced exactly): chosen on development instances only (test_seed=1,
 # training seeds 0 and 1): 50/50 with 30 oracle calls on both, where knots got 41/50 (57 calls) and
-# 43/50 (45), sobolev (jacobian_weight 100) 49/50 (30) and 49/50 (40). docs/neural.md.
+# 43/50 (45), sobolev (jacobian_weight 100) 49/50 (30) and 49/50 (40); on the hand (dev) 48/50 as
+# learner=rf (observable), 36/50 against rf's 31/50 (partial). docs/neural.md.
 # device: cpu | cuda (where torch.cuda.is_available(); the fit is float64 either way).
 _target_: toil.learners.mlp.controller_spec
 name: mlp
