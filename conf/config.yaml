@@ -27,7 +27,7 @@ benchmark_algos: [trajopt, toil, dagger, supervised, nearest]   # scripts/benchm
 budget_grid: [1, 2, 5, 10, 20, 40]   # scripts/budget.py: the n_train values (training budgets) it runs every algorithm at
 budget_algos: [toil, toil_no_coverage, nearest, supervised, dagger]   # scripts/budget.py's rows (toil_no_coverage: algo.max_passes=0)
 budget_dagger_max_n_train: null   # scripts/budget.py: DAgger only up to this n_train (its labels are oracle calls); null: the whole grid
-ablation_rows: [toil, no_feedback, no_coverage, paper_selection, median_bandwidth, learner_tvlqr, learner_rf, learner_mlp, detector_knn, nearest]   # scripts/ablation.py (rows equal to toil on a domain are skipped)
+ablation_rows: [toil, no_feedback, no_coverage, paper_selection, median_bandwidth, learner_tvlqr, learner_rf, learner_mlp, detector_knn, detector_ensemble, nearest]   # scripts/ablation.py (rows equal to toil on a domain are skipped)
 
 hydra:
   run:

@@ -16,6 +16,7 @@ command line composes: `domain=manip experiment=manip` ablates the hand's defaul
 - `median_bandwidth`: `detector.bandwidth=median` (the paper's heuristic) instead of validation;
 - `learner_tvlqr`, `learner_rf`, `learner_mlp`: `learner=<that>` (the default learner's row is skipped);
 - `detector_knn`: `detector=knn`, the k-NN coverage test instead of MMD;
+- `detector_ensemble`: `detector=ensemble`, ensemble disagreement instead of MMD (docs/neural.md);
 - `nearest`: the look-up table (the initial plan with the nearest condition, open loop), a reference.
 A row whose effective config is TOIL's on this domain (a learner that is the default, the paper's
 rule where the domain has no selection defaults) is not run and is named in ablation.md.
@@ -61,6 +62,7 @@ ROWS = {v.name: v for v in (
     Variant("learner_rf", "toil", ("learner=rf",)),
     Variant("learner_mlp", "toil", ("learner=mlp",)),
     Variant("detector_knn", "toil", ("detector=knn",)),
+    Variant("detector_ensemble", "toil", ("detector=ensemble",)),
     Variant("nearest", "nearest"),
 )}
 
