@@ -23,25 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from toil.types import HotPathSpec  # the record lives with the other records; re-exported here
+
 KIND_CODES = {"mmd": 0, "knn": 1}
 _COVER_TOL = 1e-12  # the reference path's `score <= threshold + 1e-12`
-
-
-@dataclass(frozen=True)
-class HotPathSpec:
-    """What a domain tells the compiled kernels about its own per-step methods.
-
-    A domain opts in with a `hot_path_spec()` method, or a `hot_path.py` module beside it with
-    `hot_path_spec(domain)`. It promises: `features(x, c)` is `[x, c]`;
-    `state_difference(x, r)` is `x - r` with `wrap_columns` wrapped to [-pi, pi);
-    `clip_control(u, dt, nominal)` clips u to [control_low, control_high] and dt to
-    `duration_clip` times the nominal duration. Every promise is checked on probes.
-    """
-
-    wrap_columns: tuple[int, ...]
-    control_low: tuple[float, ...]
-    control_high: tuple[float, ...]
-    duration_clip: tuple[float, float]
 
 
 def find_hot_path_spec(domain) -> HotPathSpec | None:

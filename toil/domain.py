@@ -1,7 +1,16 @@
 """The protocols at the seams: what TOIL needs from a domain and from an oracle.
 
-Nothing in `toil/` knows which domain it runs; every domain-specific fact comes
-through these methods.
+Nothing in `toil/` knows which domain it runs; every domain-specific fact comes through the
+methods declared here. `Domain` and `Oracle` are required. Everything else is an optional
+capability: a small `@runtime_checkable` protocol that a domain (or oracle) offers by having
+all of its members, and that toil/ asks for with `isinstance(domain, Capability)`, never by
+probing an undeclared name. Each docstring is the contract: shapes, units, and what a caller
+may rely on. tests/test_domain_conformance.py checks every capability's promise for every
+domain in conf/domain/*.yaml; docs/architecture.md lists them.
+
+Shapes: dx = state_dim, du = control_dim, dp = len(param_names), dc = len(condition).
+Controls travel with their duration (seconds, held: zero-order hold); a control "row" for
+feedback and boxes is [u..., dt] (du + 1).
 """
 
 from __future__ import annotations
@@ -11,7 +20,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from toil.types import OracleFailure, Trajectory
+from toil.types import HotPathSpec, OracleFailure, Trajectory
 
 
 @dataclass(frozen=True)
@@ -46,10 +55,32 @@ class Task:
 
 @runtime_checkable
 class Domain(Protocol):
+    """What every domain provides.
+
+    - `name`: names the domain in run directories and metrics.
+    - `x0` (dx,): the start state of every episode.
+    - `param_names` (dp,): the dynamics parameters alpha a `Task.params` holds, in order.
+    - `observed_param_indices`: in the observable setting the condition is
+      `params[list(observed_param_indices)]` (what `sample_tasks` puts in `Task.condition`), and
+      these are the parameters a feedback law may use (toil/settings.py).
+    - `features(states, condition)`: (n, d) finite, d the same for every call, and its last dc
+      columns are the condition itself (selection bounds a controller's score from them).
+    - `step`: one held control with the true dynamics, its fine path judged: `status` None while
+      running, "goal" on success, any other string names a failure ("collision", "invalid", ...).
+      A control outside what `clip_control` allows is "invalid", never an exception.
+    - `step_batch(states (B, dx), controls (B, du), durations (B,), params (B, dp) or (dp,),
+      n_substeps)`: (B, dx) next states with a fixed substep count, no judging; row b equals
+      `step(...).next_state` when n_substeps == n_substeps(duration) (linearization uses it).
+    - `n_substeps(duration)`: an int >= 1.
+    - `clip_control(u, dt, nominal_dt)`: (u' (du,), dt' float) that `step` accepts; idempotent.
+    - `lqr_weights()`: {"Q": (dx,), "R": (du + 1,), "Qf": (dx,)} non-negative diagonals.
+    """
+
     name: str
     state_dim: int
     control_dim: int
     param_names: tuple[str, ...]
+    observed_param_indices: tuple[int, ...]
     x0: np.ndarray
 
     def sample_tasks(self, n: int, rng: np.random.Generator) -> list[Task]:
@@ -59,7 +90,7 @@ class Domain(Protocol):
         """Regression / detector features of states (n, dx) under one condition: (n, d)."""
 
     def state_difference(self, states: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        """states - reference, with angles wrapped (for feedback laws)."""
+        """states (n, dx) - reference (dx,), with angles wrapped (for feedback laws): (n, dx)."""
 
     def step(self, state: np.ndarray, control: np.ndarray, duration: float,
              params: np.ndarray) -> StepResult:
@@ -80,9 +111,15 @@ class Domain(Protocol):
         """Q (dx), R (du + 1, the last for the duration) and Qf (dx) diagonals for TVLQR."""
 
 
+# -- optional domain capabilities ------------------------------------------------------------
 @runtime_checkable
-class PartiallyObservableDomain(Domain, Protocol):
-    """A domain that also supports `setting=partial`: an observation model and a posterior."""
+class PartiallyObservableDomain(Protocol):
+    """`setting=partial`: an observation model and a posterior over alpha.
+
+    `sample_observation(rng)`: one observation o (do,), finite; the policy sees it instead of alpha.
+    `sample_posterior(o, n, rng)`: (n, dp) finite draws of alpha from P(alpha | o); a task is
+    simulated with one of them (toil/settings.py).
+    """
 
     def sample_observation(self, rng: np.random.Generator) -> np.ndarray:
         """One observation o (do,): what the policy will see instead of alpha."""
@@ -92,10 +129,222 @@ class PartiallyObservableDomain(Domain, Protocol):
 
 
 @runtime_checkable
+class JudgesPlans(Protocol):
+    """Judges a whole open-loop plan in one simulation (recordings, plots and oracles replay with it).
+
+    `judge_plan(x0 (dx,), controls (n, du), durations (n,), params (dp,))` ->
+    (status, fine (T, dx), knots (m, dx)): `status` in `step`'s vocabulary (None: the plan ended
+    with the episode still running); `fine` the simulator's path (every substep, x0 first or
+    not, as the domain records it); `knots[0] == x0` and knots[k] the state after control k-1,
+    m <= n + 1, stopping where the episode ended. Stepping the same controls with `step` gives
+    the same knots and the same final status.
+    """
+
+    def judge_plan(self, x0: np.ndarray, controls: np.ndarray, durations: np.ndarray,
+                   params: np.ndarray) -> tuple[str | None, np.ndarray, np.ndarray]:
+        """(status, fine path, knot states) of an open-loop plan."""
+
+
+@runtime_checkable
+class BatchedStep(Protocol):
+    """A batched `step` for batched rollouts (toil/rollout.py).
+
+    `step_many(states (B, dx), controls (B, du), durations (B,), params: B arrays (dp,))` ->
+    B `StepResult`s, each equal to `step` on that row (so a batched rollout is B single ones).
+    """
+
+    def step_many(self, states: np.ndarray, controls: np.ndarray, durations: np.ndarray,
+                  params: list) -> list[StepResult]:
+        """`step` on every row at once."""
+
+
+@runtime_checkable
+class HotPath(Protocol):
+    """The full compiled per-step path (toil/compiled.py): `hot_path_spec()` -> `HotPathSpec`.
+
+    It promises `features(x, c) == [x, c]`, `state_difference` is a difference with the spec's
+    columns wrapped to [-pi, pi), and `clip_control` is the spec's box and duration clip; the
+    generator checks these on probes before use and falls back to the reference path otherwise.
+    """
+
+    def hot_path_spec(self) -> HotPathSpec:
+        """What the compiled kernels may assume about this domain's per-step methods."""
+
+
+@runtime_checkable
+class FeedbackLaw(Protocol):
+    """A domain's own feedback gains in place of finite-difference TVLQR (toil/learners/tvlqr.py).
+
+    `feedback_gains(trajectory, feedback_params)` -> K (N, du + 1, dx + len(feedback_params))
+    finite, N = trajectory.horizon, used as w = w*_k - K_k [x - x*_k; p - p*] with w = [u, dt]
+    and p = params[list(feedback_params)]. An all-zero K is "no feedback".
+    """
+
+    def feedback_gains(self, trajectory: Trajectory, feedback_params: tuple[int, ...] = ()) -> np.ndarray:
+        """Gains for every knot interval of `trajectory`."""
+
+
+@runtime_checkable
+class SelectionDefaults(Protocol):
+    """The domain's default selection variant (`toil.algorithms.toil.selection_config`).
+
+    `selection_defaults()` -> a dict over some of condition_weight (a number > 0), sticky,
+    progress, knot_query (booleans) and fallback ("least_score" or "nearest_knot"); a key the
+    command line sets wins over it, a key it leaves out is the paper's.
+    """
+
+    def selection_defaults(self) -> dict:
+        """Selection keys and their values for this domain."""
+
+
+@runtime_checkable
+class BandwidthCandidates(Protocol):
+    """`bandwidth_candidates`: what `detector.bandwidth=auto` tries when `detector.candidates`
+    is null: None (the framework's list) or a non-empty list of positive numbers, 'median' or
+    'F*median' (F > 0, a multiple of the median heuristic)."""
+
+    bandwidth_candidates: list | None
+
+
+@runtime_checkable
+class ControlBox(Protocol):
+    """`control_box()` -> (2, du + 1) [low; high] of [u..., dt], low <= high: `clip_control(u, dt,
+    nominal)` is exactly the clip of [u, dt] to this box, whatever the nominal duration, so
+    compiled kernels may clip in the same call."""
+
+    def control_box(self) -> np.ndarray:
+        """The box `clip_control` clips [u..., dt] to."""
+
+
+@runtime_checkable
+class FeatureRowKernel(Protocol):
+    """`feature_row_kernel()` -> None (not for this configuration) or f(state (dx,), condition
+    (dc,), mean (d,), scale (d,)) -> (d,) equal to `(features(state[None], condition)[0] - mean)
+    / scale`: one compiled call per step (toil.compiled.RowKernels checks it on probes first)."""
+
+    def feature_row_kernel(self):
+        """The compiled standardized feature row, or None."""
+
+
+@runtime_checkable
+class NamedStates(Protocol):
+    """`state_names`: dx distinct names of the state's columns (recordings and plots label with them)."""
+
+    state_names: tuple[str, ...]
+
+
+@runtime_checkable
+class Draws2D(JudgesPlans, Protocol):
+    """A domain drawn in a plane (recordings, scripts/plot.py).
+
+    `world_2d()` -> {name: primitive}, the static scene; a primitive is {"type": "Points2D" or
+    "LineStrips2D", "fixed": fields}, fields as rerun's archetype of that name takes them
+    (Points2D: positions (m, 2), radii (m,) or a number, colors [(r, g, b)], labels; a point
+    with a radius is a disk). `positions_2d(states (T, dx))` -> (T, 2) where each state is
+    drawn, in the world's coordinates. Paths are drawn from `judge_plan`'s fine path.
+    """
+
+    def world_2d(self) -> dict:
+        """The static 2-D scene: named primitives."""
+
+    def positions_2d(self, states: np.ndarray) -> np.ndarray:
+        """(T, 2) drawn position of each state."""
+
+
+@runtime_checkable
+class Draws3D(JudgesPlans, Protocol):
+    """A domain that draws itself in 3D from its own simulator (recordings, scripts/plot.py).
+
+    `scene_3d(states (T, dx), params)` and `world_3d()` -> {name: primitive}, a primitive
+    {"type": a rerun 3-D archetype name, "frames": {field: (T, m, ...)} (scene_3d only),
+    "fixed": {field: value}}; `scene_3d_trace` names the primitive of `scene_3d` whose first
+    instance's centre (or position) traces a rollout's path.
+    """
+
+    scene_3d_trace: str
+
+    def scene_3d(self, states: np.ndarray, params: np.ndarray) -> dict:
+        """Named primitives at every state."""
+
+    def world_3d(self) -> dict:
+        """The static 3-D world: named primitives."""
+
+
+DOMAIN_CAPABILITIES = (PartiallyObservableDomain, JudgesPlans, BatchedStep, HotPath, FeedbackLaw,
+                       SelectionDefaults, BandwidthCandidates, ControlBox, FeatureRowKernel, NamedStates,
+                       Draws2D, Draws3D)
+
+
+# -- oracles ---------------------------------------------------------------------------------
+@runtime_checkable
 class Oracle(Protocol):
+    """`solve(x0, task, rng=None)` -> a `Trajectory` verified by simulation under `task.params`
+    (for a task with `posterior_samples`, under every sample: Eqn. 3) starting at x0, with
+    `condition == task.condition`; or an `OracleFailure` when it found no such plan. An
+    exception means the oracle is broken, not that no plan exists: the ledger records it as an
+    `OracleError`, counted apart, and a run whose first calls all raise stops (exit 2)."""
+
     def solve(self, x0: np.ndarray, task: Task, rng: np.random.Generator | None = None
               ) -> Trajectory | OracleFailure:
         """Optimize from state `x0` for `task`; a verified plan or a failure, never a guess.
 
         A task with `posterior_samples` asks for one plan robust to all of them (Eqn. 3).
         """
+
+
+@runtime_checkable
+class ServesDomains(Protocol):
+    """An oracle class that says which domains it can solve for (checked before any call).
+
+    `domain_type`: a class or a capability protocol; the oracle serves `domain` exactly when
+    `isinstance(domain, domain_type)`. A class attribute, so a config can be checked against its
+    domain without building the oracle (toil/parallel.py `check_oracle_serves`)."""
+
+    domain_type: type
+
+
+@runtime_checkable
+class AnswerNeutralKeys(Protocol):
+    """`answer_neutral_keys`: a class attribute, the dotted config keys (e.g. "domain.n_threads")
+    whose values change none of this oracle's answers, so saved answers of a run that differs
+    only in them may be reused (`reuse_oracle_from`)."""
+
+    answer_neutral_keys: frozenset
+
+
+@runtime_checkable
+class KnotBudget(Protocol):
+    """An oracle that plans with a fixed number of knots and can make a variant with another.
+
+    `n_knots`: its own knot count (an int >= 2). `with_knots(n)` -> an oracle of the same problem
+    and options planning with exactly n knots (n >= 2; DAgger labels with the remaining budget);
+    `with_knots(self.n_knots)` answers as this one does."""
+
+    n_knots: int
+
+    def with_knots(self, n_knots: int) -> Oracle:
+        """The same oracle with `n_knots` knots."""
+
+
+@runtime_checkable
+class ReportsBuildTime(Protocol):
+    """`build_time_s`: seconds spent building the oracle's problem before its first solve;
+    `robust_build_time_s`: the same for its robust (M-sample) problem, None when not built.
+    metrics.json reports them beside the solve times."""
+
+    build_time_s: float
+    robust_build_time_s: float | None
+
+
+ORACLE_CAPABILITIES = (ServesDomains, AnswerNeutralKeys, KnotBudget, ReportsBuildTime)
+
+
+def capability_members(capability) -> tuple[str, ...]:
+    """The names a capability protocol declares (what having it means)."""
+    names = set()
+    for klass in capability.__mro__:
+        if klass in (Protocol, object) or not getattr(klass, "_is_protocol", False):
+            continue
+        names |= set(getattr(klass, "__annotations__", {}))
+        names |= {k for k, v in vars(klass).items() if callable(v) and not k.startswith("_")}
+    return tuple(sorted(names))

@@ -2,7 +2,7 @@
 
 A `Trajectory` is what an oracle returns (and what a local controller is fit to);
 an `OracleFailure` is what it returns instead when it could not produce a verified
-plan. A `Rollout` is one closed-loop execution of a policy.
+plan, an `OracleError` what a call that raised becomes. A `Rollout` is one closed-loop execution of a policy.
 """
 
 from __future__ import annotations
@@ -70,6 +70,32 @@ class Trajectory:
 
 
 @dataclass(frozen=True)
+class HotPathSpec:
+    """What a domain tells the compiled kernels (toil/compiled.py) about its per-step methods.
+
+    A domain offers it through `hot_path_spec()` (the `HotPath` capability, toil/domain.py).
+    It promises: `features(x, c)` is `[x, c]`; `state_difference(x, r)` is `x - r` with
+    `wrap_columns` wrapped to [-pi, pi); `clip_control(u, dt, nominal)` clips u to
+    [control_low, control_high] and dt to `duration_clip` times the nominal duration. The
+    generator checks every promise on probes before it trusts them.
+    """
+
+    wrap_columns: tuple[int, ...]
+    control_low: tuple[float, ...]
+    control_high: tuple[float, ...]
+    duration_clip: tuple[float, float]
+
+    def __post_init__(self):
+        if len(self.control_low) != len(self.control_high):
+            raise ValueError(f"control_low and control_high differ in length: {len(self.control_low)}, "
+                             f"{len(self.control_high)}")
+        if any(lo > hi for lo, hi in zip(self.control_low, self.control_high)):
+            raise ValueError(f"control_low {self.control_low} exceeds control_high {self.control_high}")
+        if len(self.duration_clip) != 2 or not 0 < self.duration_clip[0] <= self.duration_clip[1]:
+            raise ValueError(f"duration_clip must be (lo, hi) with 0 < lo <= hi, got {self.duration_clip}")
+
+
+@dataclass(frozen=True)
 class OracleFailure:
     """An oracle call that produced no usable trajectory, and why."""
 
@@ -77,6 +103,31 @@ class OracleFailure:
     info: dict = field(default_factory=dict, compare=False)
 
     def __bool__(self) -> bool:  # a failure is falsy, so `if result:` reads naturally
+        return False
+
+
+@dataclass(frozen=True)
+class OracleError:
+    """An oracle call that raised: the oracle (or its worker) is broken, which is not "no plan".
+
+    Falsy like a failure, so an algorithm that only asks `if result:` goes on, but the ledger
+    counts it apart (`OracleLedger.errors`) and a run stops when the oracle raised on every one
+    of its first calls (toil/oracle_store.py, `FATAL_FIRST_ERRORS`).
+    """
+
+    exception: str  # the exception's type name, e.g. "KeyError"
+    message: str  # its message (first line)
+    info: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self):
+        if not self.exception:
+            raise ValueError("OracleError needs the exception's type name")
+
+    @property
+    def reason(self) -> str:
+        return f"oracle raised {self.exception}: {self.message}"
+
+    def __bool__(self) -> bool:
         return False
 
 

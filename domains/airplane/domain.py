@@ -58,6 +58,7 @@ class AirplaneDomain:
     control_dim = 1
     param_names = ("speed", "gain")
     observed_param_indices = (0,)  # observable setting: the condition is the speed, params[0]
+    state_names = ("x", "y", "theta", "thetadot")  # m, m, rad (heading), rad/s
     JUDGE_REFINE = 10  # judged positions per simulator substep (5 ms apart at the 0.05 s bound)
 
     def __init__(self, start=(0.0, 0.0, 0.0, 0.0), goal=(0.0, 100.0), goal_radius=2.0,
@@ -171,6 +172,29 @@ class AirplaneDomain:
 
     def lqr_weights(self) -> dict:
         return self._lqr
+
+    def hot_path_spec(self):
+        """The compiled per-step path's promises (domains/airplane/hot_path.py)."""
+        from domains.airplane.hot_path import hot_path_spec
+
+        return hot_path_spec(self)
+
+    # -- drawing (recordings and plots: the Draws2D capability) ---------------------------
+    def world_2d(self) -> dict:
+        """Obstacles and the goal as disks, the start as a point, in the plane's metres."""
+        world = {}
+        if len(self.obstacles):
+            world["obstacles"] = {"type": "Points2D", "fixed": {
+                "positions": self.obstacles[:, :2], "radii": self.obstacles[:, 2], "colors": [(60, 110, 220)],
+                "labels": "obstacle", "show_labels": False}}
+        world["goal"] = {"type": "Points2D", "fixed": {"positions": self.goal[None], "radii": self.goal_radius,
+                                                       "colors": [(220, 40, 40)], "labels": "goal"}}
+        world["start"] = {"type": "Points2D", "fixed": {"positions": self.x0[None, :2], "radii": 0.6,
+                                                        "colors": [(235, 235, 235)], "labels": "start"}}
+        return world
+
+    def positions_2d(self, states) -> np.ndarray:
+        return np.atleast_2d(np.asarray(states, float))[:, :2]
 
     # -- simulation and judgement -------------------------------------------------------
     def n_substeps(self, duration: float) -> int:

@@ -6,7 +6,7 @@ times the knot's own. The generator checks each of these against the domain's me
 probe inputs before it trusts them, so a change there falls back to the reference path.
 """
 
-from toil.compiled import HotPathSpec
+from toil.types import HotPathSpec
 
 
 def hot_path_spec(domain) -> HotPathSpec:
