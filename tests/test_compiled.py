@@ -113,8 +113,8 @@ def test_fast_and_reference_rollouts_have_the_same_verdicts(airplane, small_traj
 def test_a_domain_without_a_spec_or_breaking_its_promise_uses_the_reference_path(airplane, small_trajectories):
     from domains.airplane.domain import AirplaneDomain
 
-    class Unlisted(AirplaneDomain):  # its module has no hot_path.py
-        pass
+    class Unlisted(AirplaneDomain):  # offers no HotPath capability
+        hot_path_spec = None
 
     class Liar(AirplaneDomain):  # promises the airplane's clip, clips differently
         def hot_path_spec(self):
@@ -127,7 +127,7 @@ def test_a_domain_without_a_spec_or_breaking_its_promise_uses_the_reference_path
     for cls in (Unlisted, Liar):
         domain = cls(obstacles=[list(o) for o in airplane.obstacles])
         gen = make_generator(domain, small_trajectories, SPECS["tvlqr"])
-        assert gen.compiled_policy is None
+        assert gen.compiled_policy is None and gen.policy_path != "compiled"
         x, c = probe_states(gen, 1)[0]
         u, dt, sel = gen.act(x, c)
         u_ref, dt_ref, ref = gen.act_reference(x, c)
@@ -149,3 +149,61 @@ def test_save_load_round_trip_mlp_and_knn(airplane, small_trajectories, tmp_path
                      (gen.act_reference(state, cond), loaded.act_reference(state, cond))):
             np.testing.assert_array_equal(a[0], b[0])
             assert a[1] == b[1] and tuple(a[2][:3]) == tuple(b[2][:3])
+
+
+def _ball_airplane(radius_promised, radius_used):
+    """The airplane with a norm-bounded control: boxed to +-u_max, then into a ball."""
+    from domains.airplane.domain import AirplaneDomain
+    from toil.types import HotPathSpec
+
+    class BallAirplane(AirplaneDomain):
+        def hot_path_spec(self):
+            u = float(self.u_max)
+            return HotPathSpec(wrap_columns=(2,), control_low=(-u,), control_high=(u,),
+                               duration_clip=tuple(float(v) for v in self.dt_clip),
+                               control_norm_bound=radius_promised * u)
+
+        def clip_control(self, control, duration, nominal_duration):
+            u, dt = super().clip_control(control, duration, nominal_duration)
+            norm = float(np.linalg.norm(u))
+            r = radius_used * float(self.u_max)
+            return (u * (r / norm) if norm > r else u), dt
+    return BallAirplane
+
+
+def test_a_norm_bounded_control_takes_the_compiled_path(airplane, small_trajectories):
+    domain = _ball_airplane(0.5, 0.5)(obstacles=[list(o) for o in airplane.obstacles])
+    gen = make_generator(domain, small_trajectories, SPECS["tvlqr"])
+    assert gen.policy_path == "compiled"
+    clipped = 0
+    for state, cond in probe_states(gen, 80, seed=3):
+        u, dt, sel = gen.act(state, cond)
+        u_ref, dt_ref, ref = gen.act_reference(state, cond)
+        assert (sel.index, sel.covered, sel.knot) == (ref.index, ref.covered, ref.knot)
+        np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-9)
+        assert abs(dt - dt_ref) <= 1e-9
+        clipped += bool(abs(abs(u_ref[0]) - 0.5 * domain.u_max) < 1e-12)
+    assert clipped  # some probes hit the ball, not only the box
+    liar = _ball_airplane(0.5, 0.4)(obstacles=[list(o) for o in airplane.obstacles])  # a ball it does not keep
+    assert make_generator(liar, small_trajectories, SPECS["tvlqr"]).policy_path != "compiled"
+
+
+def test_the_kernels_ball_clip_is_the_specs_in_several_dimensions():
+    from toil.compiled import ControlTables, _feedback_and_clip
+    from toil.policy_paths import reference_clip
+    from toil.types import HotPathSpec
+
+    spec = HotPathSpec(wrap_columns=(), control_low=(-1.0, -2.0, -np.inf), control_high=(1.0, 2.0, np.inf),
+                       duration_clip=(0.5, 2.0), control_norm_bound=1.5)
+    du, dx = 3, 2
+    ctl = ControlTables(states=np.zeros((1, 2, dx)), ff=np.ones((1, 1, du + 1)), horizons=np.ones(1, np.int64),
+                        gains=np.zeros((1, 1, du + 1, dx)), has_gains=0, n_fb=0, traj_cond=np.zeros((1, 1)),
+                        wrap=np.zeros(dx, np.bool_), bounds=np.array([spec.control_low, spec.control_high]),
+                        dt_clip=np.array(spec.duration_clip), norm_bound=spec.control_norm_bound)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        w = rng.normal(0, 3, du + 1)
+        u, dt = _feedback_and_clip(np.zeros(dx), np.zeros(1), 0, 0, w.copy(), tuple(ctl))
+        u_ref, dt_ref = reference_clip(spec, w[:du], w[du], 1.0)
+        np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-12)
+        assert np.linalg.norm(u) <= 1.5 + 1e-12 and abs(dt - dt_ref) <= 1e-12

@@ -1,28 +1,38 @@
 """The per-step hot path compiled with numba: features, selection (Alg. 2), control, in one call.
 
-`TrajectoryGenerator.act` runs these kernels when its domain describes its hot path (a
-`HotPathSpec`, below) and the detector and regressor are kinds the kernels know; otherwise it
-runs the reference path (torch MMD + the domain's own methods). Both give the same
-controller and the same control (tests/test_compiled.py checks this on many states), and a
-generator checks the two against each other on probe states before it uses the kernels.
+A generator's policy path (toil/policy_paths.py) runs these kernels when its domain describes
+its hot path (the `HotPath` capability: a `HotPathSpec`) and the detector and regressor are
+kinds the kernels know; otherwise the row kernels (`RowKernels`: any domain's feature rows)
+or the reference path (torch MMD + the domain's own methods). All give the same controller
+and the same control (tests/test_compiled.py checks this on many states), and a generator
+checks the kernels against the reference on probe states before it uses them.
 
 Selection is exact, with pruning: a controller's score is bounded below by the distance in
-the condition columns alone (the speed, in the observable airplane), which costs O(K). A
+the condition columns alone (e.g. a single observed parameter), which costs O(K). A
 controller whose bound exceeds its threshold cannot cover the query and is not scored; if
 no controller covers it, the least-score one is found by scoring only those whose bound is
 not above the best score so far. Ties resolve to the lowest index, as `torch.argmin` does.
 The bound is made smaller by 1e-9 (relative) so rounding can never prune a possible pick.
+
+The kernels' tables are named records (`SelectionTables`, `ControlTables`, `ForestTables`,
+`MLPTables`). They reach numba as plain tuples (`tuple(record)`, made once when the tables
+are built): numba types a NamedTuple argument in Python on every call, which costs more than
+a whole step, while a plain tuple is typed by its C fast path. Inside the kernels a field is
+read by its name's index (`sel[THRESHOLDS]`, the constants below, derived from the records).
+One entry point serves every regressor kind: `reg` is `()` (none), a forest's or an MLP's
+table tuple, and numba compiles one specialization per kind (`_predict_into`).
 """
 
 from __future__ import annotations
 
-import importlib
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
+from toil.domain import ControlBox, FeatureRowKernel, HotPath
 from toil.types import HotPathSpec  # the record lives with the other records; re-exported here
 
 KIND_CODES = {"mmd": 0, "knn": 1}
@@ -30,22 +40,81 @@ _COVER_TOL = 1e-12  # the reference path's `score <= threshold + 1e-12`
 
 
 def find_hot_path_spec(domain) -> HotPathSpec | None:
-    if hasattr(domain, "hot_path_spec"):
-        return domain.hot_path_spec()
-    package = type(domain).__module__.rpartition(".")[0]
-    if not package:
-        return None
-    try:
-        module = importlib.import_module(f"{package}.hot_path")
-    except ImportError:
-        return None
-    return module.hot_path_spec(domain) if hasattr(module, "hot_path_spec") else None
+    """The domain's `HotPathSpec` where it offers the `HotPath` capability, else None."""
+    return domain.hot_path_spec() if isinstance(domain, HotPath) else None
 
 
-_EMPTY_FOREST = (np.zeros((0, 1, 1, 4)), np.zeros((0, 1, 1, 1)), np.zeros(0, np.int64))
-_EMPTY_MLP = (np.zeros((0, 1, 1, 1)), np.zeros((0, 1, 1)), np.zeros((0, 1, 0, 1, 1)), np.zeros((0, 1, 0, 1)),
-              np.zeros((0, 1, 1, 1)), np.zeros((0, 1, 1)), np.zeros((0, 2, 1)), np.zeros((0, 2, 1)),
-              np.zeros(1, np.int64))
+# -- the tables: named records ----------------------------------------------------------------
+class SelectionTables(NamedTuple):
+    """What selection reads: the scaler, every controller's knots and its detector's terms."""
+
+    feat: np.ndarray  # (2, d): the scaler's mean and scale
+    data: np.ndarray  # (K, n_max, d): standardized knot features, padded
+    sizes: np.ndarray  # (K,) int64: knots per controller
+    kind: int  # KIND_CODES: 0 Gaussian MMD, 1 k-NN distance
+    n_neighbors: int  # k-NN: the k (0 for MMD)
+    gamma: float  # MMD: the kernel's 1 / (2 h^2) (0 for k-NN)
+    gram: np.ndarray  # (K,): MMD's cached Gram term per controller
+    thresholds: np.ndarray  # (K,): the coverage threshold per controller
+    cond_cols: np.ndarray  # (n_c,) int64: the condition's feature columns
+    cond_box: np.ndarray  # (2, K, n_c): each controller's [min; max] over its knots' condition columns
+
+
+class ControlTables(NamedTuple):
+    """What the control after a selection reads: plans, gains, the domain's clip."""
+
+    states: np.ndarray  # (K, n_max, dx): knot states
+    ff: np.ndarray  # (K, n_max - 1, du + 1): nominal [u..., dt] per knot interval
+    horizons: np.ndarray  # (K,) int64: knot intervals per plan
+    gains: np.ndarray  # (K, n_max - 1, du + 1, dx + n_fb): TVLQR gains (zeros without feedback)
+    has_gains: int  # 1: u = w - K_j [x - x_j; c - c*]
+    n_fb: int  # feedback parameters (the first n_fb condition entries)
+    traj_cond: np.ndarray  # (K, dc): each plan's condition
+    wrap: np.ndarray  # (dx,) bool: state columns wrapped to [-pi, pi) in the difference
+    bounds: np.ndarray  # (2, du): the control box
+    dt_clip: np.ndarray  # (2,): duration clip, times the knot's nominal duration
+    norm_bound: float  # radius of the control's Euclidean ball after the box (inf: none)
+
+
+class ForestTables(NamedTuple):
+    """Every controller's random forest, its trees padded to one size."""
+
+    nodes: np.ndarray  # (K, T, n, 4): (feature, threshold, left, right) per node
+    value: np.ndarray  # (K, T, n, n_out)
+    depth: np.ndarray  # (K,) int64
+
+
+class MLPTables(NamedTuple):
+    """Every controller's MLP ensemble (members stacked)."""
+
+    W0: np.ndarray  # (K, M, d, H)
+    b0: np.ndarray  # (K, M, H)
+    Wh: np.ndarray  # (K, M, L, H, H)
+    bh: np.ndarray  # (K, M, L, H)
+    Wo: np.ndarray  # (K, M, H, n_out)
+    bo: np.ndarray  # (K, M, n_out)
+    xn: np.ndarray  # (K, 2, d): input mean, scale
+    yn: np.ndarray  # (K, 2, n_out): output mean, scale
+    act: np.ndarray  # (1,) int64: 0 tanh, 1 relu
+
+
+class RuleFlags(NamedTuple):
+    """The stateful rule's switches (`SelectionRule`), as the kernels read them."""
+
+    sticky: int
+    progress: int
+    knot_query: int
+    nearest_fallback: int
+
+
+# field indices the kernels read by name (numba folds module-level ints into constants)
+FEAT, DATA, SIZES, KIND, N_NEIGHBORS, GAMMA, GRAM, THRESHOLDS, COND_COLS, COND_BOX = (
+    SelectionTables._fields.index(f) for f in SelectionTables._fields)
+STATES, FF, HORIZONS, GAINS, HAS_GAINS, N_FB, TRAJ_COND, WRAP, BOUNDS, DT_CLIP, NORM_BOUND = (
+    ControlTables._fields.index(f) for f in ControlTables._fields)
+STICKY, PROGRESS, KNOT_QUERY, NEAREST_FALLBACK = (RuleFlags._fields.index(f) for f in RuleFlags._fields)
+NO_REGRESSOR = ()
+_N_FOREST, _N_MLP = len(ForestTables._fields), len(MLPTables._fields)
 
 
 # -- kernels ------------------------------------------------------------------------------------
@@ -68,16 +137,18 @@ def _d2(row, data, k, i):
 
 
 @njit(cache=True)
-def _score(row, k, data, sizes, kind, gamma, n_nb, gram, buf):
+def _score(row, k, sel, buf):
+    data, sizes, gram = sel[DATA], sel[SIZES], sel[GRAM]
     n = sizes[k]
-    if kind == 0:  # Gaussian MMD with its cached Gram term
+    if sel[KIND] == 0:  # Gaussian MMD with its cached Gram term
+        gamma = sel[GAMMA]
         m = 0.0
         w = 1.0 / n
         for i in range(n):
             m += math.exp(-gamma * _d2(row, data, k, i)) * w
         v = 1.0 - 2.0 * m + gram[k]
         return math.sqrt(v) if v > 0.0 else 0.0
-    kk = min(n_nb, n)  # k-NN distance: the kk-th smallest squared distance
+    kk = min(sel[N_NEIGHBORS], n)  # k-NN distance: the kk-th smallest squared distance
     for i in range(n):
         buf[i] = _d2(row, data, k, i)
     for r in range(kk):
@@ -90,15 +161,16 @@ def _score(row, k, data, sizes, kind, gamma, n_nb, gram, buf):
 
 
 @njit(cache=True)
-def _lower_bound(row, k, cond_cols, cond_box, kind, gamma, gram):
+def _lower_bound(row, k, sel):
+    cond_cols, cond_box = sel[COND_COLS], sel[COND_BOX]
     s = 0.0
     for a in range(cond_cols.shape[0]):
         q = row[cond_cols[a]]
         lo, hi = cond_box[0, k, a], cond_box[1, k, a]
         g = lo - q if q < lo else (q - hi if q > hi else 0.0)
         s += g * g
-    if kind == 0:
-        v = 1.0 - 2.0 * math.exp(-gamma * s) + gram[k]
+    if sel[KIND] == 0:
+        v = 1.0 - 2.0 * math.exp(-sel[GAMMA] * s) + sel[GRAM][k]
         lb = math.sqrt(v) if v > 0.0 else 0.0
     else:
         lb = math.sqrt(s)
@@ -107,17 +179,16 @@ def _lower_bound(row, k, cond_cols, cond_box, kind, gamma, gram):
 
 @njit(cache=True)
 def _select(row, sel):
-    feat, data, sizes, det_i, det_f, gram, thr, cond_cols, cond_box = sel
-    kind, n_nb, gamma = det_i[0], det_i[1], det_f[0]
+    thr, sizes = sel[THRESHOLDS], sel[SIZES]
     K = sizes.shape[0]
-    buf = np.empty(data.shape[1])
+    buf = np.empty(sel[DATA].shape[1])
     lbs = np.empty(K)
     done = np.zeros(K, dtype=np.bool_)
     best_cov, k_cov, best, k_best = np.inf, -1, np.inf, -1
     for k in range(K):
-        lbs[k] = _lower_bound(row, k, cond_cols, cond_box, kind, gamma, gram)
+        lbs[k] = _lower_bound(row, k, sel)
         if lbs[k] <= thr[k] + _COVER_TOL:  # only these can cover the query
-            s = _score(row, k, data, sizes, kind, gamma, n_nb, gram, buf)
+            s = _score(row, k, sel, buf)
             done[k] = True
             if s <= thr[k] + _COVER_TOL and s < best_cov:
                 best_cov, k_cov = s, k
@@ -127,16 +198,17 @@ def _select(row, sel):
         return k_cov, True
     for k in range(K):  # none covers: the least score overall, skipping those bounded above it
         if not done[k] and lbs[k] <= best:
-            s = _score(row, k, data, sizes, kind, gamma, n_nb, gram, buf)
+            s = _score(row, k, sel, buf)
             if s < best or (s == best and k < k_best):
                 best, k_best = s, k
     return k_best, False
 
 
 @njit(cache=True)
-def _nearest_knot(row, k, data, sizes):
+def _nearest_knot(row, k, sel):
+    data = sel[DATA]
     best, j = np.inf, 0
-    for i in range(sizes[k]):
+    for i in range(sel[SIZES][k]):
         s = _d2(row, data, k, i)
         if s < best:
             best, j = s, i
@@ -145,10 +217,10 @@ def _nearest_knot(row, k, data, sizes):
 
 @njit(cache=True)
 def _feedback_and_clip(x, c, k, j, w, ctl):
-    states, ff, horizons, gains, ctrl_i, traj_cond, wrap, bounds, dt_clip = ctl
     dx, du = x.shape[0], w.shape[0] - 1
-    if ctrl_i[0] == 1:  # u = w - K_j [x - x_j; c - c*]
-        n_fb = ctrl_i[1]
+    if ctl[HAS_GAINS] == 1:  # u = w - K_j [x - x_j; c - c*]
+        states, gains, traj_cond, wrap = ctl[STATES], ctl[GAINS], ctl[TRAJ_COND], ctl[WRAP]
+        n_fb = ctl[N_FB]
         dz = np.empty(dx + n_fb)
         for i in range(dx):
             d = x[i] - states[k, j, i]
@@ -162,17 +234,27 @@ def _feedback_and_clip(x, c, k, j, w, ctl):
             for q in range(dx + n_fb):
                 s += gains[k, j, r, q] * dz[q]
             w[r] -= s
+    bounds, dt_clip = ctl[BOUNDS], ctl[DT_CLIP]
     u = np.empty(du)
     for i in range(du):
         u[i] = min(max(w[i], bounds[0, i]), bounds[1, i])
-    nominal = ff[k, j, du]
+    radius = ctl[NORM_BOUND]
+    if radius < np.inf:  # a norm-bounded control: scaled into the ball after the box
+        n2 = 0.0
+        for i in range(du):
+            n2 += u[i] * u[i]
+        norm = math.sqrt(n2)
+        if norm > radius:
+            for i in range(du):
+                u[i] *= radius / norm
+    nominal = ctl[FF][k, j, du]
     dt = min(max(w[du], dt_clip[0] * nominal), dt_clip[1] * nominal)
     return u, dt
 
 
 @njit(cache=True)
 def _forest_predict(row, k, reg, w):
-    nodes, value, depth = reg
+    nodes, value, depth = reg  # ForestTables
     T, n_out = nodes.shape[1], value.shape[3]
     for r in range(n_out):
         w[r] = 0.0
@@ -216,7 +298,7 @@ def _tanh(v):
 
 @njit(cache=True)
 def _mlp_predict(row, k, reg, w):
-    W0, b0, Wh, bh, Wo, bo, xn, yn, act = reg
+    W0, b0, Wh, bh, Wo, bo, xn, yn, act = reg  # MLPTables
     M, d, H = W0.shape[1], W0.shape[2], W0.shape[3]
     L, n_out = Wh.shape[2], Wo.shape[3]
     xs = np.empty(d)
@@ -240,132 +322,128 @@ def _mlp_predict(row, k, reg, w):
         w[r] /= M
 
 
+
+
+def _predict_into(row, k, reg, w):
+    """w = controller k's regressor at `row` (compiled per regressor kind; none leaves w)."""
+    raise NotImplementedError("a numba overload: called from compiled code only")
+
+
+@overload(_predict_into)
+def _predict_into_kind(row, k, reg, w):
+    if not isinstance(reg, types.BaseTuple):
+        return None
+    if len(reg) == 0:
+        return lambda row, k, reg, w: None
+    if len(reg) == _N_FOREST:
+        return lambda row, k, reg, w: _forest_predict(row, k, reg, w)
+    if len(reg) == _N_MLP:
+        return lambda row, k, reg, w: _mlp_predict(row, k, reg, w)
+    return None
+
+
+def _rule_feed_forward(q, k, reg, n_out, box):
+    """The rule step's feed-forward: none without a regressor, else its clipped prediction."""
+    raise NotImplementedError("a numba overload: called from compiled code only")
+
+
+@overload(_rule_feed_forward)
+def _rule_feed_forward_kind(q, k, reg, n_out, box):
+    if not isinstance(reg, types.BaseTuple):
+        return None
+    if len(reg) == 0:
+        return lambda q, k, reg, n_out, box: np.zeros(0)
+
+    def impl(q, k, reg, n_out, box):
+        w = np.zeros(n_out)
+        _predict_into(q, k, reg, w)
+        _box_clip(w, box)
+        return w
+    return impl
+
+
 @njit(cache=True)
-def _feed_forward(row, k, j, ctl, reg_kind, forest, mlp):
-    ff = ctl[1]
-    w = ff[k, j].copy()
-    if reg_kind == 1:
-        _forest_predict(row, k, forest, w)
-    elif reg_kind == 2:
-        _mlp_predict(row, k, mlp, w)
+def _feed_forward(row, k, j, ctl, reg):
+    w = ctl[FF][k, j].copy()  # the plan's own [u, dt] unless a regressor replaces it
+    _predict_into(row, k, reg, w)
     return w
 
 
 @njit(cache=True)
-def _act_row(x, c, sel, ctl, reg_kind, forest, mlp):
-    row = np.empty(sel[0].shape[1])
-    _feature_row(x, c, sel[0], row)
+def _act_row(x, c, sel, ctl, reg):
+    row = np.empty(sel[FEAT].shape[1])
+    _feature_row(x, c, sel[FEAT], row)
     k, covered = _select(row, sel)
-    knot = _nearest_knot(row, k, sel[1], sel[2])
-    j = min(knot, ctl[2][k] - 1)
-    w = _feed_forward(row, k, j, ctl, reg_kind, forest, mlp)
+    knot = _nearest_knot(row, k, sel)
+    j = min(knot, ctl[HORIZONS][k] - 1)
+    w = _feed_forward(row, k, j, ctl, reg)
     u, dt = _feedback_and_clip(x, c, k, j, w, ctl)
     return u, dt, k, covered, knot
 
 
-# Entry points, one per regressor kind, so a call passes only the arrays it uses (numba's
-# dispatch costs about 70 ns per array argument).
+# -- entry points (what Python calls) -----------------------------------------------------------
 @njit(cache=True)
-def _act_many(X, C, sel, ctl, reg_kind, forest, mlp):
+def act_one(x, c, sel, ctl, reg):
+    """Features + selection + nearest knot + feed-forward + feedback + clip for one state:
+    (u, dt, controller, covered, knot)."""
+    return _act_row(x, c, sel, ctl, reg)
+
+
+@njit(cache=True)
+def act_many(X, C, sel, ctl, reg):
+    """`act_one` row by row over a batch (each row identical to a single call)."""
     B = X.shape[0]
-    du = ctl[1].shape[2] - 1
+    du = ctl[FF].shape[2] - 1
     U, DT = np.empty((B, du)), np.empty(B)
     index, knots = np.empty(B, dtype=np.int64), np.empty(B, dtype=np.int64)
     covered = np.empty(B, dtype=np.bool_)
-    for b in range(B):  # the same kernel row by row: each row identical to a single act
-        u, dt, k, cov, knot = _act_row(X[b], C[b], sel, ctl, reg_kind, forest, mlp)
+    for b in range(B):
+        u, dt, k, cov, knot = _act_row(X[b], C[b], sel, ctl, reg)
         U[b], DT[b], index[b], covered[b], knots[b] = u, dt, k, cov, knot
     return U, DT, index, covered, knots
 
 
 @njit(cache=True)
-def _control(x, c, k, knot, sel, ctl, reg_kind, forest, mlp):
-    row = np.empty(sel[0].shape[1])
-    _feature_row(x, c, sel[0], row)
-    j = min(knot, ctl[2][k] - 1)
-    w = _feed_forward(row, k, j, ctl, reg_kind, forest, mlp)
+def control_one(x, c, k, knot, sel, ctl, reg):
+    """Feed-forward + feedback + clip for a given selection (the benchmark's 'regression' part)."""
+    row = np.empty(sel[FEAT].shape[1])
+    _feature_row(x, c, sel[FEAT], row)
+    j = min(knot, ctl[HORIZONS][k] - 1)
+    w = _feed_forward(row, k, j, ctl, reg)
     return _feedback_and_clip(x, c, k, j, w, ctl)
-
-
-@njit(cache=True)
-def act_plain(x, c, sel, ctl):
-    return _act_row(x, c, sel, ctl, 0, _EMPTY_FOREST, _EMPTY_MLP)
-
-
-@njit(cache=True)
-def act_forest(x, c, sel, ctl, forest):
-    return _act_row(x, c, sel, ctl, 1, forest, _EMPTY_MLP)
-
-
-@njit(cache=True)
-def act_mlp(x, c, sel, ctl, mlp):
-    return _act_row(x, c, sel, ctl, 2, _EMPTY_FOREST, mlp)
-
-
-@njit(cache=True)
-def act_many_plain(X, C, sel, ctl):
-    return _act_many(X, C, sel, ctl, 0, _EMPTY_FOREST, _EMPTY_MLP)
-
-
-@njit(cache=True)
-def act_many_forest(X, C, sel, ctl, forest):
-    return _act_many(X, C, sel, ctl, 1, forest, _EMPTY_MLP)
-
-
-@njit(cache=True)
-def act_many_mlp(X, C, sel, ctl, mlp):
-    return _act_many(X, C, sel, ctl, 2, _EMPTY_FOREST, mlp)
-
-
-@njit(cache=True)
-def control_plain(x, c, k, knot, sel, ctl):
-    """Feed-forward + feedback + clip for a selection (the benchmark's 'regression' part)."""
-    return _control(x, c, k, knot, sel, ctl, 0, _EMPTY_FOREST, _EMPTY_MLP)
-
-
-@njit(cache=True)
-def control_forest(x, c, k, knot, sel, ctl, forest):
-    return _control(x, c, k, knot, sel, ctl, 1, forest, _EMPTY_MLP)
-
-
-@njit(cache=True)
-def control_mlp(x, c, k, knot, sel, ctl, mlp):
-    return _control(x, c, k, knot, sel, ctl, 2, _EMPTY_FOREST, mlp)
 
 
 @njit(cache=True)
 def select_one(x, c, sel):
     """Features + selection + nearest knot only (the benchmark's 'selection' part)."""
-    row = np.empty(sel[0].shape[1])
-    _feature_row(x, c, sel[0], row)
+    row = np.empty(sel[FEAT].shape[1])
+    _feature_row(x, c, sel[FEAT], row)
     k, covered = _select(row, sel)
-    return k, covered, _nearest_knot(row, k, sel[1], sel[2])
+    return k, covered, _nearest_knot(row, k, sel)
 
 
 @njit(cache=True)
 def select_row(row, sel):
-    """Selection for a feature row the caller already has (`TrajectoryGenerator.select`)."""
+    """Selection for a feature row the caller already has."""
     k, covered = _select(row, sel)
-    return k, covered, _nearest_knot(row, k, sel[1], sel[2])
+    return k, covered, _nearest_knot(row, k, sel)
 
 
 @njit(cache=True)
 def score_one(row, k, sel):
     """Controller k's detector score of one feature row."""
-    feat, data, sizes, det_i, det_f, gram, thr, cond_cols, cond_box = sel
-    buf = np.empty(data.shape[1])
-    return _score(row, k, data, sizes, det_i[0], det_f[0], det_i[1], gram, buf)
+    return _score(row, k, sel, np.empty(sel[DATA].shape[1]))
 
 
 @njit(cache=True)
 def nearest_knot(row, k, sel):
-    return _nearest_knot(row, k, sel[1], sel[2])
+    return _nearest_knot(row, k, sel)
 
 
 @njit(cache=True)
 def nearest_controller(row, sel):
     """(controller, knot) of the knot nearest the row over all controllers (first of equals)."""
-    data, sizes = sel[1], sel[2]
+    data, sizes = sel[DATA], sel[SIZES]
     best, kb, jb = np.inf, 0, 0
     for k in range(sizes.shape[0]):
         for i in range(sizes[k]):
@@ -378,18 +456,18 @@ def nearest_controller(row, sel):
 @njit(cache=True)
 def _rule_select(row, prev, prev_knot, flags, sel):
     """The stateful selection rule (`SelectionRule`: sticky, progress, fallback) in one call;
-    the same decisions as `TrajectoryGenerator._select_with_rule`. (k, covered, knot)."""
-    data, sizes, thr = sel[1], sel[2], sel[6]
-    sticky, progress, nearest_fallback = flags[0] == 1, flags[1] == 1, flags[3] == 1
+    the same decisions as `ReferenceSelection.select_with_rule`. (k, covered, knot)."""
+    sizes, thr = sel[SIZES], sel[THRESHOLDS]
+    sticky, progress = flags[STICKY] == 1, flags[PROGRESS] == 1
     keep = sticky and 0 <= prev < sizes.shape[0]
     if keep and score_one(row, prev, sel) <= thr[prev] + _COVER_TOL:
         k, covered, base_k, base_knot = prev, True, -1, -1
     else:
         k, covered = _select(row, sel)
-        base_k, base_knot = k, _nearest_knot(row, k, data, sizes)
+        base_k, base_knot = k, _nearest_knot(row, k, sel)
         if keep and not covered:
             k = prev  # none covers: keep the current one
-        elif not covered and nearest_fallback:
+        elif not covered and flags[NEAREST_FALLBACK] == 1:
             k, base_knot = nearest_controller(row, sel)
             base_k = k
     if progress and k == prev:
@@ -397,23 +475,20 @@ def _rule_select(row, prev, prev_knot, flags, sel):
     elif k == base_k:
         knot = base_knot
     else:
-        knot = _nearest_knot(row, k, data, sizes)
+        knot = _nearest_knot(row, k, sel)
     return k, covered, knot
 
 
 @njit(cache=True)
 def _knot_query_row(row, k, knot, sel, cond_dim):
     """Controller k's feature row at its knot with the current condition columns."""
-    data, sizes = sel[1], sel[2]
-    q = data[k, min(knot, sizes[k] - 1)].copy()
+    q = sel[DATA][k, min(knot, sel[SIZES][k] - 1)].copy()
     d = q.shape[0]
     for i in range(d - cond_dim, d):
         q[i] = row[i]
     return q
 
 
-# one entry point per regressor kind, as for act_*: a single kernel taking both regressors'
-# tables measured 1.2 ms against 0.4 ms per hand trajectory (its dispatch unboxes every table)
 @njit(cache=True)
 def _box_clip(w, box):
     """w = [u..., dt] clipped to the domain's box (2, du + 1), as its clip_control does; a box
@@ -423,150 +498,125 @@ def _box_clip(w, box):
 
 
 @njit(cache=True)
-def rule_step_forest(row, prev, prev_knot, flags, sel, forest, n_out, cond_dim, box):
-    """Stateful selection + the selected forest's feed-forward (at its knot with `knot_query`),
-    clipped to `box` when the domain gives one and there is no feedback to add first."""
+def rule_step(row, prev, prev_knot, flags, sel, reg, n_out, cond_dim, box):
+    """Stateful selection + the selected controller's feed-forward (at its knot with
+    `knot_query`), clipped to `box` when the domain gives one and there is no feedback to add
+    first: (k, covered, knot, w); w is empty without a regressor."""
     k, covered, knot = _rule_select(row, prev, prev_knot, flags, sel)
-    q = _knot_query_row(row, k, knot, sel, cond_dim) if flags[2] == 1 else row
-    w = np.zeros(n_out)
-    _forest_predict(q, k, forest, w)
-    _box_clip(w, box)
-    return k, covered, knot, w
+    q = _knot_query_row(row, k, knot, sel, cond_dim) if flags[KNOT_QUERY] == 1 else row
+    return k, covered, knot, _rule_feed_forward(q, k, reg, n_out, box)
 
 
 @njit(cache=True)
-def rule_step_mlp(row, prev, prev_knot, flags, sel, mlp, n_out, cond_dim, box):
-    k, covered, knot = _rule_select(row, prev, prev_knot, flags, sel)
-    q = _knot_query_row(row, k, knot, sel, cond_dim) if flags[2] == 1 else row
+def predict(row, k, reg, n_out):
+    """Controller k's regressor at `row`: [u..., dt]."""
     w = np.zeros(n_out)
-    _mlp_predict(q, k, mlp, w)
-    _box_clip(w, box)
-    return k, covered, knot, w
-
-
-@njit(cache=True)
-def rule_step_plain(row, prev, prev_knot, flags, sel):
-    k, covered, knot = _rule_select(row, prev, prev_knot, flags, sel)
-    return k, covered, knot, np.zeros(0)
-
-
-@njit(cache=True)
-def predict_forest(row, k, forest, n_out):
-    w = np.zeros(n_out)
-    _forest_predict(row, k, forest, w)
+    _predict_into(row, k, reg, w)
     return w
 
 
-@njit(cache=True)
-def predict_mlp(row, k, mlp, n_out):
-    w = np.zeros(n_out)
-    _mlp_predict(row, k, mlp, w)
-    return w
-
-
-_ENTRY_POINTS = {0: (act_plain, act_many_plain, control_plain), 1: (act_forest, act_many_forest, control_forest),
-                 2: (act_mlp, act_many_mlp, control_mlp)}
-
-
-# -- tables: the generator's controllers as padded arrays ---------------------------------------
+# -- building the tables from a generator's controllers -----------------------------------------
 class NotCompilable(Exception):
-    """The generator has a part the kernels do not know; the reference path is used."""
+    """The generator has a part the kernels do not know; another path is used."""
 
 
-def _compilable_parts(generator):
-    """(controllers, stacked detector) of a generator the kernels can serve, or NotCompilable."""
-    if not generator.controllers:
+def _compilable_selector(controller_set):
+    """The stacked detector of a controller set the kernels can serve, or NotCompilable."""
+    if not controller_set.controllers:
         raise NotCompilable("no controllers")
-    selector = generator.selector
-    if getattr(selector, "kind", None) not in KIND_CODES:
-        raise NotCompilable(f"detector kind {getattr(selector, 'kind', None)!r}")
-    return generator.controllers, selector
+    selector = controller_set.selector
+    kind = selector.kind  # every stacked detector names its kind (toil/detectors contract)
+    if kind not in KIND_CODES:
+        raise NotCompilable(f"detector kind {kind!r}")
+    return selector
+
+
+def selection_tables(controller_set, selector, d: int, dx: int) -> SelectionTables:
+    scaler = controller_set.scaler
+    data = np.ascontiguousarray(selector.data_np, dtype=float)
+    sizes = np.ascontiguousarray(selector.sizes, dtype=np.int64)
+    gamma_or_k, gram = selector.kernel_terms()
+    kind = KIND_CODES[selector.kind]
+    cond_cols = np.arange(dx, d, dtype=np.int64)  # the condition's feature columns
+    box = np.empty((2, len(sizes), len(cond_cols)))
+    for k, n in enumerate(sizes):
+        box[0, k] = data[k, :n, dx:].min(axis=0)
+        box[1, k] = data[k, :n, dx:].max(axis=0)
+    return SelectionTables(
+        feat=np.ascontiguousarray(np.vstack([scaler.mean_, scaler.scale_]), dtype=float), data=data, sizes=sizes,
+        kind=kind, n_neighbors=int(gamma_or_k) if kind == 1 else 0, gamma=float(gamma_or_k) if kind == 0 else 0.0,
+        gram=np.ascontiguousarray(gram, float), thresholds=np.ascontiguousarray(selector.thresholds, dtype=float),
+        cond_cols=cond_cols, cond_box=box)
+
+
+def control_tables(controller_set, spec: HotPathSpec, dx: int) -> ControlTables:
+    controllers = controller_set.controllers
+    K = len(controllers)
+    n_max = max(c.trajectory.n_knots for c in controllers)
+    du = controllers[0].trajectory.controls.shape[1]
+    states = np.zeros((K, n_max, dx))
+    ff = np.ones((K, n_max - 1, du + 1))
+    horizons = np.zeros(K, np.int64)
+    has_gains = [c.gains is not None for c in controllers]
+    if len(set(has_gains)) > 1 or len({len(c.feedback_params) for c in controllers}) > 1:
+        raise NotCompilable("controllers differ in their feedback")
+    n_fb = len(controllers[0].feedback_params) if has_gains[0] else 0
+    gains = np.zeros((K, n_max - 1, du + 1, dx + n_fb))
+    traj_cond = np.zeros((K, max(len(c.trajectory.condition) for c in controllers)))
+    for k, c in enumerate(controllers):
+        t = c.trajectory
+        states[k, :t.n_knots] = t.states
+        ff[k, :t.horizon, :du], ff[k, :t.horizon, du] = t.controls, t.durations
+        horizons[k] = t.horizon
+        traj_cond[k, :len(t.condition)] = t.condition
+        if c.gains is not None:
+            gains[k, :t.horizon] = c.gains
+    wrap = np.zeros(dx, np.bool_)
+    wrap[list(spec.wrap_columns)] = True
+    return ControlTables(
+        states=states, ff=ff, horizons=horizons, gains=gains, has_gains=int(has_gains[0]), n_fb=n_fb,
+        traj_cond=traj_cond, wrap=wrap, bounds=np.array([spec.control_low, spec.control_high], dtype=float).reshape(2, du),
+        dt_clip=np.asarray(spec.duration_clip, dtype=float),
+        norm_bound=float("inf") if spec.control_norm_bound is None else float(spec.control_norm_bound))
 
 
 class CompiledPolicy:
-    """A generator's controllers as padded arrays, and the kernels that act on them."""
+    """A generator's controllers as padded arrays, and the kernels that act on them: the full
+    compiled step for a domain with a `HotPathSpec`."""
 
-    def __init__(self, generator, spec: HotPathSpec):
-        controllers, selector = _compilable_parts(generator)
-        domain = generator.domain
-        dx = domain.state_dim
-        conds = [np.asarray(c.trajectory.condition, float) for c in controllers]
-        self.cond_dim = len(conds[0])
+    def __init__(self, controller_set, spec: HotPathSpec):
+        selector = _compilable_selector(controller_set)
+        controllers = controller_set.controllers
+        dx = controller_set.domain.state_dim
+        self.cond_dim = len(np.asarray(controllers[0].trajectory.condition, float))
         d = dx + self.cond_dim
         if selector.data_np.shape[2] != d:
             raise NotCompilable("features are not [state, condition]")
-        self.sel = self._selection_tables(generator, selector, d, dx)
-        self.ctl = self._control_tables(generator, spec, dx)
-        self.reg_kind, forest, mlp = _regressor_tables(controllers)
-        self._reg = ((), (forest,), (mlp,))[self.reg_kind]  # only the arrays its kernels use
-        self._act, self._act_many, self._control = _ENTRY_POINTS[self.reg_kind]
+        self.tables = selection_tables(controller_set, selector, d, dx)
+        self.control = control_tables(controller_set, spec, dx)
+        self.regressor_kind, self.regressor = regressor_tables(controllers)
+        # plain tuples for the kernels, made once (see the module's docstring)
+        self._sel, self._ctl, self._reg = tuple(self.tables), tuple(self.control), tuple(self.regressor)
 
-    @staticmethod
-    def _selection_tables(generator, selector, d, dx):
-        scaler = generator.scaler
-        feat = np.ascontiguousarray(np.vstack([scaler.mean_, scaler.scale_]), dtype=float)
-        data = np.ascontiguousarray(selector.data_np, dtype=float)
-        sizes = np.ascontiguousarray(selector.sizes, dtype=np.int64)
-        gamma_or_k, gram = selector.kernel_terms()
-        kind = KIND_CODES[selector.kind]
-        det_i = np.array([kind, int(gamma_or_k) if kind == 1 else 0], dtype=np.int64)
-        det_f = np.array([gamma_or_k if kind == 0 else 0.0])
-        cond_cols = np.arange(dx, d, dtype=np.int64)  # the condition's feature columns
-        box = np.empty((2, len(sizes), len(cond_cols)))
-        for k, n in enumerate(sizes):
-            box[0, k] = data[k, :n, dx:].min(axis=0)
-            box[1, k] = data[k, :n, dx:].max(axis=0)
-        thr = np.ascontiguousarray(selector.thresholds, dtype=float)
-        return (feat, data, sizes, det_i, det_f, np.ascontiguousarray(gram, float), thr, cond_cols, box)
-
-    @staticmethod
-    def _control_tables(generator, spec, dx):
-        controllers = generator.controllers
-        K = len(controllers)
-        n_max = max(c.trajectory.n_knots for c in controllers)
-        du = controllers[0].trajectory.controls.shape[1]
-        states = np.zeros((K, n_max, dx))
-        ff = np.ones((K, n_max - 1, du + 1))
-        horizons = np.zeros(K, np.int64)
-        has_gains = [c.gains is not None for c in controllers]
-        if len(set(has_gains)) > 1 or len({len(c.feedback_params) for c in controllers}) > 1:
-            raise NotCompilable("controllers differ in their feedback")
-        n_fb = len(controllers[0].feedback_params) if has_gains[0] else 0
-        gains = np.zeros((K, n_max - 1, du + 1, dx + n_fb))
-        traj_cond = np.zeros((K, max(len(c.trajectory.condition) for c in controllers)))
-        for k, c in enumerate(controllers):
-            t = c.trajectory
-            states[k, :t.n_knots] = t.states
-            ff[k, :t.horizon, :du], ff[k, :t.horizon, du] = t.controls, t.durations
-            horizons[k] = t.horizon
-            traj_cond[k, :len(t.condition)] = t.condition
-            if c.gains is not None:
-                gains[k, :t.horizon] = c.gains
-        wrap = np.zeros(dx, np.bool_)
-        wrap[list(spec.wrap_columns)] = True
-        bounds = np.array([spec.control_low, spec.control_high], dtype=float).reshape(2, du)
-        return (states, ff, horizons, gains, np.array([int(has_gains[0]), n_fb], np.int64), traj_cond, wrap,
-                bounds, np.asarray(spec.duration_clip, dtype=float))
-
-    # -- the calls the generator makes ---------------------------------------------------------
     # Inputs are made writable and contiguous: numba compiles one specialization per array
     # flavour, and a read-only input (a Trajectory's states) would otherwise compile a second
     # one inside a timed step.
     def act(self, x, c):
-        return self._act(_plain(x), _plain(c), self.sel, self.ctl, *self._reg)
+        return act_one(_plain(x), _plain(c), self._sel, self._ctl, self._reg)
 
     def act_batch(self, X, C):
-        return self._act_many(np.array(X, dtype=float, order="C"), np.array(C, dtype=float, order="C"),
-                              self.sel, self.ctl, *self._reg)
+        return act_many(np.array(X, dtype=float, order="C"), np.array(C, dtype=float, order="C"),
+                        self._sel, self._ctl, self._reg)
 
     def select(self, x, c):
-        return select_one(_plain(x), _plain(c), self.sel)
+        return select_one(_plain(x), _plain(c), self._sel)
 
     def select_row(self, row):
-        return select_row(_plain(row), self.sel)
+        return select_row(_plain(row), self._sel)
 
-    def control(self, x, c, k, knot):
-        return self._control(_plain(x), _plain(c), k, knot, self.sel, self.ctl, *self._reg)
+    def control_at(self, x, c, k, knot):
+        """(u, dt) of controller k at `knot` (the benchmark's 'regression' part)."""
+        return control_one(_plain(x), _plain(c), k, knot, self._sel, self._ctl, self._reg)
 
 
 class RowKernels:
@@ -574,65 +624,59 @@ class RowKernels:
 
     The full `CompiledPolicy` also compiles the features and the feedback, which needs a
     domain whose features are `[state, condition]` (a `HotPathSpec`). A domain with its own
-    features (the hand's: tilt, servo targets, ...) still gets the expensive parts compiled:
-    the domain computes the row, these kernels score the controllers (Alg. 2, with the same
-    pruning on the condition columns, the last `cond_dim` ones), find the nearest knot and
-    evaluate a forest or MLP; the stateful selection variants (sticky / progress) call them.
+    features (e.g. derived quantities such as angles) still gets the expensive parts compiled:
+    the domain computes the row (in one compiled call where it offers the `FeatureRowKernel`
+    capability), these kernels score the controllers (Alg. 2, with the same pruning on the
+    condition columns, the last `cond_dim` ones), find the nearest knot and evaluate a forest
+    or MLP; the stateful selection variants (sticky / progress) run in one call (`rule_step`).
     """
 
-    def __init__(self, generator):
-        controllers, selector = _compilable_parts(generator)
+    def __init__(self, controller_set, rule):
+        selector = _compilable_selector(controller_set)
+        controllers = controller_set.controllers
+        domain = controller_set.domain
         cond_dim = len(np.atleast_1d(controllers[0].trajectory.condition))
         d = selector.data_np.shape[2]
-        self.sel = CompiledPolicy._selection_tables(generator, selector, d, d - cond_dim)
-        self.reg_kind, forest, mlp = _regressor_tables(controllers)
-        self._reg = (None, forest, mlp)[self.reg_kind]
-        self._predict = (None, predict_forest, predict_mlp)[self.reg_kind]
-        du = controllers[0].trajectory.controls.shape[1]
-        self.n_out = du + 1
+        self.tables = selection_tables(controller_set, selector, d, d - cond_dim)
+        self.regressor_kind, self.regressor = regressor_tables(controllers)
+        self._sel, self._reg = tuple(self.tables), tuple(self.regressor)
+        self.n_out = controllers[0].trajectory.controls.shape[1] + 1
         self.cond_dim = cond_dim
-        # the domain's own compiled feature row, if it has one (checked against the reference)
-        hook = getattr(generator.domain, "feature_row_kernel", None)
-        row_fn = hook() if callable(hook) else None
-        scaler = generator.scaler
+        row_fn = domain.feature_row_kernel() if isinstance(domain, FeatureRowKernel) else None
+        scaler = controller_set.scaler
         mean, scale = np.array(scaler.mean_, dtype=float), np.array(scaler.scale_, dtype=float)
         self.feature_row = None if row_fn is None else (lambda x, c: row_fn(x, c, mean, scale))
-        # a domain whose clip_control is a box clip may say so (`control_box()`): then, where no
+        # a domain whose clip_control is a box clip says so (`ControlBox`): then, where no
         # controller adds feedback after the feed-forward, the kernel clips and returns (u, dt)
-        box = getattr(generator.domain, "control_box", None)
         no_feedback = all(c.gains is None for c in controllers)
-        self.box = (np.ascontiguousarray(box(), dtype=float) if callable(box) and no_feedback and self.reg_kind
-                    else np.zeros((2, 0)))
+        self.box = (np.ascontiguousarray(domain.control_box(), dtype=float)
+                    if isinstance(domain, ControlBox) and no_feedback and self.regressor_kind else np.zeros((2, 0)))
         self.clips = self.box.shape[1] > 0
-        rule = generator.rule
-        self.flags = np.array([int(rule.sticky), int(rule.progress), int(rule.knot_query),
-                               int(rule.fallback == "nearest_knot")], np.int64)
+        self.flags = np.array(RuleFlags(sticky=int(rule.sticky), progress=int(rule.progress),
+                                        knot_query=int(rule.knot_query),
+                                        nearest_fallback=int(rule.fallback == "nearest_knot")), np.int64)
 
     def rule_step(self, row, prev: int, prev_knot: int):
         """(k, covered, knot, feed-forward or None): one step of the stateful rule, compiled; with
         `clips`, the feed-forward is already the clipped [u..., dt]."""
-        row = _plain(row)
-        if self.reg_kind == 0:
-            k, covered, knot, _ = rule_step_plain(row, int(prev), int(prev_knot), self.flags, self.sel)
-            return k, covered, knot, None
-        step = rule_step_forest if self.reg_kind == 1 else rule_step_mlp
-        return step(row, int(prev), int(prev_knot), self.flags, self.sel, self._reg, self.n_out, self.cond_dim,
-                    self.box)
+        k, covered, knot, w = rule_step(_plain(row), int(prev), int(prev_knot), self.flags, self._sel, self._reg,
+                                        self.n_out, self.cond_dim, self.box)
+        return k, covered, knot, (w if self.regressor_kind else None)
 
     def select_row(self, row):
-        return select_row(_plain(row), self.sel)
+        return select_row(_plain(row), self._sel)
 
     def score(self, row, k: int) -> float:
-        return score_one(_plain(row), int(k), self.sel)
+        return score_one(_plain(row), int(k), self._sel)
 
     def nearest_knot(self, row, k: int) -> int:
-        return nearest_knot(_plain(row), int(k), self.sel)
+        return nearest_knot(_plain(row), int(k), self._sel)
 
     def predict(self, row, k: int):
         """Controller k's regressor at `row` ([u..., dt]), or None when it has none."""
-        if self._predict is None:
+        if not self.regressor_kind:
             return None
-        return self._predict(_plain(row), int(k), self._reg, self.n_out)
+        return predict(_plain(row), int(k), self._reg, self.n_out)
 
 
 def _plain(a) -> np.ndarray:
@@ -641,21 +685,22 @@ def _plain(a) -> np.ndarray:
     return a if flags.writeable and flags.c_contiguous else np.array(a, order="C")
 
 
-def _regressor_tables(controllers):
+def regressor_tables(controllers) -> tuple[int, tuple]:
+    """(kind, tables): 0 and `NO_REGRESSOR`, 1 and `ForestTables`, or 2 and `MLPTables`."""
     from toil.learners.forest import RandomForest
     from toil.learners.mlp import MLPEnsemble
 
     regs = [c.regressor for c in controllers]
     if all(r is None for r in regs):
-        return 0, _EMPTY_FOREST, _EMPTY_MLP
+        return 0, NO_REGRESSOR
     if all(isinstance(r, RandomForest) for r in regs):
-        return 1, _forest_tables(regs), _EMPTY_MLP
+        return 1, _forest_tables(regs)
     if all(isinstance(r, MLPEnsemble) for r in regs):
-        return 2, _EMPTY_FOREST, _mlp_tables(regs)
+        return 2, _mlp_tables(regs)
     raise NotCompilable(f"regressors {sorted({type(r).__name__ for r in regs})}")
 
 
-def _forest_tables(forests):
+def _forest_tables(forests) -> ForestTables:
     arrays = [f.arrays_ for f in forests]
     K = len(arrays)
     T = {a["feature"].shape[0] for a in arrays}
@@ -674,10 +719,10 @@ def _forest_tables(forests):
         nodes[k, :, :m, 2], nodes[k, :, :m, 3] = a["left"], a["right"]
         value[k, :, :m] = a["value"]
         depth[k] = int(a["depth"])
-    return nodes, value, depth
+    return ForestTables(nodes, value, depth)
 
 
-def _mlp_tables(mlps):
+def _mlp_tables(mlps) -> MLPTables:
     shapes = {tuple(W.shape for W in m.weights_) for m in mlps}
     if len(shapes) != 1 or len({m.activation for m in mlps}) != 1:
         raise NotCompilable("MLPs of different shapes")
@@ -693,4 +738,4 @@ def _mlp_tables(mlps):
     xn = stack(lambda m: np.vstack([m.x_mean_, m.x_scale_]))
     yn = stack(lambda m: np.vstack([m.y_mean_, m.y_scale_]))
     act = np.array([0 if mlps[0].activation == "tanh" else 1], np.int64)
-    return W0, b0, Wh, bh, Wo, bo, xn, yn, act
+    return MLPTables(W0, b0, Wh, bh, Wo, bo, xn, yn, act)

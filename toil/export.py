@@ -15,15 +15,16 @@ path's math (`TrajectoryGenerator.select_reference` / `act_reference`):
     knot     = argmin_i d2[k*, i];  j = min(knot, horizon_k* - 1)
     w        = [u_j, dt_j] (tvlqr) | the MLP ensemble's mean at row (mlp)
     w       -= K_j [x - x_j (heading wrapped); condition - condition*]  (TVLQR feedback, if any)
-    control  = clip(w[:du], low, high);  duration = clip(w[du], lo dt_j, hi dt_j)
+    control  = clip(w[:du], low, high) (then into the ball |u| <= r of a norm-bounded control)
+    duration = clip(w[du], lo dt_j, hi dt_j)
 
 Inputs `state` (B, state_dim) and `condition` (B, condition_dim), float64; outputs
 `control` (B, control_dim) float64, `duration` (B,) float64 and `controller` (B,) int64.
 
 What it cannot represent is refused with an `ExportError` naming it (the CLI exits 2):
 a domain without a `HotPathSpec` (its features are not `[state, condition]`, or its clip is
-not a box: the hand), a stateful selection rule (sticky / progress / knot_query /
-fallback=nearest_knot: the hand's), detectors other than mmd / knn, forest regressors.
+not a box), a stateful selection rule (sticky / progress / knot_query /
+fallback=nearest_knot), detectors other than mmd / knn, forest regressors.
 onnx is imported here only (`pip install -e ".[export]"`).
 """
 
@@ -60,7 +61,7 @@ def export_problems(generator) -> list[str]:
         problems.append(f"the selection rule is stateful (sticky={r.sticky}, progress={r.progress}, "
                         f"knot_query={r.knot_query}, fallback={r.fallback}); only the paper's stateless "
                         "rule (Algorithm 2) is exported")
-    kind = getattr(generator.selector, "kind", None)
+    kind = generator.selector.kind  # every stacked detector names its kind (toil/detectors contract)
     if kind not in ("mmd", "knn"):
         problems.append(f"detector {type(generator.detector).__name__} (kind {kind!r}): only mmd and knn are exported")
     regs = {type(c.regressor).__name__ for c in generator.controllers if c.regressor is not None}
@@ -245,6 +246,11 @@ def build_model(generator):
     u = g.op("Slice", w, i64([0]), i64([du]), i64([1]), i64([1]))
     lo_u, hi_u = np.asarray(spec.control_low, float), np.asarray(spec.control_high, float)
     u = g.op("Min", g.op("Max", u, g.const(lo_u, "u_low")), g.const(hi_u, "u_high"))
+    if spec.control_norm_bound is not None:  # a norm-bounded control: into the ball after the box
+        norm = g.op("Sqrt", g.op("ReduceSum", g.op("Mul", u, u), i64([1]), keepdims=1))
+        radius = g.const(float(spec.control_norm_bound), "u_radius")
+        scale = g.op("Min", g.const(1.0), g.op("Div", radius, g.op("Max", norm, g.const(1e-300))))
+        u = g.op("Mul", u, scale, hint="u_ball")
     g.nodes.append(helper.make_node("Identity", [u], ["control"]))
     dt = g.op("Squeeze", g.op("Slice", w, i64([du]), i64([du + 1]), i64([1]), i64([1])), i64([1]))
     nominal = g.op("Gather", g.const(T["nominal_dt"], "nominal_dt"), flat, axis=0)

@@ -7,6 +7,10 @@ truncated, tampered or incompatible file fails with a clear `GeneratorFileError`
 Regressors are stored as their arrays: a forest's flattened trees, an MLP ensemble's
 weights; so are the ensemble detector's fitted members (`c{k}_detector_*`). Version 1 files
 (MMD only, no MLP) still load.
+
+What is saved is a generator's data: its `ControllerSet` and its `SelectionRule`
+(`TrajectoryGenerator.save` / `.load` call `save_controller_set` / `load_controller_set`);
+this module imports those two and never the generator, whose policy path is chosen again on load.
 """
 
 from __future__ import annotations
@@ -19,12 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from toil.detectors import DETECTORS, detector_kind
+from toil.detectors import DETECTORS, StackedEnsemble, detector_kind
 from toil.errors import GeneratorFileError
-from toil.generator import ControllerSpec, FeatureScaler, LocalController, SelectionRule, TrajectoryGenerator
+from toil.controllers import ControllerSet, ControllerSpec, FeatureScaler, LocalController
 from toil.learners.forest import RandomForest
 from toil.learners.mlp import MLPEnsemble
 from toil.oracle_store import _jsonable, atomic_write_bytes
+from toil.selection import SelectionRule
 from toil.types import Trajectory
 
 FORMAT = "toil-generator"
@@ -81,12 +86,13 @@ def _rebuild_regressor(cm, arrays, k):
                                 cm["n_outputs"])
 
 
-def save_generator(generator: TrajectoryGenerator, path):
-    arrays = {"scaler_mean": generator.scaler.mean_, "scaler_scale": generator.scaler.scale_}
+def save_controller_set(cset: ControllerSet, rule: SelectionRule, path):
+    arrays = {"scaler_mean": cset.scaler.mean_, "scaler_scale": cset.scaler.scale_}
     # a detector with fitted state of its own per controller (the ensemble's members)
-    detector_arrays = getattr(generator.selector, "member_arrays", None) if generator.controllers else None
+    detector_arrays = cset.selector.member_arrays if cset.controllers and isinstance(
+        cset.selector, StackedEnsemble) else None
     controllers = []
-    for k, c in enumerate(generator.controllers):
+    for k, c in enumerate(cset.controllers):
         t = c.trajectory
         for name in ("states", "controls", "durations", "params", "condition"):
             arrays[f"c{k}_{name}"] = getattr(t, name)
@@ -101,12 +107,12 @@ def save_generator(generator: TrajectoryGenerator, path):
                 arrays[f"c{k}_detector_{key}"] = a
         controllers.append({"regressor": _regressor_meta(c.regressor), "has_gains": c.gains is not None,
                             "feedback_params": list(c.feedback_params), "origin": c.origin})
-    spec = generator.spec
-    meta = {"format": FORMAT, "version": FORMAT_VERSION, "domain": generator.domain.name,
-            "bandwidth": generator.bandwidth, "feedback_params": list(generator.feedback_params),
-            "detector": {"kind": detector_kind(generator.detector), "params": generator.detector.get_params()},
-            "selection": {"sticky": generator.rule.sticky, "progress": generator.rule.progress,
-                          "knot_query": generator.rule.knot_query, "fallback": generator.rule.fallback},
+    spec = cset.spec
+    meta = {"format": FORMAT, "version": FORMAT_VERSION, "domain": cset.domain.name,
+            "bandwidth": cset.bandwidth, "feedback_params": list(cset.feedback_params),
+            "detector": {"kind": detector_kind(cset.detector), "params": cset.detector.get_params()},
+            "selection": {"sticky": rule.sticky, "progress": rule.progress,
+                          "knot_query": rule.knot_query, "fallback": rule.fallback},
             "spec": {**{f: getattr(spec, f) for f in _SPEC_FIELDS},
                      "regressor": None if spec.regressor is None else
                      {"kind": _regressor_kind(spec.regressor), "params": spec.regressor.get_params()}},
@@ -116,7 +122,7 @@ def save_generator(generator: TrajectoryGenerator, path):
     atomic_write_bytes(Path(path), buf.getvalue())
 
 
-def load_generator(path, domain) -> TrajectoryGenerator:
+def load_controller_set(path, domain) -> tuple[ControllerSet, SelectionRule]:
     path = Path(path)
     if not path.is_file():
         raise GeneratorFileError(f"{path}: no such generator file")
@@ -144,7 +150,7 @@ def load_generator(path, domain) -> TrajectoryGenerator:
         raise GeneratorFileError(f"{path}: inconsistent generator contents ({exc})")
 
 
-def _rebuild(meta, arrays, domain) -> TrajectoryGenerator:
+def _rebuild(meta, arrays, domain) -> tuple[ControllerSet, SelectionRule]:
     scaler = FeatureScaler()
     scaler.mean_, scaler.scale_ = arrays["scaler_mean"], arrays["scaler_scale"]
     spec_meta = meta["spec"]
@@ -166,18 +172,18 @@ def _rebuild(meta, arrays, domain) -> TrajectoryGenerator:
             if stored:
                 remember(detector.get_params(), arrays[f"c{k}_features"], stored)
     selection = meta.get("selection") or {}  # absent: the paper's rule
+    fallback = str(selection.get("fallback", "least_score"))
+    if fallback not in SelectionRule.FALLBACKS:
+        raise ValueError(f"unknown selection fallback {fallback!r}")
     rule = SelectionRule(**{k: bool(v) for k, v in selection.items() if k in ("sticky", "progress", "knot_query")},
-                         fallback=str(selection.get("fallback", "least_score")))
-    if rule.fallback not in SelectionRule.FALLBACKS:
-        raise ValueError(f"unknown selection fallback {rule.fallback!r}")
-    generator = TrajectoryGenerator(domain, scaler, None, spec, tuple(meta["feedback_params"]), detector=detector,
-                                    rule=rule)
+                         fallback=fallback)
+    cset = ControllerSet(domain, scaler, spec, tuple(meta["feedback_params"]), detector=detector)
     for k, cm in enumerate(meta["controllers"]):
         traj = Trajectory(**{n: arrays[f"c{k}_{n}"] for n in
                              ("states", "controls", "durations", "params", "condition")})
         regressor = None if cm["regressor"] is None else _rebuild_regressor(cm["regressor"], arrays, k)
-        generator.add(LocalController(
+        cset.add(LocalController(
             trajectory=traj, features=arrays[f"c{k}_features"],
             gains=arrays[f"c{k}_gains"] if cm["has_gains"] else None, regressor=regressor,
             feedback_params=tuple(cm["feedback_params"]), origin=cm["origin"]))
-    return generator
+    return cset, rule

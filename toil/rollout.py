@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from toil.domain import Task
+from toil.domain import BatchedStep, Task
 from toil.types import Rollout
 
 # policy(state, condition, step) -> (control, duration, selection or None)
@@ -66,7 +66,7 @@ def generator_policy(generator, record_scores: bool = False) -> Policy:
     holds one rollout's `SelectionMemory`, reset at step 0: a new rollout starts afresh."""
     generator.prepare()  # compile the hot path here, not inside the first timed step
     act = generator.act
-    if getattr(generator, "rule", None) is not None and generator.rule.stateful:
+    if generator.rule.stateful:
         memory = generator.new_memory()
 
         def stateful_policy(state, condition, step):
@@ -85,7 +85,7 @@ def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None)
     """Roll out every task at once: per step, one `generator.act_batch` for the active ones.
 
     The simulation is the domain's own `step`, per instance (so verdicts are exactly the
-    single-instance simulator's), or `domain.step_many` where a domain offers a batched one.
+    single-instance simulator's), or `domain.step_many` where a domain offers a batched one (`BatchedStep`).
     Each rollout's `control_time_s` is its share (1 / active) of each batched call.
     """
     generator.prepare()
@@ -97,9 +97,8 @@ def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None)
     selected, covered = np.full((B, H), -1, dtype=np.int64), np.zeros((B, H), dtype=bool)
     outcome, n_steps, control_time = ["timeout"] * B, np.zeros(B, np.int64), np.zeros(B)
     active = np.arange(B)
-    step_many = getattr(domain, "step_many", None)
-    rule = getattr(generator, "rule", None)
-    memories = [generator.new_memory() for _ in range(B)] if rule is not None and rule.stateful else None
+    step_many = domain.step_many if isinstance(domain, BatchedStep) else None
+    memories = [generator.new_memory() for _ in range(B)] if generator.rule.stateful else None
     for t in range(H):
         if not len(active):
             break

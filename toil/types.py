@@ -76,7 +76,9 @@ class HotPathSpec:
     A domain offers it through `hot_path_spec()` (the `HotPath` capability, toil/domain.py).
     It promises: `features(x, c)` is `[x, c]`; `state_difference(x, r)` is `x - r` with
     `wrap_columns` wrapped to [-pi, pi); `clip_control(u, dt, nominal)` clips u to
-    [control_low, control_high] and dt to `duration_clip` times the nominal duration. The
+    [control_low, control_high] and dt to `duration_clip` times the nominal duration; with
+    `control_norm_bound` r (a norm-bounded control), the boxed u is then scaled into the
+    Euclidean ball of radius r (`u * min(1, r / |u|)`; a pure ball has an infinite box). The
     generator checks every promise on probes before it trusts them.
     """
 
@@ -84,6 +86,7 @@ class HotPathSpec:
     control_low: tuple[float, ...]
     control_high: tuple[float, ...]
     duration_clip: tuple[float, float]
+    control_norm_bound: float | None = None
 
     def __post_init__(self):
         if len(self.control_low) != len(self.control_high):
@@ -93,6 +96,8 @@ class HotPathSpec:
             raise ValueError(f"control_low {self.control_low} exceeds control_high {self.control_high}")
         if len(self.duration_clip) != 2 or not 0 < self.duration_clip[0] <= self.duration_clip[1]:
             raise ValueError(f"duration_clip must be (lo, hi) with 0 < lo <= hi, got {self.duration_clip}")
+        if self.control_norm_bound is not None and not self.control_norm_bound > 0:
+            raise ValueError(f"control_norm_bound must be None or > 0, got {self.control_norm_bound}")
 
 
 @dataclass(frozen=True)

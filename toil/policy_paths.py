@@ -1,0 +1,284 @@
+"""The three ways a generator computes one step, one of them chosen and verified per controller set.
+
+- `ReferencePath` ("reference"): the domain's own methods and `ReferenceSelection` (torch MMD,
+  or the detector's numpy score): any domain, detector, regressor and rule.
+- `RowKernelPath` ("row_kernels"): the domain computes the feature row (compiled where it has
+  the `FeatureRowKernel` capability), `toil.compiled.RowKernels` selects (the stateful rule
+  in one call) and evaluates the feed-forward; feedback and clip in numpy unless the kernel
+  clips (`ControlBox`, no feedback).
+- `CompiledPath` ("compiled"): the whole step in one numba call (`toil.compiled.CompiledPolicy`),
+  for a domain with the `HotPath` capability and the paper's stateless rule.
+
+`choose_policy_path` tries them fastest first and keeps the first that matches the reference on
+probe states (`check_compiled_policy`, `check_row_kernels`); a mismatch is a warning and the
+next path. Every path answers `with_scores=True` on the reference path (scores are for
+recordings and tests, not the timed step). All paths agree on the controller, the knot and the
+control to 1e-9 (tests/test_compiled.py, tests/test_selection.py).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from toil.compiled import CompiledPolicy, NotCompilable, RowKernels, find_hot_path_spec
+from toil.selection import BatchSelection, ReferenceSelection, Selection, SelectionMemory
+
+log = logging.getLogger("toil.generator")
+PATH_NAMES = ("compiled", "row_kernels", "reference")
+
+
+class ReferencePath:
+    """The reference step: domain methods, `ReferenceSelection`, the controllers' own `control`."""
+
+    name = "reference"
+
+    def __init__(self, controller_set, rule, reason: str = ""):
+        self.cset, self.rule = controller_set, rule
+        self.selection = ReferenceSelection(controller_set, rule)
+        self.reason = reason  # why a faster path was not taken
+
+    def _stateful(self, memory) -> bool:
+        return memory is not None and self.rule.stateful
+
+    def select(self, row, with_scores: bool = False, memory=None) -> Selection:
+        return self.selection.select(row, with_scores, memory)
+
+    def control(self, selection, state, condition, row, memory=None, kernels=None):
+        """The selected controller's (control, duration) at `state`; with `kernels`, the
+        feed-forward from the compiled regressor tables."""
+        controller = self.cset.controllers[selection.index]
+        query = row
+        if self._stateful(memory) and self.rule.knot_query and controller.regressor is not None:
+            query = controller.features[min(selection.knot, len(controller.features) - 1)].copy()
+            n_c = len(np.atleast_1d(condition))
+            query[len(query) - n_c:] = row[len(row) - n_c:]
+        w = kernels.predict(query, selection.index) if kernels is not None and controller.regressor is not None else None
+        return controller.control(self.cset.domain, np.asarray(state, float), condition, selection.knot, query, w)
+
+    def act(self, state, condition, with_scores: bool = False, memory=None):
+        return self._act_rows(state, condition, with_scores, memory, None)
+
+    def _act_rows(self, state, condition, with_scores, memory, kernels):
+        fast_row = None if kernels is None else kernels.feature_row
+        row = self.cset.feature_row(state, condition) if fast_row is None else fast_row(state, condition)
+        if kernels is not None and self._stateful(memory) and not with_scores:
+            # the whole rule and the feed-forward in one compiled call (tested equal to the rest)
+            k, covered, knot, w = kernels.rule_step(row, memory.index, memory.knot)
+            selection = Selection(k, bool(covered), knot, None)
+            if kernels.clips:  # no feedback, the domain's box clip done in the kernel
+                u, dt = w[:-1], float(w[-1])
+            else:
+                u, dt = self.cset.controllers[k].control(self.cset.domain, np.asarray(state, float), condition,
+                                                         knot, row, w)
+            memory.commit(selection)
+            return u, dt, selection
+        if kernels is not None and not self._stateful(memory) and not with_scores:
+            k, covered, knot = kernels.select_row(row)
+            selection = Selection(k, covered, knot, None)
+        else:
+            selection = self.selection.select(row, with_scores, memory)
+        u, dt = self.control(selection, state, condition, row, memory, kernels)
+        if memory is not None:
+            memory.commit(selection)
+        return u, dt, selection
+
+    def act_batch(self, X, C, memories=None):
+        stateful = memories is not None and self.rule.stateful
+        memories = memories if stateful else [None] * len(X)
+        steps = [self.act(x, c, False, m) for x, c, m in zip(X, C, memories)]
+        U = np.array([np.asarray(s[0], float).reshape(-1) for s in steps]).reshape(len(X), -1)
+        DT = np.array([s[1] for s in steps], dtype=float)
+        return U, DT, BatchSelection(np.array([s[2].index for s in steps], np.int64),
+                                     np.array([s[2].covered for s in steps], bool),
+                                     np.array([s[2].knot for s in steps], np.int64))
+
+    def warm(self):
+        """Compile whatever the path compiles, so no timed step pays for it."""
+
+
+class RowKernelPath(ReferencePath):
+    """Domain feature rows, compiled selection and feed-forward (`toil.compiled.RowKernels`)."""
+
+    name = "row_kernels"
+
+    def __init__(self, controller_set, rule, kernels: RowKernels):
+        super().__init__(controller_set, rule)
+        self.kernels = kernels
+
+    def act(self, state, condition, with_scores: bool = False, memory=None):
+        return self._act_rows(state, condition, with_scores, memory, None if with_scores else self.kernels)
+
+    def warm(self):
+        self.kernels.predict(self.cset.controllers[0].features[0], 0)  # checked on probes already: compiled
+
+
+class CompiledPath(ReferencePath):
+    """The whole step in one numba call (`toil.compiled.CompiledPolicy`); the paper's rule."""
+
+    name = "compiled"
+
+    def __init__(self, controller_set, rule, policy: CompiledPolicy):
+        super().__init__(controller_set, rule)
+        self.policy = policy
+
+    def select(self, row, with_scores: bool = False, memory=None) -> Selection:
+        if with_scores:
+            return self.selection.select(row, True, memory)
+        k, covered, knot = self.policy.select_row(np.asarray(row, float))
+        return Selection(k, covered, knot, None)
+
+    def act(self, state, condition, with_scores: bool = False, memory=None):
+        if with_scores:
+            return self._act_rows(state, condition, True, memory, None)
+        u, dt, k, covered, knot = self.policy.act(np.asarray(state, float), np.asarray(condition, float))
+        return u, dt, Selection(k, covered, knot, None)
+
+    def act_batch(self, X, C, memories=None):
+        U, DT, index, covered, knots = self.policy.act_batch(X, C)
+        return U, DT, BatchSelection(index, covered, knots)
+
+    def warm(self):
+        c = self.cset.controllers[0].trajectory
+        self.policy.act(np.asarray(c.states[0], float), np.asarray(c.condition, float))
+
+
+def choose_policy_path(controller_set, rule, compiled: bool = True) -> ReferencePath:
+    """The fastest path that serves this controller set and rule and matches the reference on
+    probes; `compiled=False` forces the reference path."""
+    if not compiled:
+        return ReferencePath(controller_set, rule, "compiled=False")
+    if not controller_set.controllers:
+        return ReferencePath(controller_set, rule, "no controllers")
+    reasons = []
+    spec = find_hot_path_spec(controller_set.domain)
+    if spec is None:
+        reasons.append("the domain has no HotPathSpec")
+    elif rule.stateful:
+        reasons.append("the selection rule is stateful")
+    else:
+        try:
+            policy = CompiledPolicy(controller_set, spec)
+            problem = check_compiled_policy(controller_set, rule, policy, spec)
+        except NotCompilable as exc:
+            policy, problem = None, None
+            reasons.append(str(exc))
+        if problem:
+            log.warning("compiled hot path disagrees with the reference (%s); not using it", problem)
+            reasons.append(f"compiled path disagrees: {problem}")
+        elif policy is not None:
+            return CompiledPath(controller_set, rule, policy)
+    try:
+        kernels = RowKernels(controller_set, rule)
+        problem = check_row_kernels(controller_set, rule, kernels)
+    except NotCompilable as exc:
+        return ReferencePath(controller_set, rule, "; ".join(reasons + [str(exc)]))
+    if problem:
+        log.warning("compiled row kernels disagree with the reference (%s); using the reference path", problem)
+        return ReferencePath(controller_set, rule, "; ".join(reasons + [f"row kernels disagree: {problem}"]))
+    return RowKernelPath(controller_set, rule, kernels)
+
+
+# -- verification on probes ----------------------------------------------------------------------
+def reference_clip(spec, w, dt, nominal):
+    """What a `HotPathSpec` promises `clip_control(w, dt, nominal)` returns."""
+    u = np.clip(w, spec.control_low, spec.control_high)
+    if spec.control_norm_bound is not None:
+        norm = float(np.sqrt(np.sum(u * u)))
+        if norm > spec.control_norm_bound:
+            u = u * (spec.control_norm_bound / norm)
+    lo, hi = spec.duration_clip
+    return u, min(max(dt, lo * nominal), hi * nominal)
+
+
+def check_compiled_policy(controller_set, rule, policy, spec, n_probes: int = 16) -> str | None:
+    """Compare the kernels' promises and results with the domain's methods and the reference
+    path on probe states near the controllers' knots; a description of the first mismatch."""
+    domain, rng = controller_set.domain, np.random.default_rng(12345)
+    controllers = controller_set.controllers
+    reference = ReferencePath(controller_set, rule)
+    du = controllers[0].trajectory.controls.shape[1]
+    for p in range(n_probes):
+        t = controllers[int(rng.integers(len(controllers)))].trajectory
+        state = t.states[int(rng.integers(t.n_knots))] + rng.normal(0.0, 0.3, t.states.shape[1])
+        state[list(spec.wrap_columns)] += rng.choice([0.0, 7.0, -7.0])  # angles beyond one turn
+        cond = np.asarray(t.condition, float) + rng.normal(0.0, 0.5, len(t.condition))
+        raw = np.concatenate([state, cond])
+        if not np.array_equal(np.asarray(domain.features(state[None], cond), float).reshape(-1), raw):
+            return "features are not [state, condition]"
+        diff = state - t.states[0]
+        diff[list(spec.wrap_columns)] = (diff[list(spec.wrap_columns)] + np.pi) % (2 * np.pi) - np.pi
+        if not np.allclose(domain.state_difference(state, t.states[0]), diff, rtol=0, atol=1e-12):
+            return "state_difference differs"
+        finite = [abs(v) for v in (*spec.control_low, *spec.control_high) if np.isfinite(v)]
+        scale = max(finite + [spec.control_norm_bound or 0.0, 1.0])
+        w = rng.normal(0.0, 2.0 * scale, du)
+        nominal = float(t.durations[0])
+        dt = nominal * rng.uniform(0.0, 2.5)
+        u_ref, dt_ref = domain.clip_control(w, dt, nominal)
+        u_spec, dt_spec = reference_clip(spec, w, dt, nominal)
+        if not (np.allclose(u_ref, u_spec, rtol=0, atol=1e-12) and abs(dt_ref - dt_spec) <= 1e-12):
+            return "clip_control differs"
+        u_ref, dt_ref, sel_ref = reference.act(state, cond)
+        u, dt, k, covered, knot = policy.act(state, cond)
+        if (k, bool(covered), knot) != (sel_ref.index, sel_ref.covered, sel_ref.knot):
+            return f"probe {p}: selection {(k, covered, knot)} vs {tuple(sel_ref[:3])}"
+        if not (np.allclose(u, u_ref, rtol=0, atol=1e-9) and abs(dt - dt_ref) <= 1e-9):
+            return f"probe {p}: control {u, dt} vs {u_ref, dt_ref}"
+    return None
+
+
+def check_row_kernels(controller_set, rule, kernels, n_probes: int = 16) -> str | None:
+    """Compare the row kernels with the reference selection and regressors on probe rows near
+    the controllers' knots; a description of the first mismatch."""
+    rng = np.random.default_rng(12345)
+    controllers = controller_set.controllers
+    reference = ReferenceSelection(controller_set, rule)
+    if kernels.feature_row is not None:  # the domain's compiled feature row
+        for p in range(n_probes):
+            t = controllers[int(rng.integers(len(controllers)))].trajectory
+            state = t.states[int(rng.integers(t.n_knots))] + rng.normal(0.0, 0.1, t.states.shape[1])
+            cond = np.asarray(t.condition, float) + rng.normal(0.0, 0.1, len(np.atleast_1d(t.condition)))
+            if not np.allclose(kernels.feature_row(state, cond), controller_set.feature_row(state, cond), rtol=0,
+                               atol=1e-12):
+                return f"probe {p}: the domain's compiled feature row differs from features() + scaling"
+    for p in range(n_probes):
+        k = int(rng.integers(len(controllers)))
+        feats = controllers[k].features
+        row = feats[int(rng.integers(len(feats)))] + rng.normal(0.0, 0.3 if p % 2 else 0.02, feats.shape[1])
+        ref = reference.select_paper(row, True)
+        got = kernels.select_row(row)
+        if (got[0], bool(got[1]), got[2]) != (ref.index, ref.covered, ref.knot):
+            return f"probe {p}: selection {tuple(got)} vs {tuple(ref[:3])}"
+        if abs(kernels.score(row, k) - float(ref.scores[k])) > 1e-9 or kernels.nearest_knot(row, k) != int(
+                np.argmin(((feats - row) ** 2).sum(-1))):
+            return f"probe {p}: score or nearest knot of controller {k}"
+        reg = controllers[k].regressor
+        if reg is not None:
+            w = kernels.predict(row, k)
+            w_ref = np.asarray(reg.predict(row[None]), float).reshape(-1)
+            if not np.allclose(w, w_ref, rtol=0, atol=1e-9):
+                return f"probe {p}: feed-forward of controller {k}"
+        if rule.stateful:  # the fused rule step against the reference rule
+            memory = SelectionMemory()
+            if p % 3:
+                memory.index, memory.knot = k, int(rng.integers(len(feats)))
+            ref_sel = reference.select_with_rule(row, False, memory)
+            got_k, got_cov, got_knot, w = kernels.rule_step(row, memory.index, memory.knot)
+            if (got_k, bool(got_cov), got_knot) != (ref_sel.index, ref_sel.covered, ref_sel.knot):
+                return f"probe {p}: rule step {(got_k, got_cov, got_knot)} vs {tuple(ref_sel[:3])}"
+            chosen = controllers[got_k]
+            if chosen.regressor is not None:
+                query = row
+                if rule.knot_query:
+                    query = chosen.features[min(got_knot, len(chosen.features) - 1)].copy()
+                    n_c = kernels.cond_dim
+                    query[len(query) - n_c:] = row[len(row) - n_c:]
+                w_ref = np.asarray(chosen.regressor.predict(query[None]), float).reshape(-1)
+                if kernels.clips:  # the kernel's box clip against the domain's own clip_control
+                    u_ref, dt_ref = controller_set.domain.clip_control(w_ref[:-1], w_ref[-1], 1.0)
+                    w_ref = np.concatenate([u_ref, [dt_ref]])
+                if not np.allclose(w, w_ref, rtol=0, atol=1e-9):
+                    return f"probe {p}: rule step feed-forward of controller {got_k}"
+    return None
