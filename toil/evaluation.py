@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from toil.oracle_store import _jsonable, atomic_write_bytes
+from toil.progress import Progress
 from toil.rollout import generator_policy, rollout
 from toil.types import Rollout
 
@@ -17,7 +18,8 @@ from toil.types import Rollout
 def evaluate_generator(generator, tasks, max_steps: int) -> list[Rollout]:
     """Algorithm 3 on every test task (the generator never calls the oracle)."""
     policy = generator_policy(generator)
-    return [rollout(generator.domain, policy, task, max_steps) for task in tasks]
+    return [rollout(generator.domain, policy, task, max_steps)
+            for task in Progress(f"evaluation rollouts ({generator.policy_path} path)", total=len(tasks)).iterate(tasks)]
 
 
 def rollout_metrics(rollouts: list[Rollout]) -> dict:
@@ -57,7 +59,7 @@ def save_rollouts(path: Path, domain, rollouts: list[Rollout], setting: str = "o
         "params": np.stack([r.params for r in rollouts]),
         "condition": np.stack([r.condition for r in rollouts]),
     }
-    for i, name in enumerate(domain.param_names):  # airplane: speed (n,), gain (n,)
+    for i, name in enumerate(domain.param_names):  # one (n,) column per parameter, by name
         arrays[name] = arrays["params"][:, i]
     if setting == "partial":  # the condition is the observation o (never alpha)
         arrays["observations"] = arrays["condition"].reshape(len(rollouts), -1)
