@@ -25,6 +25,18 @@ not), and exits 1 on any disagreement (2 on a domain it does not serve). Domains
   a success only if the hand then holds its last target for `domain.hold_s` seconds with no
   violation and the cylinder still at the goal at the end. Every replayed knot state is compared
   with the stored one (the largest difference is printed: expected 0).
+- quadrotor (the planar quadrotor): its own numpy RK4 of the documented dynamics
+  (m xddot = -(u_l + u_r) sin(theta) + drag (wind - xdot), m zddot = (u_l + u_r) cos(theta) -
+  drag zdot - m g, I thetaddot = arm (u_r - u_l)), each knot's thrusts held over
+  ceil(dt / max_substep) equal substeps, alpha = (mass, inertia, wind) from the stored columns,
+  every constant from the run's `domain` config. Judged at every substep point and at
+  QUAD_REFINE cubic Hermite points between consecutive ones (exact velocities at both ends):
+  the first of ground (z < 0) or obstacle (strictly inside) = collision, outside the world box =
+  out_of_bounds, inside the goal disk = goal; a thrust outside [0, u_max], a non-positive
+  duration or a non-finite state = invalid. Every replayed knot state is compared with the
+  stored one (expected: rounding only). A second, independent integration (scipy DOP853, tight
+  tolerances) of the same held thrusts reports how far the simulator's RK4 path is from the
+  exact solution.
 """
 
 import sys
@@ -34,7 +46,7 @@ from string import Template
 import numpy as np
 import yaml
 
-SUPPORTED = ("airplane", "manip")
+SUPPORTED = ("airplane", "manip", "quadrotor")
 
 
 # -- airplane ------------------------------------------------------------------------------------
@@ -308,6 +320,118 @@ def check_manip(run_dir: Path, cfg: dict) -> int:
     return 0 if not problems else 1
 
 
+# -- quadrotor: the planar quadrotor (numpy RK4, Hermite-refined judge) ----------------------------
+QUAD_REFINE = 8  # judged points per substep interval, as the domain defines success
+# constants the run's config may leave out: the domain's documented defaults
+QUAD_DEFAULTS = {"arm": 0.2, "drag": 0.3, "gravity": 9.81, "max_substep": 0.02, "obstacles": [],
+                 "world": [-1.0, 10.0, 5.0]}
+# what the judge can say; another stored outcome (trajopt's "oracle_failure") is compared by success
+QUAD_OUTCOMES = {"goal", "collision", "out_of_bounds", "invalid", "timeout"}
+
+
+class QuadrotorChecker:
+    def __init__(self, cfg: dict):
+        c = {**QUAD_DEFAULTS, **cfg}
+        self.arm, self.drag, self.g = float(c["arm"]), float(c["drag"]), float(c["gravity"])
+        self.max_substep, self.u_max = float(c["max_substep"]), float(c["u_max"])
+        self.goal, self.goal_r = np.asarray(c["goal"], float), float(c["goal_radius"])
+        self.obstacles = np.asarray(c["obstacles"] or [], float).reshape(-1, 3)
+        self.x_lo, self.x_hi, self.z_hi = (float(v) for v in c["world"])
+
+    def f(self, s, u, p):
+        m, inertia, wind = p
+        thrust = u[0] + u[1]
+        return np.array([s[3], s[4], s[5], (-thrust * np.sin(s[2]) + self.drag * (wind - s[3])) / m,
+                         (thrust * np.cos(s[2]) - self.drag * s[4]) / m - self.g, self.arm * (u[1] - u[0]) / inertia])
+
+    def hold(self, x, u, dt, p):
+        """RK4 substep points (n + 1, 6) of one held thrust pair."""
+        n = max(1, int(np.ceil(dt / self.max_substep - 1e-9)))
+        h = dt / n
+        points = [x]
+        for _ in range(n):
+            k1 = self.f(x, u, p)
+            k2 = self.f(x + 0.5 * h * k1, u, p)
+            k3 = self.f(x + 0.5 * h * k2, u, p)
+            k4 = self.f(x + h * k3, u, p)
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            points.append(x)
+        return np.array(points), h
+
+    def judge(self, points, h):
+        """The first event on the refined path after points[0]: an outcome or None."""
+        if not np.all(np.isfinite(points)):
+            return "invalid"
+        s = np.arange(1, QUAD_REFINE + 1) / QUAD_REFINE
+        for a, b in zip(points[:-1], points[1:]):
+            for t in s:  # cubic Hermite between two substep points, ending on b
+                xz = ((2 * t ** 3 - 3 * t ** 2 + 1) * a[:2] + (t ** 3 - 2 * t ** 2 + t) * h * a[3:5]
+                      + (-2 * t ** 3 + 3 * t ** 2) * b[:2] + (t ** 3 - t ** 2) * h * b[3:5])
+                if xz[1] < 0 or any((xz[0] - ox) ** 2 + (xz[1] - oz) ** 2 < r ** 2 for ox, oz, r in self.obstacles):
+                    return "collision"
+                if xz[0] < self.x_lo or xz[0] > self.x_hi or xz[1] > self.z_hi:
+                    return "out_of_bounds"
+                if (xz[0] - self.goal[0]) ** 2 + (xz[1] - self.goal[1]) ** 2 <= self.goal_r ** 2:
+                    return "goal"
+        return None
+
+    def replay(self, p, x0, controls, durations, n_steps):
+        """(outcome, knot states, largest RK4-vs-DOP853 position gap) of one stored rollout."""
+        from scipy.integrate import solve_ivp
+
+        x, knots, outcome, gap = np.asarray(x0, float), [np.asarray(x0, float)], "timeout", 0.0
+        for k in range(int(n_steps)):
+            u, dt = np.asarray(controls[k], float), float(durations[k])
+            if not (np.isfinite(dt) and dt > 0 and np.all(np.isfinite(u)) and np.all(u >= -1e-9)
+                    and np.all(u <= self.u_max + 1e-9)):
+                outcome = "invalid"
+                knots.append(x.copy())
+                break
+            points, h = self.hold(x, u, dt, p)
+            exact = solve_ivp(lambda t, s: self.f(s, u, p), (0.0, dt), x, rtol=1e-11, atol=1e-11, method="DOP853")
+            gap = max(gap, float(np.max(np.abs(exact.y[:2, -1] - points[-1, :2]))))
+            x = points[-1]
+            knots.append(x)
+            status = self.judge(points, h)
+            if status is not None:
+                outcome = status
+                break
+        return outcome, np.array(knots), gap
+
+
+def check_quadrotor(run_dir: Path, cfg: dict) -> int:
+    checker = QuadrotorChecker(cfg["domain"])
+    data = np.load(run_dir / "rollouts.npz", allow_pickle=False)
+    n = len(data["success"])
+    stored_ok = data["success"].astype(bool)
+    stored_outcome = data["outcome"].astype(str)
+    params = np.column_stack([data["mass"], data["inertia"], data["wind"]])
+    mine, gaps, exact_gaps, problems = [], [], [], []
+    for i in range(n):
+        n_steps = int(data["n_steps"][i])
+        outcome, knots, exact = checker.replay(params[i], data["states"][i, 0], data["controls"][i],
+                                               data["durations"][i], n_steps)
+        mine.append(outcome)
+        gaps.append(float(np.max(np.abs(knots - data["states"][i, :len(knots)]))))
+        exact_gaps.append(exact)
+        why = []
+        if (outcome == "goal") != stored_ok[i]:
+            why.append(f"success {outcome == 'goal'} vs stored {bool(stored_ok[i])}")
+        if outcome != stored_outcome[i] and stored_outcome[i] in QUAD_OUTCOMES:
+            why.append(f"outcome {outcome} vs stored {stored_outcome[i]}")
+        if len(knots) - 1 != n_steps:
+            why.append(f"episode ends after knot {len(knots) - 1}, stored after {n_steps}")
+        if why:
+            problems.append((i, "; ".join(why)))
+    print(f"{run_dir}: {n - len(problems)}/{n} verdicts agree (quadrotor, numpy RK4 replay; outside check: "
+          f"{sum(o == 'goal' for o in mine)} successes, stored: {int(stored_ok.sum())}); "
+          f"max knot state difference {max(gaps) if gaps else 0.0:.2e}; "
+          f"RK4 vs DOP853 position gap per knot at most {max(exact_gaps) if exact_gaps else 0.0:.2e} m")
+    for i, why in problems:
+        print(f"  instance {i} disagrees: {why}")
+    return 0 if not problems else 1
+
+
 def run_config(run_dir: Path) -> dict:
     """A train.py run's `.hydra/config.yaml`, or a benchmark sub-directory's `config.yaml`."""
     for path in (run_dir / ".hydra" / "config.yaml", run_dir / "config.yaml"):
@@ -335,6 +459,8 @@ def main(argv):
         return check_airplane(run_dir, sample_dt)
     if domain == "manip":
         return check_manip(run_dir, run_config(run_dir))
+    if domain == "quadrotor":
+        return check_quadrotor(run_dir, run_config(run_dir))
     print(f"{run_dir}: domain {domain!r} is not served by this checker (it serves: {', '.join(SUPPORTED)})",
           file=sys.stderr)
     return 2

@@ -1,9 +1,13 @@
-"""scripts/check_rollouts.py on the hand (domain=manip): an outside MuJoCo replay of every verdict.
+"""scripts/check_rollouts.py: an outside replay of every verdict, importing nothing of ours.
 
-The checker must import neither `toil` nor `domains` (a subprocess that forbids both runs it),
-rebuild the domain's exact model from the MJCF template, replay the stored knots bit for bit,
-judge them with its own judge, the hold after the goal included, and exit 1 on a disagreement.
+The checker must import neither `toil` nor `domains` (a subprocess that forbids both runs it).
+The hand (domain=manip): rebuild the domain's exact model from the MJCF template, replay the
+stored knots bit for bit, judge them with its own judge, the hold after the goal included. The
+quadrotor: its own RK4 and judge from the run's config, knot states to the bit. Both exit 1 on a
+disagreement; a domain the checker does not serve is one line and exit 2.
 """
+
+from __future__ import annotations
 
 import importlib.util
 import shutil
@@ -15,11 +19,11 @@ import numpy as np
 import pytest
 import yaml
 
-pytest.importorskip("mujoco")
-pytest.importorskip("cma")
-
-from domains.manip.domain import ManipDomain  # noqa: E402
-from domains.manip.model import CTRL, OBJ_POS, model_xml  # noqa: E402
+HAS_HAND = all(importlib.util.find_spec(m) is not None for m in ("mujoco", "cma"))
+needs_hand = pytest.mark.skipif(not HAS_HAND, reason="the hand needs the manip extra (mujoco, cma)")
+if HAS_HAND:
+    from domains.manip.domain import ManipDomain
+    from domains.manip.model import CTRL, OBJ_POS, model_xml
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "check_rollouts.py"
@@ -54,7 +58,7 @@ def tamper(run_dir: Path, out: Path, **changes) -> Path:
     shutil.copytree(run_dir, out)
     data = dict(np.load(run_dir / "rollouts.npz", allow_pickle=False))
     for key, (i, value) in changes.items():
-        data[key] = data[key].copy()
+        data[key] = data[key].astype("<U32") if data[key].dtype.kind == "U" else data[key].copy()  # room for a longer name
         data[key][i] = value
     np.savez_compressed(out / "rollouts.npz", **data)
     return out
@@ -70,6 +74,7 @@ def hand_run(tmp_path_factory):
     return run_dir
 
 
+@needs_hand
 def test_the_checker_compiles_the_domains_own_model():
     """Same MJCF text as the domain for any instance (so the same compiled model and physics)."""
     cr = checker_module()
@@ -84,6 +89,7 @@ def test_the_checker_compiles_the_domains_own_model():
 
 
 @pytest.mark.slow
+@needs_hand
 def test_the_checker_agrees_with_every_verdict_of_a_hand_run(hand_run):
     cfg = yaml.safe_load((hand_run / ".hydra" / "config.yaml").read_text())
     assert cfg["domain"]["hold_s"] == 1.0
@@ -94,6 +100,7 @@ def test_the_checker_agrees_with_every_verdict_of_a_hand_run(hand_run):
 
 
 @pytest.mark.slow
+@needs_hand
 def test_a_tampered_verdict_or_control_is_caught(hand_run, tmp_path):
     z = np.load(hand_run / "rollouts.npz")
     i = 0
@@ -148,6 +155,7 @@ def fake_hand_run(tmp_path: Path, domain: ManipDomain, config_hold_s) -> Path:
     return run
 
 
+@needs_hand
 def test_the_hold_decides_and_both_judges_apply_it(tmp_path):
     with_hold = fake_hand_run(tmp_path, ManipDomain(), 1.0)
     outcomes = np.load(with_hold / "rollouts.npz")["outcome"].tolist()
@@ -176,6 +184,7 @@ def test_the_hold_decides_and_both_judges_apply_it(tmp_path):
     assert res.returncode == 0 and "no domain.hold_s in the config" in res.stdout, res.stdout
 
 
+@needs_hand
 def test_hold_s_is_validated_like_the_other_domain_keys():
     from toil.errors import ConfigError
 
@@ -189,4 +198,56 @@ def test_an_unserved_domain_is_named(tmp_path):
     (tmp_path / ".hydra").mkdir()
     (tmp_path / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"domain": {"_target_": "domains.boat.Boat"}}))
     res = check(tmp_path)
-    assert res.returncode == 2 and "'boat' is not served" in res.stderr and "airplane, manip" in res.stderr
+    assert res.returncode == 2 and "'boat' is not served" in res.stderr and "airplane, manip, quadrotor" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+
+
+# -- the quadrotor ------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def quad_run(tmp_path_factory):
+    """A run directory as scripts/train.py writes one (the domain's config, rollouts.npz): two
+    oracle plans executed on their own instance (successes) and the light body's plan flown by
+    a heavy body (a failure)."""
+    from domains.quadrotor.domain import QuadrotorDomain
+    from domains.quadrotor.oracle import QuadrotorOracle
+    from toil.domain import Task
+    from toil.evaluation import save_rollouts
+    from toil.rollout import plan_policy, rollout
+
+    cfg = yaml.safe_load((ROOT / "conf" / "domain" / "quadrotor.yaml").read_text())
+    domain = QuadrotorDomain(**{k: v for k, v in cfg.items() if k != "_target_"})
+    oracle = QuadrotorOracle(domain)
+    light, heavy = (Task(params=np.array(p), condition=np.array(p)) for p in ([0.6, 0.02, -1.0], [1.4, 0.03, 1.5]))
+    plans = [oracle.solve(domain.x0, t) for t in (light, heavy)]
+    assert all(plans)
+    runs = [rollout(domain, plan_policy(plan.controls, plan.durations), task, 30)
+            for plan, task in ((plans[0], light), (plans[1], heavy), (plans[0], heavy))]
+    assert [r.success for r in runs] == [True, True, False]
+    run_dir = tmp_path_factory.mktemp("quad") / "run"
+    (run_dir / ".hydra").mkdir(parents=True)
+    (run_dir / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"domain": cfg}))
+    save_rollouts(run_dir / "rollouts.npz", domain, runs)
+    return run_dir
+
+
+def test_the_checker_agrees_with_every_quadrotor_verdict(quad_run):
+    res = check(quad_run)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "3/3 verdicts agree" in res.stdout and "outside check: 2 successes, stored: 2" in res.stdout
+    assert "max knot state difference 0.00e+00" in res.stdout  # the same RK4, to the bit
+
+
+def test_a_tampered_quadrotor_verdict_or_thrust_is_caught(quad_run, tmp_path):
+    z = np.load(quad_run / "rollouts.npz")
+    res = check(tamper(quad_run, tmp_path / "verdict", success=(2, True), outcome=(2, "goal")))
+    assert res.returncode == 1 and "2/3 verdicts agree" in res.stdout and "instance 2 disagrees" in res.stdout
+    u = z["controls"][0].copy()
+    u[3] += [0.5, -0.5]  # a turn the stored states never made
+    res = check(tamper(quad_run, tmp_path / "thrust", controls=(0, u)))
+    assert "max knot state difference 0.00e+00" not in res.stdout.splitlines()[0], res.stdout
+    # a stored outcome from another vocabulary is compared by its success alone
+    res = check(tamper(quad_run, tmp_path / "reason", outcome=(2, "no_goal_reason")))
+    assert res.returncode == 0, res.stdout
+    other = "out_of_bounds" if z["outcome"][2] != "out_of_bounds" else "collision"
+    res = check(tamper(quad_run, tmp_path / "other", outcome=(2, other)))
+    assert res.returncode == 1 and f"vs stored {other}" in res.stdout, res.stdout
