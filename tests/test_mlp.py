@@ -120,7 +120,7 @@ def test_cuda_where_there_is_none_is_a_config_error_naming_it():
 
     if torch.cuda.is_available():
         pytest.skip("this machine has CUDA")
-    from toil.learners.mlp import controller_spec
+    from toil.controllers import controller_spec
 
     with pytest.raises(ConfigError, match="learner.device.*CUDA is not available"):
         controller_spec(device="cuda", regressor=MLPEnsemble(), name="mlp")

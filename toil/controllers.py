@@ -237,3 +237,16 @@ class ControllerSet:
     def feature_row(self, state, condition) -> np.ndarray:
         """The standardized feature row of one (state, condition): the domain's features, scaled."""
         return self.scaler.transform(self.domain.features(np.asarray(state)[None], condition))[0]
+
+
+def controller_spec(device: str = "cpu", regressor=None, **fields) -> ControllerSpec:
+    """The `learner=mlp` node: a ControllerSpec whose MLP ensembles fit on `device`
+    (`learner.device=cuda` where torch sees a GPU; elsewhere a ConfigError, exit 2)."""
+    import torch
+
+    from toil.learners.mlp import torch_device
+
+    torch_device(torch, device)
+    if regressor is not None and "device" in regressor.get_params():
+        regressor.set_params(device=str(device))
+    return ControllerSpec(regressor=regressor, **fields)

@@ -12,7 +12,7 @@
 # 43/50 (45), sobolev (jacobian_weight 100) 49/50 (30) and 49/50 (40); on the hand (dev) 48/50 as
 # learner=rf (observable), 36/50 against rf's 31/50 (partial). docs/neural.md.
 # device: cpu | cuda (where torch.cuda.is_available(); the fit is float64 either way).
-_target_: toil.learners.mlp.controller_spec
+_target_: toil.controllers.controller_spec
 name: mlp
 device: cpu
 feedback: true

@@ -337,16 +337,3 @@ def sobolev_targets(domain, trajectory, scaler, gains, feedback_params=(), eps: 
         dirs.append(D)
         jac.append(G)
     return {"jacobian": np.array(jac), "directions": np.array(dirs)}
-
-
-def controller_spec(device: str = "cpu", regressor=None, **fields):
-    """The `learner=mlp` node: a ControllerSpec whose MLP ensembles fit on `device`
-    (`learner.device=cuda` where torch sees a GPU; elsewhere a ConfigError, exit 2)."""
-    import torch
-
-    from toil.generator import ControllerSpec
-
-    torch_device(torch, device)
-    if regressor is not None and "device" in regressor.get_params():
-        regressor.set_params(device=str(device))
-    return ControllerSpec(regressor=regressor, **fields)
