@@ -3,15 +3,17 @@
 
     python scripts/plot.py RUN_DIR
 
-- figure1.png (an airplane run): the paper's Figure 1 views. (a) the layout; (b) the test path
-  with the most anomalous states, anomalous (no controller covers) in magenta and covered in
-  blue, beside the oracle's trajectory; (c) the training trajectories and every test path, each
-  segment coloured by the controller that produced it.
+- figure1.png (a run of a domain drawn in a plane, `Draws2D`: the airplane, the quadrotor): the
+  paper's Figure 1 views. (a) the layout (the domain's `world_2d()`); (b) the test path with the
+  most anomalous states, anomalous (no controller covers) in magenta and covered in blue, beside
+  the oracle's trajectory; (c) the training trajectories and every test path, each segment
+  coloured by the controller that produced it.
 - mmd.png (a run with generator.npz): for the test path of (b), the MMD of the selected
   controller against its threshold, and the least MMD over all controllers, per step.
-- paths.png (a run of a domain drawn in 3D, the hand): every test rollout's replayed path of the
-  traced point (the cylinder's centre) from above and from the side, each step in the colour of
-  its controller, beside the static world (table outline, goal and its tolerance).
+- paths.png (a run of a domain drawn in 3D, `Draws3D`: the hand): every test rollout's replayed
+  path of the traced point (the cylinder's centre) from above and from the side, each step in
+  the colour of its controller, beside the static world (table outline, goal and its tolerance).
+A domain that draws itself neither way gets mmd.png only.
 - benchmark.png, when RUN_DIR holds benchmark.json (a list of {algo, success_rate,
   generation_time_s, training_time_s, oracle_calls}): success rate and generation time per algorithm.
 """
@@ -33,7 +35,7 @@ from matplotlib.patches import Circle  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from toil.cli import fail  # noqa: E402
-from toil.recording import (ANOMALY_RGB, COVERED_RGB, ORACLE_RGB, AirplaneScene, Scene3D,  # noqa: E402
+from toil.recording import (ANOMALY_RGB, COVERED_RGB, ORACLE_RGB, Scene2D, Scene3D,  # noqa: E402
                             controller_colors, controller_order, replay_decisions, rollout_segments,
                             scene_for)
 from toil.types import Rollout  # noqa: E402
@@ -70,11 +72,35 @@ def load_run(run_dir: Path):
 
 
 # -- Figure 1 ------------------------------------------------------------------------------------
+def world_shapes(domain) -> list[tuple[str, str, np.ndarray, np.ndarray | None, tuple]]:
+    """(name, kind, points (m, 2), radii (m,) or None, rgb) of every static 2-D primitive: kind
+    "points" (a point with a radius is a disk) or "strip" (a polyline)."""
+    shapes = []
+    for name, prim in domain.world_2d().items():
+        fixed = prim["fixed"]
+        rgb = tuple(np.asarray((fixed.get("colors") or [(128, 128, 128)])[0], float) / 255)
+        if prim["type"] == "Points2D":
+            pts = np.atleast_2d(np.asarray(fixed["positions"], float))
+            radii = fixed.get("radii")
+            radii = None if radii is None else np.broadcast_to(np.asarray(radii, float), (len(pts),))
+            shapes.append((name, "points", pts, radii, rgb))
+        else:
+            shapes += [(name, "strip", np.asarray(strip, float), None, rgb) for strip in fixed["strips"]]
+    return shapes
+
+
 def draw_layout(ax, domain):
-    for x, y, r in domain.obstacles:
-        ax.add_patch(Circle((x, y), r, color=(0.25, 0.45, 0.85), alpha=0.85, lw=0))
-    ax.add_patch(Circle(tuple(domain.goal), domain.goal_radius, color=(0.85, 0.15, 0.15), alpha=0.85, lw=0))
-    ax.plot(*domain.x0[:2], marker="^", color="k", ms=9, zorder=5)
+    """The domain's static world: points with a radius as disks, the start as a triangle."""
+    for name, kind, pts, radii, rgb in world_shapes(domain):
+        if kind == "strip":
+            ax.plot(pts[:, 0], pts[:, 1], color=rgb, lw=1.0)
+        elif name == "start":
+            ax.plot(*pts[0], marker="^", color="k", ms=9, zorder=5)
+        elif radii is not None:
+            for (x, y), r in zip(pts, radii):
+                ax.add_patch(Circle((x, y), r, color=rgb, alpha=0.85, lw=0))
+        else:
+            ax.scatter(pts[:, 0], pts[:, 1], color=rgb, s=12, zorder=4)
     ax.set_aspect("equal")
     ax.set_xlabel("x")
     ax.set_ylabel("y")
@@ -87,10 +113,10 @@ def draw_path_by_controller(ax, scene, rollout, colors, lw=1.6, alpha=1.0):
     ax.add_collection(LineCollection(segments, colors=seg_colors, linewidths=lw, alpha=alpha, zorder=3))
 
 
-def mark_anomalies(ax, rollout, size=28, label=None):
+def mark_anomalies(ax, scene, rollout, size=28, label=None):
     n = rollout.n_steps
     bad = ~rollout.covered[:n] & (rollout.selected[:n] >= 0)
-    xy = rollout.states[:n][bad, :2]
+    xy = scene.points(rollout.states[:n])[bad] if bad.any() else np.zeros((0, 2))
     ax.scatter(xy[:, 0], xy[:, 1], s=size, color=ANOMALY, zorder=6, label=label, edgecolors="none")
 
 
@@ -113,21 +139,21 @@ def nearest_training_trajectory(generator, condition):
 def panel_anomalies(ax, scene, rollout, generator, index):
     """(b): one test path, its states blue when covered and magenta when anomalous."""
     n = rollout.n_steps
-    _, fine, _ = scene.domain.judge_plan(rollout.states[0], rollout.controls[:n], rollout.durations[:n],
-                                         rollout.params)
+    fine = scene.plan_xy(rollout.states[0], rollout.controls[:n], rollout.durations[:n], rollout.params)
     ax.plot(fine[:, 0], fine[:, 1], color="0.35", lw=1.2, zorder=3, label="TOIL path" if generator else "path")
     if generator is not None:
         ref = nearest_training_trajectory(generator, rollout.condition)
         ref_xy = scene.plan_xy(ref.states[0], ref.controls, ref.durations, ref.params)
         ax.plot(ref_xy[:, 0], ref_xy[:, 1], color=NAVY, lw=1.0, ls="--", zorder=4,
-                label=f"oracle (training, v={ref.condition[0]:.1f})")
+                label=f"oracle (training, condition {_condition(ref.condition)})")
         covered = rollout.covered[:n]
-        xy = rollout.states[:n, :2]
+        xy = scene.points(rollout.states[:n])
         ax.scatter(xy[covered, 0], xy[covered, 1], s=16, color=COVERED, zorder=5, label="covered")
-        mark_anomalies(ax, rollout, label="anomalous")
+        mark_anomalies(ax, scene, rollout, label="anomalous")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), fontsize=7, ncol=2, frameon=False)
     what = "anomalous states in magenta" if generator is not None else "the executed plan"
-    ax.set_title(f"(b) test {index} (v={rollout.condition[0]:.1f}, {rollout.outcome}):\n{what}", fontsize=9)
+    ax.set_title(f"(b) test {index} (condition {_condition(rollout.condition)}, {rollout.outcome}):\n{what}",
+                 fontsize=9)
 
 
 def panel_controllers(ax, scene, rollouts, generator, colors):
@@ -139,37 +165,52 @@ def panel_controllers(ax, scene, rollouts, generator, colors):
             ax.plot(xy[:, 0], xy[:, 1], color=colors[k], lw=0.6, alpha=0.45, zorder=2)
     for r in rollouts:
         draw_path_by_controller(ax, scene, r, colors, lw=1.2, alpha=0.9)
-        mark_anomalies(ax, r, size=6)
+        mark_anomalies(ax, scene, r, size=6)
     title = (f"(c) {len(rollouts)} test paths, coloured by the selected\ncontroller; "
              f"{len(generator)} training trajectories (thin)") if generator is not None else \
         f"(c) {len(rollouts)} oracle plans, executed"
     ax.set_title(title, fontsize=9)
 
 
-def x_extent(domain, paths) -> tuple[float, float]:
-    """x range of the layout and of the given (m, 2) paths, with a margin."""
-    xs = [domain.obstacles[:, 0] - domain.obstacles[:, 2], domain.obstacles[:, 0] + domain.obstacles[:, 2],
-          [domain.goal[0] - domain.goal_radius, domain.goal[0] + domain.goal_radius, domain.x0[0]]]
-    xs += [p[:, 0] for p in paths]
-    lo, hi = min(np.min(x) for x in xs), max(np.max(x) for x in xs)
-    return lo - 2.0, hi + 2.0
+def _condition(c) -> str:
+    return ", ".join(f"{v:.2f}" for v in np.ravel(c))
+
+
+def world_extent(domain, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lows, highs) along one axis of every static shape (a disk's edge included)."""
+    lows, highs = [], []
+    for _, _, pts, radii, _ in world_shapes(domain):
+        r = 0.0 if radii is None else radii
+        lows.append(pts[:, axis] - r)
+        highs.append(pts[:, axis] + r)
+    return np.concatenate(lows), np.concatenate(highs)
+
+
+def extent(domain, paths, axis: int, margin: float) -> tuple[float, float]:
+    """The range of the layout and of the given (m, 2) paths along one axis, with a margin."""
+    lows, highs = world_extent(domain, axis)
+    lo = min([lows.min()] + [p[:, axis].min() for p in paths])
+    hi = max([highs.max()] + [p[:, axis].max() for p in paths])
+    return lo - margin, hi + margin
 
 
 def figure1(run_dir: Path, cfg, domain, rollouts, generator) -> Path:
-    scene = AirplaneScene(domain)
+    scene = Scene2D(domain)
     colors = controller_colors(generator) / 255.0
     index = most_telling(rollouts)
     all_paths = [seg for r in rollouts for seg in rollout_segments(scene, r)]
-    extents = [x_extent(domain, []), x_extent(domain, rollout_segments(scene, rollouts[index])),
-               x_extent(domain, all_paths)]
+    y_lo, y_hi = extent(domain, all_paths, 1, 0.0)
+    margin = 0.05 * (y_hi - y_lo)  # a twentieth of the drawing's height
+    extents = [extent(domain, [], 0, margin), extent(domain, rollout_segments(scene, rollouts[index]), 0, margin),
+               extent(domain, all_paths, 0, margin)]
     widths = [hi - lo for lo, hi in extents]
-    ys = np.concatenate([p[:, 1] for p in all_paths] + [domain.obstacles[:, 1], [domain.goal[1], domain.x0[1]]])
-    y_range = (ys.min() - 4, ys.max() + 4)
+    y_range = (y_lo - margin, y_hi + margin)
     # equal aspect: size the figure to the data so the panels fill it (5.8 in of plot height)
     width_in = 5.8 * sum(widths) / (y_range[1] - y_range[0]) + 3.5
     fig, axes = plt.subplots(1, 3, figsize=(width_in, 7.2), width_ratios=widths, layout="constrained")
     draw_layout(axes[0], domain)
-    axes[0].set_title("(a) layout: start (black),\nobstacles (blue), goal (red)", fontsize=9)
+    axes[0].set_title(f"(a) layout: start (black triangle),\n{', '.join(n for n in domain.world_2d() if n != 'start')}",
+                      fontsize=9)
     for ax in axes[1:]:
         draw_layout(ax, domain)
     panel_anomalies(axes[1], scene, rollouts[index], generator, index)
@@ -183,7 +224,7 @@ def figure1(run_dir: Path, cfg, domain, rollouts, generator) -> Path:
     calls = (f"{m['online_oracle_calls']} online oracle calls" if m.get("online_oracle_calls")
              else f"{m.get('oracle_calls', '?')} oracle calls")
     fig.suptitle(f"{cfg.algo.name}/{m.get('learner') or '-'} on {domain.name}: success "
-                 f"{m.get('success_rate', float('nan')):.2f} on {len(rollouts)} test speeds, {calls}", fontsize=10)
+                 f"{m.get('success_rate', float('nan')):.2f} on {len(rollouts)} test instances, {calls}", fontsize=10)
     out = run_dir / "figure1.png"
     fig.savefig(out, dpi=130, bbox_inches="tight")
     plt.close(fig)
@@ -191,7 +232,7 @@ def figure1(run_dir: Path, cfg, domain, rollouts, generator) -> Path:
 
 
 def controller_colorbar(fig, ax, generator, colors):
-    """One bin per controller, in the order of their training speed (the colour order)."""
+    """One bin per controller, in the order of their training condition (the colour order)."""
     order = controller_order(generator)
     K = len(order)
     sm = plt.cm.ScalarMappable(cmap=ListedColormap(colors[order]), norm=plt.Normalize(-0.5, K - 0.5))
@@ -199,7 +240,7 @@ def controller_colorbar(fig, ax, generator, colors):
     ticks = np.unique(np.linspace(0, K - 1, min(K, 8)).round().astype(int))
     bar.set_ticks(ticks, labels=[f"#{order[t]}: {generator.controllers[order[t]].trajectory.condition[0]:.1f}"
                                  for t in ticks], fontsize=7)
-    bar.set_label("selected controller (#index: its training speed)", fontsize=8)
+    bar.set_label("selected controller (#index: its training condition, first component)", fontsize=8)
 
 
 def mmd_plot(run_dir: Path, rollouts, generator) -> Path:
@@ -341,7 +382,7 @@ def main(argv: list[str]) -> list[Path]:
     if (run_dir / ".hydra" / "config.yaml").is_file() and (run_dir / "rollouts.npz").is_file():
         cfg, domain, rollouts, generator = load_run(run_dir)
         scene = scene_for(domain)
-        if isinstance(scene, AirplaneScene):
+        if isinstance(scene, Scene2D):
             written.append(figure1(run_dir, cfg, domain, rollouts, generator))
         elif isinstance(scene, Scene3D):
             written.append(paths_plot(run_dir, domain, rollouts, generator))

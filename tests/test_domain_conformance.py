@@ -1,42 +1,377 @@
-"""Every domain satisfies the same protocol (dm_control-style conformance)."""
+"""Every domain keeps every promise it makes (dm_control-style conformance).
 
-import importlib.util
+The domains are the ones a user can pick: every conf/domain/*.yaml, built from its config (a
+new domain is picked up when its config appears). For each one, the required `Domain` protocol
+is checked, then every capability of toil/domain.py the domain offers is checked against its
+docstring's contract, and a domain that has only some of a capability's members fails (a typo
+would otherwise silently turn a capability off). Each domain's default oracle is checked
+against the oracle capabilities it offers. Nothing here is skipped: a domain that cannot be
+built (e.g. a simulator missing) is a failure.
+"""
+
+import inspect
+from pathlib import Path
 
 import numpy as np
 import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
-from toil.domain import Domain, Task
+from toil import domain as seam
+from toil.cli import CONF_DIR, build_domain, instantiate_checked
+from toil.domain import (DOMAIN_CAPABILITIES, ORACLE_CAPABILITIES, Domain, Oracle, StepResult, Task,
+                         bandwidth_candidate, capability_members)
+from toil.types import HotPathSpec, Trajectory
 
-
-def all_domains():
-    from domains.airplane.domain import AirplaneDomain
-
-    domains = [AirplaneDomain(obstacles=[[1.5, 20.0, 4.0]])]
-    if importlib.util.find_spec("mujoco") is not None:  # the hand needs the `manip` extra
-        from domains.manip.domain import ManipDomain
-
-        domains.append(ManipDomain())
-    return domains
+DOMAIN_NAMES = sorted(p.stem for p in (Path(CONF_DIR) / "domain").glob("*.yaml"))
+_CACHE = {}
 
 
-@pytest.mark.parametrize("domain", all_domains(), ids=lambda d: d.name)
-def test_domain_conforms(domain):
+def composed(name: str):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose("config", overrides=[f"domain={name}"])
+
+
+def built(name: str):
+    if name not in _CACHE:
+        cfg = composed(name)
+        _CACHE[name] = (cfg, build_domain(cfg))
+    return _CACHE[name][1]
+
+
+def offered(capabilities):
+    """(domain name, capability) for every capability each domain offers."""
+    return [pytest.param(n, c, id=f"{n}-{c.__name__}") for n in DOMAIN_NAMES for c in capabilities
+            if isinstance(built(n), c)]
+
+
+def probe_control(domain, rng):
+    """A control and duration the domain accepts (its own clip of a random proposal)."""
+    if isinstance(domain, seam.ControlBox):
+        low, high = domain.control_box()
+        proposal = rng.uniform(low, high)
+        u, dt = proposal[:-1], float(np.clip(0.2, low[-1], high[-1]))
+    else:
+        u, dt = rng.normal(size=domain.control_dim), 0.2
+    return domain.clip_control(u, dt, dt)
+
+
+def short_plan(domain, task, rng, n=3):
+    controls, durations = zip(*(probe_control(domain, rng) for _ in range(n)))
+    return np.array(controls, float).reshape(n, domain.control_dim), np.array(durations, float)
+
+
+def stepped(domain, x0, controls, durations, params):
+    """Knot states and final status of a plan executed with `step`, ending where the episode ends."""
+    states, status = [np.asarray(x0, float)], None
+    for u, dt in zip(controls, durations):
+        result = domain.step(states[-1], u, dt, params)
+        states.append(np.asarray(result.next_state, float))
+        status = result.status
+        if status is not None:
+            break
+    return np.array(states), status
+
+
+# -- the required protocol -------------------------------------------------------------------
+@pytest.mark.parametrize("name", DOMAIN_NAMES)
+def test_domain_conforms(name):
+    domain = built(name)
     assert isinstance(domain, Domain)
-    rng = np.random.default_rng(0)
-    tasks = domain.sample_tasks(3, rng)
+    dx, du, dp = domain.state_dim, domain.control_dim, len(domain.param_names)
+    assert isinstance(domain.name, str) and domain.name
+    assert np.asarray(domain.x0).shape == (dx,) and np.all(np.isfinite(domain.x0))
+    idx = tuple(domain.observed_param_indices)
+    assert idx and all(isinstance(i, int) and 0 <= i < dp for i in idx) and len(set(idx)) == len(idx)
+
+    tasks = domain.sample_tasks(3, np.random.default_rng(0))
     assert len(tasks) == 3 and all(isinstance(t, Task) for t in tasks)
     again = domain.sample_tasks(3, np.random.default_rng(0))
-    np.testing.assert_array_equal(tasks[0].params, again[0].params)  # randomness is passed in
-    assert len(tasks[0].params) == len(domain.param_names)
-    feats = domain.features(np.stack([domain.x0] * 2), tasks[0].condition)
-    assert feats.shape[0] == 2 and np.all(np.isfinite(feats))
-    u = np.zeros(domain.control_dim)
-    res = domain.step(domain.x0, u, 0.1, tasks[0].params)
-    assert res.next_state.shape == (domain.state_dim,)
-    batch = domain.step_batch(np.stack([domain.x0] * 2), np.zeros((2, domain.control_dim)),
-                              np.array([0.1, 0.1]), np.stack([tasks[0].params] * 2), domain.n_substeps(0.1))
-    np.testing.assert_allclose(batch[0], res.next_state)
+    for t, a in zip(tasks, again):  # randomness is passed in
+        np.testing.assert_array_equal(t.params, a.params)
+        assert t.params.shape == (dp,) and np.all(np.isfinite(t.params))
+        np.testing.assert_array_equal(t.condition, t.params[list(idx)])  # observable: the condition is alpha[idx]
+
+    rng = np.random.default_rng(1)
+    states = domain.x0 + 1e-3 * rng.normal(size=(4, dx))
+    feats = domain.features(states, tasks[0].condition)
+    dc = len(tasks[0].condition)
+    assert feats.ndim == 2 and feats.shape[0] == 4 and np.all(np.isfinite(feats))
+    np.testing.assert_array_equal(feats[:, -dc:], np.broadcast_to(tasks[0].condition, (4, dc)))
+    assert domain.features(states[:1], tasks[1].condition).shape == (1, feats.shape[1])
+    diff = domain.state_difference(states, domain.x0)
+    assert diff.shape == (4, dx)
+    np.testing.assert_allclose(domain.state_difference(domain.x0[None], domain.x0), 0.0, atol=1e-12)
+
+    assert all(isinstance(domain.n_substeps(dt), int) and domain.n_substeps(dt) >= 1 for dt in (0.01, 0.2, 1.0))
+    for _ in range(3):
+        u, dt = probe_control(domain, rng)
+        assert np.asarray(u).shape == (du,) and isinstance(dt, float) and dt > 0
+        u2, dt2 = domain.clip_control(u, dt, dt)  # idempotent
+        np.testing.assert_array_equal(u2, u)
+        assert dt2 == dt
+        result = domain.step(domain.x0, u, dt, tasks[0].params)
+        assert isinstance(result, StepResult) and result.status != "invalid"  # a clipped control is accepted
+        assert result.next_state.shape == (dx,) and np.all(np.isfinite(result.next_state))
+        assert result.status is None or isinstance(result.status, str)
+        batch = domain.step_batch(np.stack([domain.x0] * 2), np.stack([u] * 2), np.array([dt, dt]),
+                                  np.stack([tasks[0].params] * 2), domain.n_substeps(dt))
+        assert batch.shape == (2, dx)
+        np.testing.assert_allclose(batch[0], result.next_state, rtol=1e-9, atol=1e-9)
+    bad = domain.step(domain.x0, np.full(du, np.nan), 0.2, tasks[0].params)
+    assert bad.status == "invalid"  # a control it cannot take is a verdict, never an exception
+
     w = domain.lqr_weights()
-    assert len(w["Q"]) == domain.state_dim and len(w["R"]) == domain.control_dim + 1
-    for i in domain.observed_param_indices:
-        assert 0 <= i < len(domain.param_names)
+    assert np.shape(w["Q"]) == (dx,) and np.shape(w["R"]) == (du + 1,) and np.shape(w["Qf"]) == (dx,)
+    assert all(np.all(np.asarray(w[k]) >= 0) for k in ("Q", "R", "Qf"))
+
+
+@pytest.mark.parametrize("name", DOMAIN_NAMES)
+@pytest.mark.parametrize("capability", DOMAIN_CAPABILITIES, ids=lambda c: c.__name__)
+def test_a_capability_is_offered_whole_or_not_at_all(name, capability):
+    domain = built(name)
+    inherited = {m for base in capability.__bases__ if base in DOMAIN_CAPABILITIES for m in capability_members(base)}
+    members = [m for m in capability_members(capability) if m not in inherited]  # its own (Draws2D: not judge_plan)
+    present = [m for m in members if hasattr(domain, m)]
+    assert present in ([], list(members)) or isinstance(domain, capability), (
+        f"{name} has {present} of {capability.__name__}'s {list(members)}: the capability is off")
+
+
+def test_every_capability_is_checked_here():
+    checked = {c for c in DOMAIN_CAPABILITIES + ORACLE_CAPABILITIES if f"check_{c.__name__}" in globals()}
+    assert checked == set(DOMAIN_CAPABILITIES + ORACLE_CAPABILITIES)
+    declared = {obj for _, obj in inspect.getmembers(seam, inspect.isclass)
+                if getattr(obj, "_is_runtime_protocol", False) and obj not in (Domain, Oracle)}
+    assert declared == set(DOMAIN_CAPABILITIES + ORACLE_CAPABILITIES)  # none declared and left unlisted
+
+
+# -- the optional capabilities, each against its contract --------------------------------------
+def check_PartiallyObservableDomain(domain):
+    from toil.settings import sample_partial_tasks
+
+    rng = np.random.default_rng(2)
+    o = np.atleast_1d(domain.sample_observation(rng))
+    assert o.ndim == 1 and np.all(np.isfinite(o))
+    samples = np.asarray(domain.sample_posterior(o, 5, rng))
+    assert samples.shape == (5, len(domain.param_names)) and np.all(np.isfinite(samples))
+    task = sample_partial_tasks(domain, 1, 4, rng)[0]
+    assert any(np.array_equal(task.params, s) for s in task.posterior_samples)  # simulated with one of them
+    result = domain.step(domain.x0, *probe_control(domain, rng), task.params)
+    assert np.all(np.isfinite(result.next_state))
+
+
+def check_JudgesPlans(domain):
+    rng = np.random.default_rng(3)
+    task = domain.sample_tasks(1, rng)[0]
+    for _ in range(2):
+        controls, durations = short_plan(domain, task, rng)
+        status, fine, knots = domain.judge_plan(domain.x0, controls, durations, task.params)
+        assert status is None or isinstance(status, str)
+        assert fine.ndim == 2 and fine.shape[1] == domain.state_dim
+        assert knots.ndim == 2 and knots.shape[1] == domain.state_dim and 1 <= len(knots) <= len(controls) + 1
+        np.testing.assert_array_equal(knots[0], domain.x0)
+        states, final = stepped(domain, domain.x0, controls, durations, task.params)
+        assert status == final, f"judge_plan says {status}, stepping says {final}"
+        assert len(knots) == len(states)
+        np.testing.assert_allclose(knots, states, rtol=1e-7, atol=1e-7)
+
+
+def check_BatchedStep(domain):
+    rng = np.random.default_rng(4)
+    tasks = domain.sample_tasks(3, rng)
+    controls, durations = short_plan(domain, tasks[0], rng)
+    states = np.stack([domain.x0] * 3)
+    results = domain.step_many(states, controls, durations, [t.params for t in tasks])
+    assert len(results) == 3
+    for i, r in enumerate(results):
+        one = domain.step(states[i], controls[i], durations[i], tasks[i].params)
+        assert isinstance(r, StepResult) and r.status == one.status
+        np.testing.assert_allclose(r.next_state, one.next_state, rtol=1e-12, atol=1e-12)
+
+
+def check_HotPath(domain):
+    spec = domain.hot_path_spec()
+    assert isinstance(spec, HotPathSpec)
+    du, dx = domain.control_dim, domain.state_dim
+    assert len(spec.control_low) == len(spec.control_high) == du
+    assert all(0 <= c < dx for c in spec.wrap_columns)
+    rng = np.random.default_rng(5)
+    cond = domain.sample_tasks(1, rng)[0].condition
+    x = domain.x0 + rng.normal(size=(6, dx))
+    np.testing.assert_array_equal(domain.features(x, cond), np.hstack([x, np.broadcast_to(cond, (6, len(cond)))]))
+    ref = domain.x0 + 4.0 * rng.normal(size=dx)
+    want = x - ref
+    for c in spec.wrap_columns:
+        want[:, c] = (want[:, c] + np.pi) % (2 * np.pi) - np.pi
+    np.testing.assert_allclose(domain.state_difference(x, ref), want, atol=1e-12)
+    low, high = np.array(spec.control_low), np.array(spec.control_high)
+    for nominal in (0.1, 0.7):
+        for _ in range(4):
+            u, dt = 3 * rng.normal(size=du) * np.maximum(np.abs(high), 1.0), nominal * rng.uniform(0.1, 3.0)
+            got_u, got_dt = domain.clip_control(u, dt, nominal)
+            np.testing.assert_allclose(got_u, np.clip(u, low, high), atol=1e-12)
+            assert got_dt == pytest.approx(np.clip(dt, spec.duration_clip[0] * nominal, spec.duration_clip[1] * nominal))
+
+
+def _trajectory(domain, rng, n=3) -> Trajectory:
+    """A short plan's states from the domain's own step map (no judging: a gain needs no verdict)."""
+    task = domain.sample_tasks(1, rng)[0]
+    controls, durations = short_plan(domain, task, rng, n)
+    states = [np.asarray(domain.x0, float)]
+    for u, dt in zip(controls, durations):
+        states.append(domain.step_batch(states[-1][None], u[None], np.array([dt]), task.params,
+                                        domain.n_substeps(dt))[0])
+    return Trajectory(states=np.array(states), controls=controls, durations=durations, params=task.params,
+                      condition=task.condition)
+
+
+def check_FeedbackLaw(domain):
+    traj = _trajectory(domain, np.random.default_rng(6))
+    for fb in ((), tuple(domain.observed_param_indices)):
+        K = np.asarray(domain.feedback_gains(traj, fb))
+        assert K.shape == (traj.horizon, domain.control_dim + 1, domain.state_dim + len(fb))
+        assert np.all(np.isfinite(K))
+
+
+def check_SelectionDefaults(domain):
+    own = domain.selection_defaults()
+    assert isinstance(own, dict)
+    assert set(own) <= {"condition_weight", "sticky", "progress", "knot_query", "fallback"}
+    for key in ("sticky", "progress", "knot_query"):
+        assert isinstance(own.get(key, False), bool)
+    assert own.get("fallback", "least_score") in ("least_score", "nearest_knot")
+    weight = own.get("condition_weight", 1.0)
+    assert isinstance(weight, (int, float)) and not isinstance(weight, bool) and weight > 0
+
+
+def check_BandwidthCandidates(domain):
+    listed = domain.bandwidth_candidates
+    assert listed is None or (isinstance(listed, list) and listed)
+    for c in listed or ():
+        assert bandwidth_candidate(c, 2.0) > 0
+
+
+def check_ControlBox(domain):
+    box = np.asarray(domain.control_box(), float)
+    du = domain.control_dim
+    assert box.shape == (2, du + 1) and np.all(box[0] <= box[1]) and np.all(box[0, -1] > 0)
+    rng = np.random.default_rng(7)
+    span = box[1] - box[0]
+    for nominal in (0.05, 0.3, 2.0):  # whatever the nominal duration
+        for _ in range(4):
+            w = box[0] + span * rng.uniform(-0.5, 1.5, size=du + 1)
+            u, dt = domain.clip_control(w[:-1], float(w[-1]), nominal)
+            np.testing.assert_array_equal(u, np.clip(w[:-1], box[0, :-1], box[1, :-1]))
+            assert dt == np.clip(w[-1], box[0, -1], box[1, -1])
+
+
+def check_FeatureRowKernel(domain):
+    kernel = domain.feature_row_kernel()
+    assert kernel is None or callable(kernel)
+    if kernel is None:
+        return
+    rng = np.random.default_rng(8)
+    tasks = domain.sample_tasks(3, rng)
+    for t in tasks:
+        x = domain.x0 + 1e-2 * rng.normal(size=domain.state_dim)
+        f = domain.features(x[None], t.condition)[0]
+        mean, scale = rng.normal(size=f.shape), rng.uniform(0.5, 2.0, size=f.shape)
+        np.testing.assert_allclose(kernel(x, t.condition, mean, scale), (f - mean) / scale, rtol=1e-12, atol=1e-12)
+
+
+def check_NamedStates(domain):
+    names = tuple(domain.state_names)
+    assert len(names) == domain.state_dim and len(set(names)) == len(names)
+    assert all(isinstance(n, str) and n for n in names)
+
+
+def _rerun_accepts(prim, fields):
+    import rerun as rr
+
+    getattr(rr, prim["type"]).from_fields(**fields)
+
+
+def check_Draws2D(domain):
+    world = domain.world_2d()
+    assert isinstance(world, dict) and world
+    for name, prim in world.items():
+        assert prim["type"] in ("Points2D", "LineStrips2D"), name
+        fixed = prim["fixed"]
+        key = "positions" if prim["type"] == "Points2D" else "strips"
+        assert np.asarray(fixed[key], float).shape[-1] == 2
+        _rerun_accepts(prim, fixed)
+    rng = np.random.default_rng(9)
+    states = domain.x0 + rng.normal(size=(5, domain.state_dim))
+    xy = np.asarray(domain.positions_2d(states))
+    assert xy.shape == (5, 2) and np.all(np.isfinite(xy))
+    check_JudgesPlans(domain)
+
+
+def check_Draws3D(domain):
+    rng = np.random.default_rng(10)
+    task = domain.sample_tasks(1, rng)[0]
+    states = np.stack([domain.x0] * 3)
+    scene = domain.scene_3d(states, task.params)
+    assert isinstance(scene, dict) and domain.scene_3d_trace in scene
+    for name, prim in scene.items():
+        frames = {k: np.asarray(v) for k, v in prim["frames"].items()}
+        assert frames and all(v.shape[0] == 3 for v in frames.values()), name
+        _rerun_accepts(prim, {**prim.get("fixed", {}), **{k: v[0] for k, v in frames.items()}})
+    trace = scene[domain.scene_3d_trace]["frames"]
+    assert np.asarray(trace.get("centers", trace.get("positions"))).shape[-1] == 3
+    world = domain.world_3d()
+    assert isinstance(world, dict) and world
+    for prim in world.values():
+        _rerun_accepts(prim, prim["fixed"])
+    check_JudgesPlans(domain)
+
+
+@pytest.mark.parametrize("name, capability", offered(DOMAIN_CAPABILITIES))
+def test_capability_keeps_its_promise(name, capability):
+    globals()[f"check_{capability.__name__}"](built(name))
+
+
+# -- each domain's default oracle --------------------------------------------------------------
+_ORACLES = {}
+
+
+def default_oracle(name: str):
+    if name not in _ORACLES:
+        cfg = composed(name)
+        _ORACLES[name] = (cfg, instantiate_checked(cfg.oracle, domain=built(name)))
+    return _ORACLES[name]
+
+
+def check_ServesDomains(name, cfg, oracle):
+    assert isinstance(built(name), type(oracle).domain_type)
+
+
+def check_AnswerNeutralKeys(name, cfg, oracle):
+    keys = type(oracle).answer_neutral_keys  # a class attribute: read before any oracle is built
+    assert isinstance(keys, frozenset)
+    for key in keys:
+        group, _, rest = key.partition(".")
+        assert group in ("domain", "oracle", "setting") and rest, key
+        assert OmegaConf.select(cfg, key, default="<absent>") != "<absent>", f"{key} is not a config key"
+
+
+def check_KnotBudget(name, cfg, oracle):
+    assert isinstance(oracle.n_knots, int) and oracle.n_knots >= 2
+    fewer = oracle.with_knots(oracle.n_knots - 2)
+    assert isinstance(fewer, Oracle) and fewer.n_knots == oracle.n_knots - 2 and type(fewer) is type(oracle)
+    assert oracle.with_knots(oracle.n_knots).n_knots == oracle.n_knots
+
+
+def check_ReportsBuildTime(name, cfg, oracle):
+    assert isinstance(oracle.build_time_s, float) and oracle.build_time_s >= 0
+    assert oracle.robust_build_time_s is None or oracle.robust_build_time_s >= 0
+
+
+@pytest.mark.parametrize("name", DOMAIN_NAMES)
+def test_default_oracle_keeps_its_promises(name):
+    cfg, oracle = default_oracle(name)
+    assert isinstance(oracle, Oracle)
+    offers = [c for c in ORACLE_CAPABILITIES if isinstance(oracle, c)]
+    assert seam.ServesDomains in offers, f"{name}'s oracle does not say which domains it serves"
+    for capability in offers:
+        globals()[f"check_{capability.__name__}"](name, cfg, oracle)

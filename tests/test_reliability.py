@@ -86,14 +86,88 @@ def test_resume_takes_no_other_arguments(tmp_path):
 
 
 def test_injected_oracle_faults_are_counted_and_training_completes(tmp_path):
+    # every 3rd call raises: the first call answered, so the errors are counted and the run goes on
     res = train(f"hydra.run.dir={tmp_path}", "n_train=7", "n_val=3", "n_test=3", "inject_oracle_failures=3")
     assert res.returncode == 0, res.stderr[-3000:]
     m = load_metrics(tmp_path)
     failures = [json.loads(x) for x in (tmp_path / "oracle" / "failures.jsonl").read_text().splitlines()]
     injected = [f for f in failures if "injected fault" in f["failure"]]
-    assert len(injected) == m["oracle_calls"] // 3 and m["oracle_failures"] == len(failures)
+    assert len(injected) == m["oracle_calls"] // 3 and all(f["error"] == "RuntimeError" for f in injected)
+    # an exception is an error, counted apart from "no plan found"
+    assert m["oracle_errors"] == len(injected) and m["oracle_failures"] == len(failures) - len(injected)
     assert m["initial_oracle_failures"] == 2  # calls 3 and 6 of the 7 initial ones
-    assert m["n_controllers"] == m["oracle_calls"] - m["oracle_failures"]  # a failure never becomes a controller
+    assert m["n_controllers"] == m["oracle_calls"] - m["oracle_failures"] - m["oracle_errors"]  # none becomes a controller
+
+
+@pytest.mark.parametrize("algo", ["trajopt", "toil"])
+def test_an_oracle_that_raises_on_its_first_calls_stops_the_run_with_one_line_and_exit_2(tmp_path, algo):
+    from toil.oracle_store import FATAL_FIRST_ERRORS
+
+    res = train(f"hydra.run.dir={tmp_path}", f"algo={algo}", "n_train=5", "n_val=2", "n_test=5",
+                "inject_oracle_failures=1")
+    assert res.returncode == 2, res.stderr[-3000:]
+    errors = [line for line in res.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "Traceback" not in res.stderr
+    assert f"raised on each of its first {FATAL_FIRST_ERRORS} calls (RuntimeError: injected fault on call 0)" \
+        in errors[0] and str(tmp_path / "oracle") in errors[0]
+    assert not (tmp_path / "metrics.json").exists()
+    # what was computed is on disk: the errors, each with its exception (solved again on resume)
+    saved = [json.loads(x) for x in (tmp_path / "oracle" / "failures.jsonl").read_text().splitlines()]
+    assert [e["call"] for e in saved] == list(range(FATAL_FIRST_ERRORS))
+    assert all(e["error"] == "RuntimeError" for e in saved)
+
+
+def test_a_short_run_whose_every_call_raised_stops_too(tmp_path):
+    res = train(f"hydra.run.dir={tmp_path}", "algo=trajopt", "n_test=1", "inject_oracle_failures=1")
+    assert res.returncode == 2 and "raised on each of its first 1 calls" in res.stderr, res.stderr[-3000:]
+
+
+def test_errors_are_solved_again_on_resume_and_never_reused(tmp_path, airplane, oracle):
+    from toil.domain import Task
+    from toil.oracle_store import OracleBroken, OracleLedger, load_saved_calls
+    from toil.parallel import OracleFactory
+
+    class Flaky:  # the real oracle, broken until it is fixed
+        broken = True
+
+        def solve(self, x0, task, rng=None):
+            if self.broken:
+                raise KeyError("u_max")
+            return oracle.solve(x0, task)
+
+    flaky = Flaky()
+    tasks = [Task(np.array([v, 1.0]), np.array([v])) for v in (12.0, 14.0, 16.0)]
+    ledger = OracleLedger(directory=tmp_path, factory=OracleFactory(None, None, oracle=flaky))
+    with pytest.raises(OracleBroken, match=r"KeyError: 'u_max'"):
+        for t in tasks:
+            ledger.solve(airplane.x0, t, "initial")
+    assert ledger.computed == 3 and load_saved_calls(tmp_path) == {}  # errors are not answers
+    flaky.broken = False
+    resumed = OracleLedger(directory=tmp_path, resume=True, factory=OracleFactory(None, None, oracle=flaky))
+    results = [resumed.solve(airplane.x0, t, "initial") for t in tasks]
+    assert all(results) and resumed.replayed == 0 and resumed.errors == 0
+
+
+def test_an_error_after_an_answer_is_counted_not_fatal(tmp_path, airplane, oracle):
+    from toil.domain import Task
+    from toil.oracle_store import OracleLedger
+    from toil.parallel import OracleFactory
+
+    class SecondOnward:
+        calls = 0
+
+        def solve(self, x0, task, rng=None):
+            self.calls += 1
+            if self.calls > 1:
+                raise FloatingPointError("nan in the NLP")
+            return oracle.solve(x0, task)
+
+    ledger = OracleLedger(factory=OracleFactory(None, None, oracle=SecondOnward()))
+    results = [ledger.solve(airplane.x0, Task(np.array([v, 1.0]), np.array([v])), "initial")
+               for v in (12.0, 13.0, 14.0, 15.0)]
+    assert results[0] and not any(results[1:])
+    assert ledger.errors == 3 and ledger.failures == 0 and "FloatingPointError" in results[1].reason
+    ledger.check_not_broken(final=True)  # not every call raised
 
 
 def test_per_call_time_limit_is_a_counted_failure(airplane):

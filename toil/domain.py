@@ -20,6 +20,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from toil.errors import ConfigError
 from toil.types import HotPathSpec, OracleFailure, Trajectory
 
 
@@ -204,6 +205,24 @@ class BandwidthCandidates(Protocol):
     'F*median' (F > 0, a multiple of the median heuristic)."""
 
     bandwidth_candidates: list | None
+
+
+def bandwidth_candidate(value, median: float, key: str = "detector.candidates") -> float:
+    """A candidate bandwidth: a number, 'median', or a multiple of it ('0.5*median', 'median*2')."""
+    text = str(value).replace(" ", "")
+    try:
+        if text == "median":
+            h = median
+        elif "median" in text:
+            factor = text.replace("*median", "").replace("median*", "")
+            h = float(factor) * median
+        else:
+            h = float(value)
+    except (TypeError, ValueError):
+        h = float("nan")
+    if not (np.isfinite(h) and h > 0):
+        raise ConfigError(key, value, "expected a positive number, 'median' or 'F*median'")
+    return float(h)
 
 
 @runtime_checkable

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 
 class ConfigError(ValueError):
     """A configuration value a user can fix. The CLI prints it on one line and exits 2."""
@@ -13,3 +15,9 @@ class ConfigError(ValueError):
 
 class GeneratorFileError(ValueError):
     """A saved generator that cannot be loaded safely (truncated, tampered, wrong version)."""
+
+
+def fail(message: str, code: int = 2):
+    """A user error: one line on stderr, no traceback, a non-zero exit."""
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(code)

@@ -5,6 +5,16 @@ directory (`oracle/NNNN.npz`, temp file + rename, with a SHA-256 of its arrays) 
 is computed, and each failure is appended to `oracle/failures.jsonl`. On resume a saved call
 that cannot be read or fails its checksum is set aside (`NNNN.npz.damaged`) and solved again.
 A call cut short by a stop signal (toil/interrupt.py) is never recorded.
+
+"No plan found" (`OracleFailure`) and "the oracle raised" (`OracleError`) are counted apart
+(`failures`, `errors`). An error is a broken oracle, not an answer: it is logged in
+failures.jsonl with its exception but never replayed on resume nor reused by another run (it
+is solved again). The rule that stops a run: when each of the first `FATAL_FIRST_ERRORS`
+calls this run computed raised (or, for a run with fewer calls, all of them did:
+`check_not_broken(final=True)` at the end), `OracleBroken` is raised, a ConfigError the CLI
+prints as one line with exit 2. Everything recorded before stays on disk, so `resume=`
+continues once the oracle is fixed. An error later in a run (after a call that did not
+raise, e.g. `inject_oracle_failures`) is counted, and the run goes on.
 """
 
 from __future__ import annotations
@@ -22,7 +32,11 @@ from pathlib import Path
 import numpy as np
 
 from toil import interrupt
-from toil.types import OracleFailure, Trajectory
+from toil.errors import ConfigError
+from toil.progress import Progress
+from toil.types import OracleError, OracleFailure, Trajectory
+
+FATAL_FIRST_ERRORS = 3  # a run stops when each of its first this-many computed calls raised
 
 log = logging.getLogger(__name__)
 
@@ -122,6 +136,17 @@ class ResumeError(RuntimeError):
     """A resumed run asked the oracle something the interrupted run did not."""
 
 
+class OracleBroken(ConfigError):
+    """The oracle raised on each of a run's first calls: it cannot serve this run as configured."""
+
+    def __init__(self, oracle_name: str, errors: list, directory: Path | None, recorded: int):
+        first = errors[0]
+        kept = f"; the {recorded} calls recorded are kept in {directory}" if directory is not None else ""
+        super().__init__("oracle", oracle_name, f"raised on each of its first {len(errors)} calls "
+                                                f"({first.exception}: {first.message}){kept}")
+        self.errors = errors
+
+
 @dataclass(frozen=True)
 class DamagedRecord:
     """A saved call that could not be used: solved again on resume."""
@@ -142,10 +167,13 @@ def _saved_npz(path: Path) -> tuple[int, tuple[Trajectory, dict]]:
     return call, (traj, meta["event"])
 
 
-def _saved_failure(line: str) -> tuple[int, tuple[OracleFailure, dict]]:
+def _saved_failure(line: str) -> tuple[int, tuple[OracleFailure, dict]] | None:
+    """A saved "no plan found" (call, (failure, event)); None for a recorded error (not an answer)."""
     event = json.loads(line)
     if not isinstance(event, dict) or not isinstance(event.get("call"), int):
         raise ValueError("no call number")
+    if event.get("error") is not None:
+        return None
     return event["call"], (OracleFailure(event.get("failure", "failed"), info=event), event)
 
 
@@ -166,14 +194,16 @@ def load_saved_calls(directory: Path, damaged: list | None = None) -> dict[int, 
         lines = failures.read_text(errors="replace").splitlines()
         for k, line in enumerate(lines):
             try:
-                call, entry = _saved_failure(line)
+                found = _saved_failure(line)
             except ValueError as exc:  # JSONDecodeError included
                 if k < len(lines) - 1:  # the last line cut short by a kill is an unfinished call
                     number = re.search(r'"call":\s*(\d+)', line)
                     damaged.append(DamagedRecord(failures, int(number.group(1)) if number else None,
                                                  f"{failures}: line {k + 1} unreadable ({exc})"))
                 continue
-            saved[call] = entry
+            if found is not None:
+                call, entry = found
+                saved[call] = entry
     return saved
 
 
@@ -209,7 +239,10 @@ class OracleLedger:
         self._local = SerialBackend(self.factory)
         self.directory = Path(directory) if directory is not None else None
         self.calls = 0
-        self.failures = 0
+        self.failures = 0  # no plan found (OracleFailure)
+        self.errors = 0  # the oracle raised (OracleError)
+        self.computed = 0  # calls solved in this run (not replayed, not reused)
+        self._first_errors: list[OracleError] = []  # the errors among the first computed calls
         self.replayed = 0
         self.solve_time_s = 0.0  # wall time of the calls (a batch's wall time when parallel)
         self.events: list[dict] = []  # one per call: from which state, why, what came back
@@ -277,8 +310,13 @@ class OracleLedger:
         computed = backend.solve_iter([OracleRequest(first + i, np.asarray(specs[i].x0, float), specs[i].task,
                                                      specs[i].n_knots) for i in todo])
         try:
-            return [self._next_result(first + i, spec, reused.get(i), computed)
-                    for i, spec in enumerate(specs)]  # in request order; each saved the moment it is known
+            # one call is not a phase; a batch (the initial calls) shows its count, rate and ETA
+            with Progress(f"oracle calls ({specs[0].reason if specs else '-'})", total=len(specs), min_total=2) as bar:
+                results = []
+                for i, spec in enumerate(specs):  # in request order; each saved the moment it is known
+                    results.append(self._next_result(first + i, spec, reused.get(i), computed))
+                    bar.advance()
+                return results
         except interrupt.Interrupted as exc:  # a stop signal: what is recorded stays, nothing else is
             exc.calls, exc.directory = self.calls, self.directory
             raise
@@ -303,12 +341,39 @@ class OracleLedger:
             self.solve_time_s += elapsed
             self.resolved_damaged += index in self._damaged_calls
             self._record(index, spec, result, elapsed)
+            self._count_computed(result)
         self.calls += 1
-        self.failures += not result
+        if isinstance(result, OracleError):
+            self.errors += 1
+        else:
+            self.failures += not result
         return result
 
+    def _count_computed(self, result):
+        self.computed += 1
+        if isinstance(result, OracleError):
+            log.warning("oracle call raised: %s", result.reason)
+            if len(self._first_errors) == self.computed - 1:  # every computed call so far raised
+                self._first_errors.append(result)
+        if self.computed == FATAL_FIRST_ERRORS:
+            self.check_not_broken()
+
+    def check_not_broken(self, final: bool = False):
+        """OracleBroken when every one of the first `FATAL_FIRST_ERRORS` computed calls raised;
+        with `final` (the run is over), when every computed call raised, however few."""
+        n = len(self._first_errors)
+        if n and n == min(self.computed, FATAL_FIRST_ERRORS) and (final or n == FATAL_FIRST_ERRORS):
+            raise OracleBroken(self.oracle_name, self._first_errors, self.directory, self.calls + (not final))
+
+    @property
+    def oracle_name(self) -> str:
+        cfg = self.factory.oracle_cfg
+        return str(cfg.get("_target_")) if isinstance(cfg, dict) and cfg.get("_target_") else \
+            type(self.factory.get(None)).__name__
+
     def _record(self, index: int, spec: CallSpec, result, time_s: float, reused_from: str | None = None):
-        info_time = (result.info or {}).get("solve_time_s") if hasattr(result, "info") else None
+        info = result.info if isinstance(result, (Trajectory, OracleFailure, OracleError)) else None
+        info_time = (info or {}).get("solve_time_s")
         event = {"call": index, "reason": spec.reason, "x0": np.asarray(spec.x0).tolist(),
                  "params": np.asarray(spec.task.params).tolist(), "ok": bool(result),
                  "time_s": info_time if info_time is not None else time_s, **_jsonable(spec.context)}
@@ -318,6 +383,8 @@ class OracleLedger:
             event["reused_from"] = reused_from
         if not result:
             event["failure"] = result.reason
+        if isinstance(result, OracleError):
+            event["error"] = result.exception
         self.events.append(event)
         if self.directory is None:
             return

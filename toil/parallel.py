@@ -5,8 +5,10 @@ order, so the same seed gives the same trajectories whichever backend solved the
 worker builds its own oracle once from an `OracleFactory` (plain config dicts, so it pickles
 cheaply) and keeps it: an NLP is built once per worker, not once per task.
 
-A call that raises is a failed call; a worker that dies is replaced and its calls are retried
-once, then counted as failed. Nothing hangs and nothing is dropped silently. Workers ignore
+A call that raises becomes an `OracleError` (counted apart from "no plan found", which is an
+`OracleFailure`; the ledger stops a run whose first calls all raise); a worker that dies is
+replaced and its calls are retried once, then recorded as an error. Nothing hangs and nothing
+is dropped silently. Workers ignore
 Ctrl-C (the parent stops the run, toil/interrupt.py) and are ended by `abandon()` on a stop.
 The `parallel` group is checked (`check_parallel_config`) before any worker starts.
 """
@@ -20,9 +22,9 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
-from toil.domain import Task
+from toil.domain import KnotBudget, ServesDomains, Task
 from toil.errors import ConfigError
-from toil.types import OracleFailure
+from toil.types import OracleError
 
 log = logging.getLogger(__name__)
 
@@ -32,11 +34,11 @@ class OracleRequest:
     call_index: int  # the ledger's number for this call (fault injection keys on it)
     x0: np.ndarray
     task: Task
-    n_knots: int | None = None  # None: the configured oracle; else one built with this many knots
+    n_knots: int | None = None  # None: the configured oracle; else its variant with this many knots
 
 
 class OracleFactory:
-    """Builds (and caches) the configured oracle, optionally for another knot count."""
+    """Builds (and caches) the configured oracle and its knot-budget variants (`KnotBudget`)."""
 
     def __init__(self, domain_cfg: dict, oracle_cfg: dict, fault_every: int = 0, domain=None, oracle=None):
         self.domain_cfg, self.oracle_cfg, self.fault_every = domain_cfg, oracle_cfg, int(fault_every)
@@ -60,20 +62,86 @@ class OracleFactory:
 
     def get(self, n_knots: int | None = None):
         if n_knots not in self._cache:
-            from hydra.utils import instantiate
+            if n_knots is None:
+                from hydra.utils import instantiate
 
-            extra = {} if n_knots is None else {"n_knots": int(n_knots)}
-            self._cache[n_knots] = instantiate(self.oracle_cfg, domain=self.domain, _convert_="all", **extra)
+                self._cache[None] = instantiate(self.oracle_cfg, domain=self.domain, _convert_="all")
+            else:
+                base = self.get(None)
+                if not isinstance(base, KnotBudget):
+                    raise TypeError(f"{type(base).__name__} has no knot budget (KnotBudget), asked for {n_knots}")
+                self._cache[n_knots] = base.with_knots(int(n_knots))
         return self._cache[n_knots]
 
     def solve(self, request: OracleRequest):
-        """One call; an exception (a crashing solver, or an injected fault) becomes a failure."""
+        """One call; an exception (a crashing solver, or an injected fault) becomes an OracleError."""
         try:
             if self.fault_every and (request.call_index + 1) % self.fault_every == 0:
                 raise RuntimeError(f"injected fault on call {request.call_index}")
             return self.get(request.n_knots).solve(request.x0, request.task)
         except Exception as exc:
-            return OracleFailure(reason=f"oracle raised {type(exc).__name__}: {exc}")
+            return oracle_error(exc)
+
+
+def oracle_error(exc: BaseException) -> OracleError:
+    """The record of a call that raised: the exception's type and the first line of its message."""
+    lines = str(exc).strip().splitlines()
+    return OracleError(exception=type(exc).__name__, message=lines[0] if lines else "")
+
+
+def oracle_class(oracle_cfg: dict):
+    """The class an oracle config's `_target_` names (imported, not built)."""
+    from hydra.utils import get_class
+
+    target = oracle_cfg.get("_target_") if isinstance(oracle_cfg, dict) else None
+    if not isinstance(target, str):
+        raise ConfigError("oracle._target_", target, "expected the dotted name of an oracle class")
+    try:
+        return get_class(target)
+    except Exception as exc:
+        raise ConfigError("oracle._target_", target, f"cannot be imported ({type(exc).__name__})") from None
+
+
+def serves(oracle_cls, domain) -> bool:
+    """Whether an oracle class declares that it serves `domain` (`ServesDomains`); an oracle
+    that declares nothing is taken to serve any domain."""
+    return not isinstance(oracle_cls, ServesDomains) or isinstance(domain, oracle_cls.domain_type)
+
+
+def check_oracle_serves(oracle_name: str, oracle_cfg: dict, domain, conf_dir) -> None:
+    """A ConfigError, before the oracle is built or called, when the configured oracle does not
+    serve this domain; it names the oracle configs (conf/oracle/*.yaml) that do."""
+    if serves(oracle_class(oracle_cfg), domain):
+        return
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    valid = []
+    for path in sorted(Path(conf_dir, "oracle").glob("*.yaml")):
+        target = OmegaConf.select(_composed(path), "_target_", default=None)
+        try:
+            ok = isinstance(target, str) and serves(oracle_class({"_target_": target}), domain)
+        except ConfigError:
+            ok = False
+        if ok:
+            valid.append(path.stem)
+    raise ConfigError("oracle", oracle_name, f"does not serve domain {domain.name}; valid oracles for it: "
+                                             f"{', '.join(valid) or 'none'}")
+
+
+def _composed(path):
+    """An oracle config file with the `defaults` it names in its own folder folded in (enough
+    to read its `_target_`)."""
+    from omegaconf import OmegaConf
+
+    node = OmegaConf.load(path)
+    merged = OmegaConf.create({})
+    for entry in node.get("defaults", []) or []:
+        if isinstance(entry, str) and entry != "_self_" and (path.parent / f"{entry}.yaml").is_file():
+            merged = OmegaConf.merge(merged, _composed(path.parent / f"{entry}.yaml"))
+    body = OmegaConf.masked_copy(node, [k for k in node if k != "defaults"]) if "defaults" in node else node
+    return OmegaConf.merge(merged, body)
 
 
 class SerialBackend:
@@ -113,7 +181,7 @@ def ordered_with_retry(requests, submit, wait, died, restart, what: str):
                 log.warning("a %s died; restarting and resubmitting from call %d", what, i)
                 restart()
                 if i in retried:
-                    yield OracleFailure(reason=f"{what} died twice while solving this call")
+                    yield OracleError(exception="WorkerDied", message=f"a {what} died twice while solving this call")
                     start = i + 1
                 else:
                     retried.add(i)

@@ -14,17 +14,18 @@ What the recording holds (entity paths; `NNN` is the test instance, zero-padded)
     rollouts/NNN/threshold     max MMD(D_k), each controller's coverage threshold (K series)
     rollouts/NNN/selected_mmd  [MMD of the selected controller, its threshold]
     rollouts/NNN/state, control, duration
-    world/rollouts/NNN/position  where the vehicle is at that step
-  static: rollouts/NNN/info (task, outcome), world/{obstacles,goal,start} and
-    world/rollouts/NNN/{path (segments coloured by controller, paper Fig. 1c), states,
-    anomalies (uncovered states, Fig. 1b), oracle (the oracle's path for that instance)}
-  a domain that draws itself in 3D (`domain.scene_3d`, `domain.world_3d`: the hand) instead:
-    world/<name>                 its static world (the hand: table, goal, goal/tolerance)
-    world/rollouts/NNN/<name>    its primitives (the hand: cylinder, palm, fingers, fingertips)
-                                 at the knot states on `step`, and along the re-simulated fine
-                                 path (every physics step that makes `log.fps`) on `sim_time`
+    world/rollouts/NNN/position  where the system is drawn at that step
+  a domain drawn in a plane (`Draws2D`, toil/domain.py):
+    static: rollouts/NNN/info (task, outcome), world/<name> (its `world_2d()`, e.g. obstacles,
+    goal, start) and world/rollouts/NNN/{path (segments coloured by controller, paper Fig. 1c),
+    states, anomalies (uncovered states, Fig. 1b), oracle (the oracle's path for that instance)}
+  a domain that draws itself in 3D (`Draws3D`: `scene_3d`, `world_3d`) instead:
+    world/<name>                 its static world (`world_3d()`)
+    world/rollouts/NNN/<name>    its primitives (`scene_3d`) at the knot states on `step`, and
+                                 along the re-simulated fine path (every physics step that
+                                 makes `log.fps`) on `sim_time`
     world/rollouts/NNN/{path, states, anomalies, oracle}  as above, of the traced point
-                                 (`domain.scene_3d_trace`: the cylinder's centre), in 3D
+                                 (`domain.scene_3d_trace`), in 3D
     rollouts/NNN/replay          a warning when the replayed verdict differs from the stored one
   timeline `oracle_call`, training:
     training/oracle            one event per oracle call: why, from which state, what came back
@@ -41,6 +42,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from toil.domain import Draws2D, Draws3D, NamedStates
+from toil.errors import fail
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +66,6 @@ def require_rerun():
     import importlib.util
 
     if importlib.util.find_spec("rerun") is None:
-        from toil.cli import fail
-
         fail(INSTALL_HINT)
 
 
@@ -71,8 +73,6 @@ def _import_rerun():
     try:
         import rerun
     except ImportError:
-        from toil.cli import fail
-
         fail(INSTALL_HINT)
     return rerun
 
@@ -128,38 +128,41 @@ def replay_decisions(generator, rollout) -> StepDecisions:
 
 
 # -- domain scenes: how a state is drawn -------------------------------------------------------
-class AirplaneScene:
-    """The airplane's plane: obstacles, goal, start; paths drawn from the simulator's fine path."""
+def state_names(domain) -> tuple[str, ...]:
+    """The state's column names: the domain's own (`NamedStates`), else s0, s1, ..."""
+    if isinstance(domain, NamedStates):
+        return tuple(domain.state_names)
+    return tuple(f"s{j}" for j in range(domain.state_dim))
 
-    state_names = ("x", "y", "theta", "thetadot")
+
+class Scene2D:
+    """A domain drawn in a plane (`Draws2D`): its static world, paths from its own fine path."""
 
     def __init__(self, domain):
         self.domain = domain
+        self.state_names = state_names(domain)
+
+    def points(self, states) -> np.ndarray:
+        """(T, 2) where each state is drawn."""
+        return np.asarray(self.domain.positions_2d(np.atleast_2d(states)), float)
 
     def segment_xy(self, state, control, duration, params) -> np.ndarray:
-        """(m, 2) fine path of one held control, so a segment shows the curve actually flown."""
+        """(m, 2) fine path of one held control, so a segment shows the curve actually travelled."""
         _, fine, _ = self.domain.judge_plan(state, np.reshape(control, (1, -1)), [duration], params)
-        return fine[:, :2]
+        return self.points(fine)
 
     def plan_xy(self, x0, controls, durations, params) -> np.ndarray:
         _, fine, _ = self.domain.judge_plan(x0, controls, durations, params)
-        return fine[:, :2]
+        return self.points(fine)
 
     def log_world(self, rec, rr):
-        d = self.domain
         # data stays in the domain's coordinates; the flip only makes +y point up in the 2D view
         rec.log("world", rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0])), static=True)
-        if len(d.obstacles):
-            rec.log("world/obstacles", rr.Points2D(d.obstacles[:, :2], radii=d.obstacles[:, 2],
-                                                   colors=[(60, 110, 220)], labels="obstacle", show_labels=False),
-                    static=True)
-        rec.log("world/goal", rr.Points2D([d.goal], radii=d.goal_radius, colors=[(220, 40, 40)],
-                                          labels="goal"), static=True)
-        rec.log("world/start", rr.Points2D([d.x0[:2]], radii=0.6, colors=[START_VIEWER_RGB], labels="start"),
-                static=True)
+        for name, prim in self.domain.world_2d().items():
+            rec.log(f"world/{name}", _archetype(rr, prim).from_fields(**prim["fixed"]), static=True)
 
     def training_point(self, x0, params) -> np.ndarray:
-        return np.asarray(x0, float)[:2]
+        return self.points(x0)[0]
 
     def training_path(self, traj) -> np.ndarray:
         return self.plan_xy(traj.states[0], traj.controls, traj.durations, traj.params)
@@ -186,7 +189,7 @@ def _archetype(rr, prim):
 
 
 class Scene3D:
-    """A domain that draws itself in 3D from its own simulator (the hand: domains/manip/drawing.py).
+    """A domain that draws itself in 3D from its own simulator (`Draws3D`, toil/domain.py).
 
     The domain provides `scene_3d(states (T, dx), params)` and `world_3d()`: dicts of named
     primitives {"type": a rerun archetype name, "frames": {field: (T, m, ...)}, "fixed": {field:
@@ -197,9 +200,9 @@ class Scene3D:
 
     def __init__(self, domain, fps: float = 25.0):
         self.domain = domain
-        self.trace = getattr(domain, "scene_3d_trace", None)
+        self.trace = domain.scene_3d_trace
         self.every = max(1, int(domain.n_substeps(1.0 / float(fps))))  # physics steps per frame
-        self.state_names = tuple(getattr(domain, "state_names", ()) or (f"s{j}" for j in range(domain.state_dim)))
+        self.state_names = state_names(domain)
 
     def log_world(self, rec, rr):
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -264,10 +267,10 @@ def _subsample(length: int, every: int) -> np.ndarray:
 
 def scene_for(domain, fps: float = 25.0):
     """The drawable scene of a domain, or None (then only the scalar series are recorded)."""
-    if domain.name.startswith("airplane") and hasattr(domain, "judge_plan"):
-        return AirplaneScene(domain)
-    if hasattr(domain, "scene_3d") and hasattr(domain, "world_3d") and hasattr(domain, "judge_plan"):
+    if isinstance(domain, Draws3D):
         return Scene3D(domain, fps)
+    if isinstance(domain, Draws2D):
+        return Scene2D(domain)
     return None
 
 
@@ -353,8 +356,8 @@ def log_rollout(rec, rr, i, rollout, decisions, scene, colors, reference, replay
             rec.log(f"{base}/replay", rr.TextLog(replay.text(rollout.outcome), level="WARN"))
             rec.reset_time()
     rec.log(f"{base}/info", rr.TextDocument(info), static=True)
-    state_names = scene.state_names if scene else [f"s{j}" for j in range(rollout.states.shape[1])]
-    _name_series(rec, rr, f"{base}/state", state_names)
+    names = scene.state_names if scene else [f"s{j}" for j in range(rollout.states.shape[1])]
+    _name_series(rec, rr, f"{base}/state", names)
     _send_series(rec, rr, f"{base}/state", steps, sim_time, rollout.states[:n + 1])
     if n == 0:
         return
@@ -386,7 +389,7 @@ def _log_decisions(rec, rr, base, d: StepDecisions, steps, sim_time, colors):
 def _log_rollout_picture(rec, rr, i, rollout, decisions, scene, colors, reference):
     world = f"world/{rollout_entity(i)}"
     n = rollout.n_steps
-    xy = rollout.states[:n + 1, :2]
+    xy = scene.points(rollout.states[:n + 1])
     selected = decisions.selected if decisions is not None else np.full(n, -1)
     seg_colors = [tuple(colors[k]) if k >= 0 else ORACLE_VIEWER_RGB for k in selected]
     rec.log(f"{world}/path", rr.LineStrips2D(rollout_segments(scene, rollout), colors=seg_colors, radii=0.15,
@@ -469,7 +472,7 @@ def log_training(rec, rr, ledger, generator, scene, colors):
     controller_of = {c.trajectory.states.tobytes(): k for k, c in enumerate(generator.controllers)} \
         if generator is not None else {}
     x0s, x0_colors, n_ok = [], [], 0
-    if isinstance(scene, Scene3D):  # the same pictures in 3D, at the hand's scale
+    if isinstance(scene, Scene3D):  # the same pictures in 3D, at a 3D scene's (metre) scale
         points, strips, point_radius, strip_radius = rr.Points3D, rr.LineStrips3D, 0.004, 0.001
     else:
         points, strips, point_radius, strip_radius = rr.Points2D, rr.LineStrips2D, 0.5, 0.1

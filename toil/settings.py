@@ -6,15 +6,16 @@ draws o, then M samples alpha_1..M ~ P(alpha | o) for the robust oracle (Eqn. 3)
 simulated with one of those M samples, picked at random: the paper's protocol, so online
 robust trajopt and every learned method are judged on the same alpha.
 
-Nothing here knows a domain: a domain supports `partial` by providing
-`sample_observation(rng)` and `sample_posterior(o, n, rng)`.
+Nothing here knows a domain: a domain supports `partial` by offering the
+`PartiallyObservableDomain` capability (toil/domain.py: `sample_observation(rng)` and
+`sample_posterior(o, n, rng)`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from toil.domain import Task
+from toil.domain import PartiallyObservableDomain, Task
 from toil.errors import ConfigError
 from toil.types import Trajectory
 
@@ -30,9 +31,9 @@ def check_setting(domain, setting) -> None:
         n = setting.get("n_samples")
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ConfigError("setting.n_samples", n, "expected an integer >= 1 (posterior samples per task)")
-        missing = [m for m in ("sample_observation", "sample_posterior") if not hasattr(domain, m)]
-        if missing:
-            raise ConfigError("setting", name, f"domain {domain.name} has no {' / '.join(missing)}")
+        if not isinstance(domain, PartiallyObservableDomain):
+            raise ConfigError("setting", name, f"domain {domain.name} has no observation model "
+                                               "(sample_observation / sample_posterior); valid: observable")
 
 
 def sample_partial_tasks(domain, n: int, n_samples: int, rng: np.random.Generator) -> list[Task]:
@@ -54,7 +55,8 @@ def sample_tasks(domain, setting, n: int, rng: np.random.Generator) -> list[Task
 
 
 def feedback_param_indices(domain, setting_name: str) -> tuple[int, ...]:
-    """Dynamics parameters a feedback law may use: the observed ones; none when only o is seen."""
+    """Dynamics parameters a feedback law may use: the observed ones (`Domain.observed_param_indices`);
+    none when only o is seen."""
     if setting_name == "partial":
         return ()
     return tuple(domain.observed_param_indices)

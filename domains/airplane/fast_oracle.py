@@ -29,6 +29,7 @@ class WarmStartAirplaneOracle(AirplaneOracle):
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise ConfigError(f"oracle.{key}", value, "expected a positive number")
         super().__init__(domain, **kwargs)
+        self._options.update(mu_init=mu_init, bound_push=bound_push, remember=remember, max_stored=max_stored)
         self.mu_init, self.bound_push = float(mu_init), float(bound_push)
         self.remember, self.max_stored = bool(remember), int(max_stored)
         t0 = time.perf_counter()

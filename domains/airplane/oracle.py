@@ -32,6 +32,8 @@ from toil.types import OracleFailure, Trajectory
 
 
 class AirplaneOracle:
+    domain_type = AirplaneDomain  # ServesDomains: the oracle config is checked against the domain first
+
     def __init__(self, domain: AirplaneDomain, n_knots: int = 21, substeps: int = 4,
                  obstacle_margin: float = 0.5, goal_fraction: float = 0.5, w_clear: float = 0.1,
                  clear_saturation: float = 5.0, v_ref: float = 15.0,
@@ -61,6 +63,13 @@ class AirplaneOracle:
         if len(time_bounds) != 2 or not 0 < time_bounds[0] < time_bounds[1]:
             raise ConfigError("oracle.time_bounds", list(time_bounds), "expected [lo, hi] with 0 < lo < hi")
         self.domain = domain
+        # what `with_knots` builds a variant from (subclasses add their own options)
+        self._options = {"substeps": substeps, "obstacle_margin": obstacle_margin, "goal_fraction": goal_fraction,
+                         "w_clear": w_clear, "clear_saturation": clear_saturation, "v_ref": v_ref,
+                         "time_bounds": tuple(time_bounds), "n_retries": n_retries, "retry_bulge": retry_bulge,
+                         "max_iter": max_iter, "max_cpu_time": max_cpu_time, "robust_samples": robust_samples,
+                         "robust_goal_softness": robust_goal_softness, "robust_goal_window": robust_goal_window,
+                         "robust_max_iter": robust_max_iter}
         self.n_intervals = int(n_knots) - 1
         self.substeps = int(substeps)
         self.obstacle_margin = float(obstacle_margin)
@@ -84,6 +93,17 @@ class AirplaneOracle:
         self.robust_build_time_s: float | None = None
         if robust_samples is not None:  # partial setting: build the M-sample NLP before any solve
             self.robust_problem(int(robust_samples))
+
+    # -- KnotBudget: DAgger labels with the remaining knots ---------------------------------
+    @property
+    def n_knots(self) -> int:
+        return self.n_intervals + 1
+
+    def with_knots(self, n_knots: int) -> "AirplaneOracle":
+        """The same NLP and options with `n_knots` knots (its own build)."""
+        if int(n_knots) == self.n_knots:
+            return self
+        return type(self)(self.domain, n_knots=int(n_knots), **self._options)
 
     # -- NLP construction (once) --------------------------------------------------------
     def _sample_block(self, xs, us, T, v, gain):

@@ -22,14 +22,11 @@ import math
 import numpy as np
 
 from domains.manip import judge as judging
-from domains.manip.model import (CTRL, N_HAND, NV, OBJ_LINVEL, OBJ_POS, OBJ_QUAT, STATE_DIM,
-                                 TIP_SITES, HandGeometry, ModelCache, Simulator, model_xml, ramp_controls)
+from domains.manip.model import (CTRL, N_HAND, NV, OBJ_LINVEL, OBJ_POS, OBJ_QUAT, PLAIN_FEATURES, STATE_DIM,
+                                 STATE_NAMES, TIP_SITES, HandGeometry, ModelCache, Simulator, model_xml, ramp_controls)
 from domains.manip.plans import Scene
-from toil.domain import StepResult, Task
+from toil.domain import StepResult, Task, bandwidth_candidate
 from toil.errors import ConfigError
-
-# state columns copied into the features as they are: servo targets, palm position, cylinder position
-PLAIN_FEATURES = np.r_[np.arange(STATE_DIM)[CTRL], 0:3, np.arange(STATE_DIM)[OBJ_POS]]
 
 HOME = np.array([-0.15, 0.0, 0.35, 0.0, 0.0, 0.0] + [0.0] * 8)
 
@@ -63,6 +60,7 @@ class ManipDomain:
     control_dim = N_HAND
     param_names = ("com_x", "com_y", "com_z", "radius", "length")
     observed_param_indices = (0, 1, 2)  # observable setting: the condition is alpha
+    state_names = STATE_NAMES  # NamedStates: recordings label the 55 columns with these
 
     def __init__(self, radius=0.035, length=0.16, mass=0.4, goal=(0.2, 0.0),
                  radius_range=(0.03, 0.04), length_range=(0.13, 0.17), dt_range=(0.02, 1.0),
@@ -146,8 +144,6 @@ class ManipDomain:
         null: multiples of the median heuristic suit this 28-D feature space (docs/manip.md)."""
         if candidates is None:
             return None
-        from toil.algorithms.toil import bandwidth_candidate
-
         out = []
         for c in list(candidates):
             try:

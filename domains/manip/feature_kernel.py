@@ -12,8 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from domains.manip.domain import PLAIN_FEATURES
-from domains.manip.model import OBJ_LINVEL, OBJ_QUAT
+from domains.manip.model import OBJ_LINVEL, OBJ_QUAT, PLAIN_FEATURES
 
 PLAIN = PLAIN_FEATURES.astype(np.int64)  # the state columns features() copies as they are
 QUAT, LINVEL = OBJ_QUAT.start, OBJ_LINVEL.start

@@ -34,6 +34,12 @@ OBJ_QUAT = slice(N_HAND + 3, N_HAND + 7)
 OBJ_LINVEL = slice(NQ + N_HAND, NQ + N_HAND + 3)  # cylinder linear velocity in the state
 CTRL = slice(NQ + NV, STATE_DIM)
 TIP_SITES = ("f1_tip", "f2_tip", "f3_tip")
+# the state's columns by name: qpos (hand, cylinder base position + quaternion), qvel, servo targets
+STATE_NAMES = (HAND_JOINTS + ("cyl_x", "cyl_y", "cyl_z", "cyl_qw", "cyl_qx", "cyl_qy", "cyl_qz")
+               + tuple(f"d_{j}" for j in HAND_JOINTS) + ("cyl_vx", "cyl_vy", "cyl_vz", "cyl_wx", "cyl_wy", "cyl_wz")
+               + tuple(f"target_{j}" for j in HAND_JOINTS))
+# state columns the features copy as they are: servo targets, palm position, cylinder position
+PLAIN_FEATURES = np.r_[np.arange(STATE_DIM)[CTRL], 0:3, np.arange(STATE_DIM)[OBJ_POS]]
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,7 @@ import numpy as np
 
 from domains.manip import judge as judging
 from domains.manip import plans
+from domains.manip.domain import ManipDomain
 from toil.domain import Task
 from toil.errors import ConfigError
 from toil.types import OracleFailure, Trajectory
@@ -47,6 +48,12 @@ def _request_key(x0, task) -> list[int]:
 
 
 class ManipCMAOracle:
+    domain_type = ManipDomain  # ServesDomains: the oracle config is checked against the domain first
+    # AnswerNeutralKeys: how a run learns, reports or threads its solves; no answer depends on them
+    # (com_clip only shapes which tasks are drawn, not the answer to a given task)
+    answer_neutral_keys = frozenset({"domain.n_threads", "domain.fingertip_features", "domain.selection",
+                                     "domain.bandwidth_candidates", "domain.com_clip", "domain.feedback_gain"})
+
     def __init__(self, domain, families=("push", "lift"), popsize=10, max_generations=8,
                  min_generations=2, give_up_generations=4, sigma0=0.15, stop_at_first_success=True,
                  robust_samples=6,
@@ -71,7 +78,8 @@ class ManipCMAOracle:
         self.margin_weight = float(margin_weight)
         self.seed = int(seed)
         self.n_solves = 0
-        self.build_time_s = 0.0
+        self.build_time_s = 0.0  # ReportsBuildTime: nothing is built before a solve
+        self.robust_build_time_s = None
 
     # -- which centres of mass a plan must work for ---------------------------------------
     def samples_for(self, task: Task) -> np.ndarray:

@@ -18,9 +18,9 @@ import logging
 import time
 
 import numpy as np
-from omegaconf import OmegaConf
 
 from toil.algorithms.supervised import fit_policy, initial_trajectories, trajectory_pairs
+from toil.domain import KnotBudget
 from toil.errors import ConfigError
 from toil.generator import FeatureScaler
 from toil.oracle_store import CallSpec
@@ -37,10 +37,10 @@ def mixture_rollouts(ctx, learner, beta, min_intervals, iteration, task_indices=
     from its own stream, so results do not depend on how calls are batched.
     """
     domain, cfg = ctx.domain, ctx.cfg
-    # an oracle with a knot budget (the airplane's NLP) labels with the remaining budget; one
-    # whose plans have their own structure (the hand's push/lift families) plans as it would
-    budget = OmegaConf.select(cfg, "oracle.n_knots", default=None)
-    n_intervals = None if budget is None else int(budget) - 1
+    # an oracle with a knot budget (`KnotBudget`) labels with the remaining budget; one whose
+    # plans have their own structure (e.g. families of motions) plans as it would
+    oracle = ctx.ledger.oracle
+    n_intervals = oracle.n_knots - 1 if isinstance(oracle, KnotBudget) else None
     tasks = ctx.train_tasks
     states = [np.asarray(domain.x0, float) for _ in tasks]
     coins = [np.random.default_rng([cfg.seed, 3, iteration, k]) for k in range(len(tasks))]
@@ -97,7 +97,7 @@ def run(ctx):
     candidates = [(validation_success(ctx, learner), 0, learner)]
     for i in range(algo.iterations):
         beta = algo.beta0 * algo.beta_decay ** i
-        # a label is a full oracle call: where each costs seconds (the hand), an iteration may
+        # a label is a full oracle call: where each costs seconds, an iteration may
         # roll out a random subset of the training tasks (`algo.tasks_per_iteration`)
         subset = None
         if per_iteration is not None and per_iteration < len(ctx.train_tasks):

@@ -4,7 +4,7 @@ The discrete step map F(x, u, dt; params) of the domain's own simulator (zero-or
 hold, RK4) is linearized at every knot by central finite differences (one batched
 simulator call per knot). The duration is a control, and the dynamics parameters the
 policy observes (the speed, when observable) are carried as constant extra states,
-so the gain also says how to correct for a speed that differs from the trajectory's.
+so the gain also says how to correct for a parameter that differs from the trajectory's.
 No oracle call is made; the time counts as training time.
 """
 
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from toil.domain import FeedbackLaw
 from toil.types import Trajectory
 
 
@@ -44,11 +45,10 @@ def tvlqr_gains(domain, trajectory: Trajectory, feedback_params=()) -> np.ndarra
     """Gains K_k (N, du + 1, dx + n_fb): w_k = w_k* - K_k [x - x_k*; p - p*].
 
     A domain whose simulator is too costly or too non-smooth to linearize by finite
-    differences (MuJoCo through contacts) supplies its own law as `feedback_gains`.
+    differences (contact-rich physics) supplies its own law (the `FeedbackLaw` capability).
     """
-    own_law = getattr(domain, "feedback_gains", None)
-    if own_law is not None:
-        return np.asarray(own_law(trajectory, tuple(feedback_params)), float)
+    if isinstance(domain, FeedbackLaw):
+        return np.asarray(domain.feedback_gains(trajectory, tuple(feedback_params)), float)
     weights = domain.lqr_weights()
     n_fb = len(feedback_params)
     Q = np.diag(np.concatenate([weights["Q"], np.zeros(n_fb)]))
