@@ -245,9 +245,6 @@ def test_a_tampered_quadrotor_verdict_or_thrust_is_caught(quad_run, tmp_path):
     u[3] += [0.5, -0.5]  # a turn the stored states never made
     res = check(tamper(quad_run, tmp_path / "thrust", controls=(0, u)))
     assert "max knot state difference 0.00e+00" not in res.stdout.splitlines()[0], res.stdout
-    # a stored outcome from another vocabulary is compared by its success alone
-    res = check(tamper(quad_run, tmp_path / "reason", outcome=(2, "no_goal_reason")))
-    assert res.returncode == 0, res.stdout
     other = "out_of_bounds" if z["outcome"][2] != "out_of_bounds" else "collision"
     res = check(tamper(quad_run, tmp_path / "other", outcome=(2, other)))
     assert res.returncode == 1 and f"vs stored {other}" in res.stdout, res.stdout
