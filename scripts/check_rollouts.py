@@ -400,7 +400,11 @@ class QuadrotorChecker:
 
 
 def check_quadrotor(run_dir: Path, cfg: dict) -> int:
-    checker = QuadrotorChecker(cfg["domain"])
+    try:
+        checker = QuadrotorChecker(cfg["domain"])
+    except KeyError as e:
+        print(f"{run_dir}: its domain config has no {e.args[0]!r}, which the quadrotor's judge needs", file=sys.stderr)
+        return 2
     data = np.load(run_dir / "rollouts.npz", allow_pickle=False)
     n = len(data["success"])
     stored_ok = data["success"].astype(bool)

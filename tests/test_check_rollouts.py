@@ -248,3 +248,12 @@ def test_a_tampered_quadrotor_verdict_or_thrust_is_caught(quad_run, tmp_path):
     other = "out_of_bounds" if z["outcome"][2] != "out_of_bounds" else "collision"
     res = check(tamper(quad_run, tmp_path / "other", outcome=(2, other)))
     assert res.returncode == 1 and f"vs stored {other}" in res.stdout, res.stdout
+
+
+def test_a_quadrotor_config_without_a_judged_key_is_one_line(tmp_path):
+    cfg = yaml.safe_load((ROOT / "conf" / "domain" / "quadrotor.yaml").read_text())
+    cfg.pop("goal_radius")
+    (tmp_path / ".hydra").mkdir()
+    (tmp_path / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"domain": cfg}))
+    res = check(tmp_path)
+    assert res.returncode == 2 and "no 'goal_radius'" in res.stderr and len(res.stderr.strip().splitlines()) == 1

@@ -155,7 +155,10 @@ def test_oracle_options_and_its_domain_are_checked(quad, oracle):
     from domains.quadrotor.oracle import QuadrotorOracle
 
     with pytest.raises(ConfigError, match="oracle.n_knots"):
-        QuadrotorOracle(quad, n_knots=2)
+        QuadrotorOracle(quad, n_knots=1)
+    assert oracle.with_knots(oracle.n_knots) is oracle
+    short = oracle.with_knots(4)
+    assert short.n_knots == 4 and short.thrust_margin == oracle.thrust_margin
     with pytest.raises(ConfigError, match="oracle.thrust_margin"):
         QuadrotorOracle(quad, thrust_margin=0.6)
     with pytest.raises(ConfigError, match="oracle.time_bounds"):

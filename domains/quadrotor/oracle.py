@@ -6,9 +6,9 @@ gets Eqn. 3: one shared thrust sequence and knot duration, one state trajectory 
 every constraint per sample, the cost averaged over samples, warm-started from the plain
 solution at the samples' mean parameters.
 
-Per sample: RK4 inside the NLP (`substeps` per interval), clearance from every obstacle, the
-ground and the world's walls at every NLP substep (with margins), |theta| and |thetadot|
-bounded at the knots, thrusts inside [thrust_margin, 1 - thrust_margin] x u_max (headroom for
+Per sample: RK4 inside the NLP (`substeps` per interval), clearance from every obstacle at
+every NLP substep (with a margin), the ground, the world's walls, |theta| and |thetadot|
+bounded at the knots (the verification sees the path between them), thrusts inside [thrust_margin, 1 - thrust_margin] x u_max (headroom for
 feedback). Cost: mean over samples of
     sum_k |u_k / u_hover|^2 dt / 2  +  w_rate sum_k thetadot_k^2 dt  -  w_clear mean_k sat(softmin clearance)
 (hovering costs 1 per second, so the cost also prices time). The final knot lies in the goal
@@ -60,9 +60,8 @@ class QuadrotorOracle:
                  robust_mu_init: float = 1e-3, robust_max_iter: int = 300):
         if not isinstance(domain, QuadrotorDomain):
             raise ConfigError("oracle", type(self).__name__, f"serves domain=quadrotor only, got a {type(domain).__name__}")
-        for key, value, lo in (("n_knots", n_knots, 3), ("substeps", substeps, 1), ("n_retries", n_retries, 0),
-                               ("max_iter", max_iter, 1),
-                               ("robust_max_iter", robust_max_iter, 1)):
+        for key, value, lo in (("n_knots", n_knots, 2), ("substeps", substeps, 1), ("n_retries", n_retries, 0),
+                               ("max_iter", max_iter, 1), ("robust_max_iter", robust_max_iter, 1)):
             _check_int(key, value, lo)
         for key, value in (("obstacle_margin", obstacle_margin), ("ground_margin", ground_margin),
                            ("w_rate", w_rate), ("w_clear", w_clear), ("retry_bulge", retry_bulge)):
@@ -79,8 +78,7 @@ class QuadrotorOracle:
         except (TypeError, ValueError):
             t_lo = t_hi = float("nan")
         if not 0 < t_lo < t_hi < math.inf:
-            raise ConfigError("oracle.time_bounds", list(time_bounds) if hasattr(time_bounds, "__iter__") else time_bounds,
-                              "expected [lo, hi] seconds with 0 < lo < hi")
+            raise ConfigError("oracle.time_bounds", time_bounds, "expected [lo, hi] seconds with 0 < lo < hi")
         if robust_samples is not None:
             _check_int("robust_samples", robust_samples, 1)
         self._options = dict(n_knots=n_knots, substeps=substeps, obstacle_margin=obstacle_margin,
@@ -114,7 +112,9 @@ class QuadrotorOracle:
             self._problem(int(robust_samples))
 
     def with_knots(self, n_knots: int) -> "QuadrotorOracle":
-        """toil.domain.KnotBudget: the same problem and options with `n_knots` knots."""
+        """toil.domain.KnotBudget: the same problem and options with `n_knots` knots (its own build)."""
+        if int(n_knots) == self.n_knots:
+            return self
         return type(self)(self.domain, **{**self._options, "n_knots": int(n_knots)})
 
     # -- NLP construction ----------------------------------------------------------------
