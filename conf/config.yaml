@@ -31,7 +31,7 @@ ablation_rows: [toil, no_feedback, no_coverage, paper_selection, median_bandwidt
 
 hydra:
   run:
-    dir: outputs/${algo.name}-${learner.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/${hydra.runtime.choices.domain}-${setting.name}-${algo.name}-${learner.name}/${now:%Y-%m-%d_%H-%M-%S}   # domain, setting, algo, learner
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}

@@ -117,7 +117,7 @@ def step_latency(gen, X, C) -> dict:
             t0 = clock()
             k, _, knot = policy.select(x, c)
             t1 = clock()
-            policy.control(x, c, k, knot)
+            policy.control_at(x, c, k, knot)
             t2 = clock()
             gen.act(x, c)
             t3 = clock()

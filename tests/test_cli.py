@@ -46,6 +46,45 @@ def test_train_writes_the_output_contract(toil_run):
     assert len(list((toil_run / "oracle").glob("*.npz"))) == m["oracle_calls"] - m["oracle_failures"]
 
 
+def test_the_log_shows_progress_and_which_policy_path_ran(toil_run):
+    m = json.loads((toil_run / "metrics.json").read_text())
+    assert m["policy_path"] == "compiled"  # the airplane's default: the full compiled step
+    log = (toil_run / "train.log").read_text()
+    for phase in ("oracle calls (initial): 0/4 (0%), elapsed", "oracle calls (initial): 4/4, done in",
+                  "coverage pass 1: 4/4, done in", "evaluation rollouts (compiled path): 4/4, done in",
+                  "policy path: compiled"):
+        assert phase in log, phase
+
+
+def test_default_run_directories_name_domain_setting_algo_and_learner(tmp_path):
+    from toil.cli import check_overrides, claim_run_dir
+
+    run_dir = check_overrides(["domain=manip", "setting=partial", "learner=rf"])
+    assert run_dir.startswith("outputs/manip-partial-toil-rf/")
+    pattern = f"hydra.run.dir={tmp_path}/${{hydra.runtime.choices.domain}}-${{setting.name}}-${{algo.name}}"
+    run_dir = check_overrides(["algo=nearest", pattern])
+    assert run_dir == f"{tmp_path}/airplane-observable-nearest"
+    argv = claim_run_dir(["algo=nearest", pattern], run_dir)  # locked, and pinned for Hydra
+    assert argv == ["algo=nearest", f"hydra.run.dir={run_dir}"] and (tmp_path / "airplane-observable-nearest").is_dir()
+
+
+def test_every_algorithm_is_its_configs_target():
+    from hydra import compose, initialize_config_dir
+
+    from toil.cli import ALGORITHMS, CONF_DIR, algorithm_entry, validate_config
+    from toil.errors import ConfigError
+
+    assert set(ALGORITHMS) == {"toil", "trajopt", "supervised", "dagger", "nearest"}
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        for name in ALGORITHMS:
+            cfg = compose("config", overrides=[f"algo={name}"])
+            entry = algorithm_entry(cfg)
+            assert entry.__module__ == f"toil.algorithms.{name}" and entry.__name__ == "run"
+        cfg = compose("config", overrides=["algo=nearest", "algo._target_=toil.algorithms.nearest.missing"])
+        with pytest.raises(ConfigError, match="algo._target_"):
+            validate_config(cfg)
+
+
 def test_outside_checker_agrees_with_every_verdict(toil_run):
     res = run("check_rollouts.py", str(toil_run))
     assert res.returncode == 0, res.stdout + res.stderr
@@ -80,6 +119,8 @@ def test_trajopt_runs_and_counts_online_calls(tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["algo"] == "trajopt" and m["online_oracle_calls"] == 3 and m["oracle_calls"] == 0
+    assert m["policy_path"] == "online_oracle"
+    assert "online oracle calls: 3/3, done in" in (tmp_path / "train.log").read_text()
 
 
 @pytest.mark.parametrize("override, key", [

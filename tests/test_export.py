@@ -186,3 +186,15 @@ def test_export_script_refuses_a_forest_with_exit_2(airplane, small_trajectories
     assert out.returncode == 2 and "RandomForest" in out.stderr and "Traceback" not in out.stderr
     assert not (run_dir / "generator.onnx").exists()
     assert export_cli(f"run_dir={tmp_path / 'nowhere'}").returncode == 2
+
+
+def test_a_norm_bounded_control_exports_with_its_ball(airplane, small_trajectories, tmp_path):
+    from test_compiled import _ball_airplane  # the tests folder is on sys.path (pytest prepend mode)
+
+    domain = _ball_airplane(0.5, 0.5)(obstacles=[list(o) for o in airplane.obstacles])
+    gen = make_generator(domain, small_trajectories, SPECS["tvlqr"])
+    assert gen.policy_path == "compiled"
+    X, C = rollout_states(gen, tmp_path)
+    check = parity(gen, onnx_session(build_model(gen)), X, C)
+    assert check["controller_mismatches"] == 0
+    assert max(check["max_abs_control"], check["max_abs_duration"]) <= TOLERANCE

@@ -47,22 +47,25 @@ def compose_variant(variant: Variant, common: list[str], algo_overrides: list[st
 
 def run_variant(cfg, sub: Path, name: str, reuse_from=()) -> dict:
     """Train and evaluate one config in `sub`; its metrics row (not yet with paired statistics)."""
-    from toil.cli import ALGORITHMS, charge_reused_calls, prepare
+    from toil.cli import charge_reused_calls, oracle_build_times, prepare, run_algorithm
     from toil.evaluation import rollout_metrics, save_json, save_rollouts
+    from toil.progress import emit
 
     sub.mkdir(parents=True, exist_ok=True)
     (sub / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
     ctx = prepare(cfg, sub, reuse_from=reuse_from)
+    emit(f"{name}: started ({cfg.algo.name}, n_train={cfg.n_train}, n_test={cfg.n_test})")
     t0 = time.perf_counter()
     try:
-        rollouts, metrics, _ = ALGORITHMS[cfg.algo.name](ctx)
+        rollouts, metrics, _ = run_algorithm(ctx)
     finally:
         ctx.ledger.close()
     wall = time.perf_counter() - t0
     metrics = {"name": name, "algo": cfg.algo.name, "domain": ctx.domain.name, "setting": cfg.setting.name,
                "learner": metrics.pop("learner", ctx.spec.name), "n_train": cfg.n_train,
                "test_seed": cfg.test_seed, **metrics, **rollout_metrics(rollouts),
-               "oracle_build_time_s": getattr(ctx.ledger.oracle, "build_time_s", None)}
+               "oracle_build_time_s": oracle_build_times(ctx.ledger.oracle)["oracle_build_time_s"]}
+    metrics.setdefault("policy_path", cfg.algo.name)
     evaluation_wall = wall - metrics["training_time_s"]
     metrics["simulation_time_s"] = max(evaluation_wall / len(rollouts) - metrics["generation_time_s"], 0.0)
     # an answer reused from an earlier row (same question) is still this row's oracle call: its

@@ -4,25 +4,17 @@ from __future__ import annotations
 
 import logging
 import re
-import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from toil.errors import ConfigError, GeneratorFileError
-from toil.settings import SETTINGS, check_setting, feedback_param_indices, sample_tasks
+from toil.errors import ConfigError, GeneratorFileError, fail  # noqa: F401 (fail: scripts import it from here)
+from toil.settings import SETTINGS, check_setting, sample_tasks
 
 log = logging.getLogger("toil")
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
-
-
-def fail(message: str, code: int = 2):
-    """A user error: one line on stderr, no traceback, a non-zero exit."""
-    print(f"error: {message}", file=sys.stderr)
-    raise SystemExit(code)
 
 
 # -- validation before anything expensive ---------------------------------------------------
@@ -130,9 +122,14 @@ def reuse_dirs(cfg: DictConfig) -> list[Path]:
     return [Path(r) if Path(r).name == "oracle" else Path(r) / "oracle" for r in runs]
 
 
-# domain keys that change no oracle answer (how a run learns, reports or threads its solves)
-_ANSWER_NEUTRAL_DOMAIN_KEYS = {"n_threads", "fingertip_features", "selection", "bandwidth_candidates", "com_clip",
-                               "feedback_gain"}
+def answer_neutral_keys(cfg: DictConfig) -> frozenset:
+    """Dotted config keys the configured oracle declares change none of its answers
+    (`AnswerNeutralKeys`, toil/domain.py); none where it declares nothing."""
+    from toil.domain import AnswerNeutralKeys
+    from toil.parallel import oracle_class
+
+    cls = oracle_class(OmegaConf.to_container(cfg.oracle, resolve=True))
+    return frozenset(cls.answer_neutral_keys) if isinstance(cls, AnswerNeutralKeys) else frozenset()
 
 
 def check_same_oracle(cfg: DictConfig, run: Path):
@@ -142,11 +139,12 @@ def check_same_oracle(cfg: DictConfig, run: Path):
     other = saved_run_config(run)
     if other is None:
         raise ConfigError("reuse_oracle_from", str(run), "has no .hydra/config.yaml or config.yaml to compare with")
+    neutral = answer_neutral_keys(cfg)
     for group in ("oracle", "domain", "setting"):
         mine = OmegaConf.to_container(cfg[group], resolve=True)
         theirs = OmegaConf.to_container(other[group], resolve=True)
         for key in sorted(set(mine) | set(theirs)):
-            if group == "domain" and key in _ANSWER_NEUTRAL_DOMAIN_KEYS:
+            if f"{group}.{key}" in neutral:
                 continue
             if mine.get(key) != theirs.get(key):
                 raise ConfigError("reuse_oracle_from", str(run),
@@ -177,6 +175,7 @@ def validate_config(cfg: DictConfig):
         check_same_oracle(cfg, run.parent)
     if cfg.algo.name not in ALGORITHMS:
         raise ConfigError("algo", cfg.algo.name, f"valid algorithms are {', '.join(ALGORITHMS)}")
+    algorithm_entry(cfg)  # its entry point exists
     bw = cfg.detector.get("bandwidth", "auto")  # detectors without a bandwidth (knn) have none
     if bw not in ("auto", "median"):
         try:
@@ -227,9 +226,15 @@ def check_algo_group(cfg):
     name = cfg.algo.name
     if name == "toil":
         _int_at_least(cfg, "algo.max_passes", 0)
+        from toil.algorithms.toil import COVERAGE_CHOICES
+        from toil.coverage import AdaptiveOptions
+
         coverage = cfg.algo.get("coverage", "sequential")
-        if coverage not in ("sequential", "batched"):
-            raise ConfigError("algo.coverage", coverage, "valid loops are sequential (the paper's) and batched")
+        if coverage not in ("sequential", "batched", "adaptive"):
+            raise ConfigError("algo.coverage", coverage, COVERAGE_CHOICES)
+        options = AdaptiveOptions.from_config(cfg)  # its keys are checked whichever loop runs
+        if coverage == "adaptive":
+            options.check_budget(cfg.n_train)
     elif name == "dagger":
         _int_at_least(cfg, "algo.iterations", 1)
         _number_in(cfg, "algo.beta0", 0.0, 1.0)
@@ -260,7 +265,7 @@ def check_log_group(cfg):
 def check_groups(cfg):
     """`algo`, `log` and `parallel` (a Ray address is probed with a short timeout), like the
     domain keys: one line and exit 2 before any oracle call. Groups a config leaves out are
-    skipped (tests build small configs by hand)."""
+    skipped (tests build small configs themselves)."""
     from toil.parallel import check_parallel_config
 
     check_algo_group(cfg)
@@ -300,7 +305,7 @@ def check_estimator(key: str, prototype, domain):
     try:
         clone(prototype).fit(X, y)
     except Exception as exc:  # scikit-learn's own parameter validation names the bad value
-        params = getattr(prototype, "get_params", dict)()
+        params = prototype.get_params()  # the estimator contract
         raise ConfigError(key, params, " ".join(str(exc).split())) from None
 
 
@@ -331,50 +336,29 @@ class RunContext:
     run_dir: Path
 
 
-def run_toil(ctx: RunContext):
-    """Algorithm 1, then Algorithm 3 on the test tasks. Returns (rollouts, metrics, generator)."""
-    from toil.algorithms.toil import train_toil
-    from toil.evaluation import evaluate_generator
-
-    t0 = time.perf_counter()
-    feedback = feedback_param_indices(ctx.domain, ctx.cfg.setting.name) if ctx.spec.feedback else ()
-    generator, report = train_toil(ctx.domain, ctx.ledger, ctx.spec, ctx.cfg.detector, ctx.train_tasks,
-                                   ctx.val_tasks, ctx.cfg.max_steps, ctx.cfg.algo.max_passes, feedback,
-                                   ctx.cfg.algo.get("coverage", "sequential"))
-    metrics = {"training_time_s": time.perf_counter() - t0, "oracle_calls": ctx.ledger.calls,
-               "oracle_failures": ctx.ledger.failures, "oracle_solve_time_s": ctx.ledger.solve_time_s,
-               "n_controllers": len(generator), "bandwidth": report.bandwidth,
-               "median_bandwidth": report.median_bandwidth, "bandwidth_validation": report.bandwidth_validation,
-               "coverage_passes": report.passes, "coverage_oracle_calls": report.coverage_calls,
-               "given_up_states": report.given_up_states, "hit_max_passes": report.hit_max_passes,
-               "initial_oracle_failures": report.initial_failures}
-    if ctx.cfg.save_generator:
-        generator.save(ctx.run_dir / "generator.npz")
-    return evaluate_generator(generator, ctx.test_tasks, ctx.cfg.max_steps), metrics, generator
+# the algorithms: one conf/algo/<name>.yaml each, whose `_target_` is its entry point
+# run(ctx) -> (test rollouts, metrics, generator or None)
+ALGORITHMS = tuple(sorted(p.stem for p in (CONF_DIR / "algo").glob("*.yaml")))
 
 
-def run_online_trajopt(ctx: RunContext):
-    from toil.algorithms.trajopt import run_trajopt
+def algorithm_entry(cfg: DictConfig):
+    """The `run(ctx)` that `algo._target_` names (checked before any oracle call)."""
+    from hydra.utils import get_method
 
-    rollouts = run_trajopt(ctx.domain, ctx.ledger, ctx.test_tasks, ctx.cfg.max_steps)
-    metrics = {"learner": None, "training_time_s": 0.0, "oracle_calls": 0,
-               "online_oracle_calls": ctx.ledger.calls, "oracle_failures": ctx.ledger.failures,
-               "n_controllers": 0}
-    return rollouts, metrics, None
-
-
-def _lazy(module: str):
-    def entry(ctx):
-        import importlib
-
-        return importlib.import_module(module).run(ctx)
+    target = OmegaConf.select(cfg, "algo._target_", default=None)
+    if not isinstance(target, str) or not target:
+        raise ConfigError("algo._target_", target, f"expected the dotted path of algo={cfg.algo.name}'s "
+                                                   "run(ctx), e.g. toil.algorithms.toil.run")
+    try:
+        entry = get_method(target)
+    except Exception as exc:  # Hydra's message names the module or attribute it could not find
+        raise ConfigError("algo._target_", target, " ".join(str(exc).split())) from None
     return entry
 
 
-# algo name -> entry point(ctx) -> (test rollouts, metrics, generator or None)
-ALGORITHMS = {"toil": run_toil, "trajopt": run_online_trajopt,
-              "supervised": _lazy("toil.algorithms.supervised"), "dagger": _lazy("toil.algorithms.dagger"),
-              "nearest": _lazy("toil.algorithms.nearest")}
+def run_algorithm(ctx: RunContext):
+    """The configured algorithm on `ctx`: (test rollouts, metrics, generator or None)."""
+    return algorithm_entry(ctx.cfg)(ctx)
 
 
 def prepare(cfg: DictConfig, run_dir: Path, reuse_from=()) -> RunContext:
@@ -384,7 +368,7 @@ def prepare(cfg: DictConfig, run_dir: Path, reuse_from=()) -> RunContext:
     reused (and their solve time charged) instead of solved again: the benchmark's algorithms."""
     from toil import runlock
     from toil.oracle_store import OracleLedger
-    from toil.parallel import OracleFactory, make_backend
+    from toil.parallel import OracleFactory, check_oracle_serves, make_backend
 
     try:
         runlock.acquire(run_dir)  # one writer per run directory (held until this process ends)
@@ -395,6 +379,8 @@ def prepare(cfg: DictConfig, run_dir: Path, reuse_from=()) -> RunContext:
         check_estimator("learner.regressor", spec.regressor, domain)
         if OmegaConf.select(cfg, "algo.regressor") is not None:
             check_estimator("algo.regressor", instantiate_checked(cfg.algo.regressor), domain)
+        oracle_cfg = OmegaConf.to_container(cfg.oracle, resolve=True)
+        check_oracle_serves(str(oracle_cfg.get("_target_")), oracle_cfg, domain, CONF_DIR)  # before it is built
         oracle = instantiate_checked(cfg.oracle, domain=domain)
         faults = OmegaConf.select(cfg, "inject_oracle_failures", default=0)
         if faults:
@@ -412,6 +398,15 @@ def prepare(cfg: DictConfig, run_dir: Path, reuse_from=()) -> RunContext:
     return RunContext(cfg, domain, spec, ledger, train_tasks, val_tasks, test_tasks, run_dir)
 
 
+def oracle_build_times(oracle) -> dict:
+    """metrics.json's oracle build times (None where the oracle does not report them)."""
+    from toil.domain import ReportsBuildTime
+
+    reports = isinstance(oracle, ReportsBuildTime)
+    return {"oracle_build_time_s": oracle.build_time_s if reports else None,
+            "robust_oracle_build_time_s": oracle.robust_build_time_s if reports else None}
+
+
 def train_main(cfg: DictConfig, run_dir: Path) -> dict:
     from toil import runlock
     from toil.evaluation import rollout_metrics, save_json, save_rollouts
@@ -421,25 +416,31 @@ def train_main(cfg: DictConfig, run_dir: Path) -> dict:
         runlock.claim_run_dir(run_dir, resume=OmegaConf.select(cfg, "resume", default=None) is not None)
     except ConfigError as exc:
         fail(str(exc))
+    from toil.progress import emit
+
+    emit(f"{cfg.algo.name}/{cfg.learner.name} ({cfg.setting.name}): checking the config, building the domain "
+         f"and its oracle -> {run_dir}")
     ctx = prepare(cfg, run_dir)
     recording = OmegaConf.select(cfg, "log.name") == "rerun"
     if recording:  # fail on a missing rerun-sdk before any oracle call
         from toil.recording import record_run, require_rerun
         require_rerun()
-    oracle = ctx.ledger.oracle
     metrics = {"algo": cfg.algo.name, "domain": ctx.domain.name, "setting": cfg.setting.name,
                "learner": ctx.spec.name, "seed": cfg.seed, "test_seed": cfg.test_seed, "n_train": cfg.n_train,
-               "oracle_build_time_s": getattr(oracle, "build_time_s", None),
-               "robust_oracle_build_time_s": getattr(oracle, "robust_build_time_s", None)}
+               **oracle_build_times(ctx.ledger.oracle)}
     try:
-        rollouts, algo_metrics, _generator = ALGORITHMS[cfg.algo.name](ctx)
+        rollouts, algo_metrics, _generator = run_algorithm(ctx)
+        ctx.ledger.check_not_broken(final=True)  # a short run whose every oracle call raised
     except (ResumeError, ConfigError) as exc:  # an algorithm's own keys are checked before its first call
         fail(str(exc))
     finally:
         ctx.ledger.close()
     metrics.update(algo_metrics)
+    metrics.setdefault("policy_path", cfg.algo.name)  # the algorithm's own policy
+    log.info("policy path: %s", metrics["policy_path"])
     charge_reused_calls(metrics, ctx.ledger)
     metrics["oracle_calls_replayed"] = ctx.ledger.replayed
+    metrics["oracle_errors"] = ctx.ledger.errors  # calls that raised (apart from oracle_failures: no plan)
     metrics["oracle_calls_resolved_damaged"] = ctx.ledger.resolved_damaged
     metrics["parallel"] = ctx.ledger.backend.name
     metrics.update(rollout_metrics(rollouts))
@@ -502,6 +503,7 @@ def evaluate_main(argv: list[str]) -> dict:
     rollouts = evaluate_generator(generator, tasks, cfg.max_steps)
     metrics = {"algo": cfg.algo.name, "domain": domain.name, "setting": cfg.setting.name,
                "learner": cfg.learner.name, "test_seed": seed, "n_controllers": len(generator),
+               "policy_path": generator.policy_path,
                "training_time_s": float("nan"), "oracle_calls": 0, **rollout_metrics(rollouts)}
     out_dir = args.get("out_dir", run_dir / f"evaluate-seed{seed}-n{n_test}")
     save_rollouts(out_dir / "rollouts.npz", domain, rollouts, cfg.setting.name)

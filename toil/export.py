@@ -31,6 +31,7 @@ onnx is imported here only (`pip install -e ".[export]"`).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -301,8 +302,6 @@ def _mlp_graph(g, generator, row, k_sel, i64):
 
 def export_onnx(generator, path) -> str:
     """Write `generator`'s stateless rule to `path` (.onnx); returns the path."""
-    from pathlib import Path
-
     from toil.oracle_store import atomic_write_bytes
 
     model = build_model(generator)
@@ -316,7 +315,7 @@ def onnx_session(path_or_model):
 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads, opts.inter_op_num_threads = 1, 1
-    source = path_or_model.SerializeToString() if hasattr(path_or_model, "SerializeToString") else str(path_or_model)
+    source = str(path_or_model) if isinstance(path_or_model, (str, Path)) else path_or_model.SerializeToString()
     return ort.InferenceSession(source, opts, providers=["CPUExecutionProvider"])
 
 

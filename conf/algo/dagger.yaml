@@ -1,5 +1,6 @@
 # The paper's baseline 3: DAgger with the trajectory optimizer as the expert.
 name: dagger
+_target_: toil.algorithms.dagger.run   # its entry point, run(ctx) -> (test rollouts, metrics, generator or None)
 iterations: 4
 beta0: 1.0          # iteration 1 follows the expert
 beta_decay: 0.5     # beta_i = beta0 * beta_decay^i

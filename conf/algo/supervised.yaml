@@ -1,5 +1,6 @@
 # The paper's baseline 2: one random forest on all pairs of the initial trajectories.
 name: supervised
+_target_: toil.algorithms.supervised.run   # its entry point, run(ctx) -> (test rollouts, metrics, generator or None)
 regressor_name: rf
 regressor:
   _target_: toil.learners.forest.RandomForest

@@ -10,6 +10,7 @@ import time
 import numpy as np
 
 from toil.algorithms.supervised import initial_trajectories
+from toil.progress import Progress
 from toil.rollout import plan_policy, rollout
 
 
@@ -30,9 +31,9 @@ def run(ctx):
     library = NearestPlanPolicy(initial_trajectories(ctx))
     metrics = {"learner": None, "training_time_s": time.perf_counter() - t0, "oracle_calls": ctx.ledger.calls,
                "oracle_failures": ctx.ledger.failures, "oracle_solve_time_s": ctx.ledger.solve_time_s,
-               "n_controllers": len(library.trajectories)}
+               "n_controllers": len(library.trajectories), "policy_path": "lookup_table"}
     rollouts = []
-    for task in ctx.test_tasks:
+    for task in Progress("evaluation rollouts", total=len(ctx.test_tasks)).iterate(ctx.test_tasks):
         t1 = time.perf_counter()
         plan = library.plan_for(task.condition)  # the look-up is the whole generation cost
         lookup = time.perf_counter() - t1

@@ -10,6 +10,7 @@ import numpy as np
 from sklearn.base import clone
 
 from toil.generator import FeatureScaler
+from toil.progress import Progress
 
 
 class RegressorPolicy:
@@ -65,6 +66,7 @@ def run(ctx):
     policy = fit_policy(ctx.domain, scaler, instantiate(ctx.cfg.algo.regressor, _convert_="all"), X, Y)
     metrics = {"learner": ctx.cfg.algo.regressor_name, "training_time_s": time.perf_counter() - t0,
                "oracle_calls": ctx.ledger.calls, "oracle_failures": ctx.ledger.failures,
-               "oracle_solve_time_s": ctx.ledger.solve_time_s, "n_controllers": 1, "n_pairs": len(X)}
-    rollouts = [rollout(ctx.domain, policy, task, ctx.cfg.max_steps) for task in ctx.test_tasks]
+               "oracle_solve_time_s": ctx.ledger.solve_time_s, "n_controllers": 1, "n_pairs": len(X), "policy_path": "regressor"}
+    rollouts = [rollout(ctx.domain, policy, task, ctx.cfg.max_steps)
+                for task in Progress("evaluation rollouts", total=len(ctx.test_tasks)).iterate(ctx.test_tasks)]
     return rollouts, metrics, None

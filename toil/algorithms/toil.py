@@ -9,10 +9,13 @@ Phases, as in the paper's pseudocode:
      makes no oracle call (or `max_passes`, with a warning). States where the oracle
      failed are remembered and given up, not retried every pass. `coverage=batched`
      collects each task's first uncovered state per pass and solves them concurrently.
+     `coverage=adaptive` (toil/coverage.py) also explores fresh tasks, repairs where rollouts
+     fail, and stops on a certified lower bound on success (`algo.target_success`).
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from dataclasses import dataclass, field
@@ -21,10 +24,13 @@ import numpy as np
 
 from toil.detectors import detector_from_config
 from toil.detectors.mmd import median_heuristic
+from toil.domain import BandwidthCandidates, SelectionDefaults, bandwidth_candidate  # noqa: F401 (re-exported)
+from toil.coverage import adaptive_coverage_loop
 from toil.errors import ConfigError
 from toil.generator import (ControllerSpec, FeatureScaler, SelectionRule, TrajectoryGenerator,
                             build_local_controller)
 from toil.oracle_store import CallSpec, OracleLedger
+from toil.progress import Progress
 from toil.rollout import generator_policy, rollout
 from toil.settings import local_trajectories  # a robust plan: one local trajectory per sample
 
@@ -41,6 +47,7 @@ class ToilReport:
     bandwidth: float = 0.0
     bandwidth_validation: list = field(default_factory=list)
     median_bandwidth: float = 0.0
+    adaptive: dict = field(default_factory=dict)  # coverage=adaptive: its certificate (toil/coverage.py)
 
 
 def initial_controllers(domain, ledger: OracleLedger, spec: ControllerSpec, tasks, feedback_params,
@@ -65,13 +72,14 @@ def initial_controllers(domain, ledger: OracleLedger, spec: ControllerSpec, task
     return scaler, controllers
 
 
+COVERAGE_CHOICES = "valid loops are sequential (the paper's), batched and adaptive (algo.target_success)"
 DEFAULT_CANDIDATES = (0.05, 0.1, 0.2, 0.4, "median")
 
 
 def list_bandwidth_candidates(detector_cfg, domain, median: float) -> list[float]:
     """What `auto` tries: `detector.candidates`, else the domain's `bandwidth_candidates`, else ours."""
-    listed = (detector_cfg.get("candidates", None) or getattr(domain, "bandwidth_candidates", None)
-              or DEFAULT_CANDIDATES)
+    own = domain.bandwidth_candidates if isinstance(domain, BandwidthCandidates) else None
+    listed = detector_cfg.get("candidates", None) or own or DEFAULT_CANDIDATES
     return sorted({bandwidth_candidate(c, median) for c in listed})
 
 
@@ -87,7 +95,7 @@ def choose_bandwidth(generator: TrajectoryGenerator, detector_cfg, val_tasks, ma
         return float(choice)
     candidates = list_bandwidth_candidates(detector_cfg, generator.domain, report.median_bandwidth)
     results = []
-    for h in candidates:
+    for h in Progress("bandwidth validation (candidates)", total=len(candidates)).iterate(candidates):
         gen_h = generator.with_bandwidth(h)
         runs = [rollout(generator.domain, generator_policy(gen_h), t, max_steps) for t in val_tasks]
         results.append({"bandwidth": h, "success_rate": float(np.mean([r.success for r in runs])),
@@ -105,32 +113,13 @@ SELECTION_KEYS = {"condition_weight": 1.0, "sticky": False, "progress": False, "
 
 def selection_config(detector_cfg, domain) -> dict:
     """The selection variant's keys: `detector.<key>` where set, else the domain's own choice
-    (`domain.selection_defaults()`, e.g. the hand's), else the paper's (SELECTION_KEYS)."""
-    own = getattr(domain, "selection_defaults", None)
-    own = dict(own() or {}) if callable(own) else {}
+    (`domain.selection_defaults()`, the `SelectionDefaults` capability), else the paper's (SELECTION_KEYS)."""
+    own = dict(domain.selection_defaults() or {}) if isinstance(domain, SelectionDefaults) else {}
     out = {}
     for key, paper in SELECTION_KEYS.items():
         value = detector_cfg.get(key, None)
         out[key] = own.get(key, paper) if value is None else value
     return out
-
-
-def bandwidth_candidate(value, median: float) -> float:
-    """A candidate bandwidth: a number, 'median', or a multiple of it ('0.5*median', 'median*2')."""
-    text = str(value).replace(" ", "")
-    try:
-        if text == "median":
-            h = median
-        elif "median" in text:
-            factor = text.replace("*median", "").replace("median*", "")
-            h = float(factor) * median
-        else:
-            h = float(value)
-    except (TypeError, ValueError):
-        h = float("nan")
-    if not (np.isfinite(h) and h > 0):
-        raise ConfigError("detector.candidates", value, "expected a positive number, 'median' or 'F*median'")
-    return h
 
 
 def coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: ControllerSpec,
@@ -140,7 +129,7 @@ def coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: Co
     given_up: list[np.ndarray] = []
     for pass_index in range(max_passes):
         calls_before = ledger.calls
-        for i, task in enumerate(tasks):
+        for i, task in enumerate(Progress(f"coverage pass {pass_index + 1}", total=len(tasks)).iterate(tasks)):
             memory = generator.new_memory()  # the selection rule's state, for this rollout
 
             def policy(state, condition, step, task=task, i=i, memory=memory):
@@ -184,7 +173,7 @@ def batched_coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, 
     given_up: list[np.ndarray] = []
     for pass_index in range(max_passes):
         found = []
-        for i, task in enumerate(tasks):
+        for i, task in enumerate(Progress(f"coverage pass {pass_index + 1}", total=len(tasks)).iterate(tasks)):
             memory = generator.new_memory()
 
             def policy(state, condition, step, i=i, task=task, memory=memory):
@@ -223,8 +212,10 @@ def _near(row, points, radius) -> bool:
 
 
 def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg, train_tasks,
-               val_tasks, max_steps: int, max_passes: int, feedback_params=(), coverage: str = "sequential"):
-    """Algorithm 1. Returns the generator Pi and a report of what the loop did."""
+               val_tasks, max_steps: int, max_passes: int, feedback_params=(), coverage: str = "sequential",
+               adaptive=None):
+    """Algorithm 1. Returns the generator Pi and a report of what the loop did. `adaptive`: the
+    AdaptiveOptions of `coverage=adaptive` (toil/coverage.py)."""
     if max_passes < 0:
         raise ConfigError("algo.max_passes", max_passes, "expected a non-negative integer")
     report = ToilReport()
@@ -245,9 +236,49 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
     log.info("bandwidth %.4g (median heuristic %.4g)", report.bandwidth, report.median_bandwidth)
     t0 = time.perf_counter()
     loop = {"sequential": coverage_loop, "batched": batched_coverage_loop}.get(coverage)
+    if coverage == "adaptive" and adaptive is not None:
+        def retune(gen):  # the bandwidth rule again for a grown library (validation rollouts only)
+            if not gen.tunes_bandwidth:
+                return gen
+            report.bandwidth = choose_bandwidth(gen, detector_cfg, val_tasks, max_steps, report)
+            return gen.with_bandwidth(report.bandwidth)
+        loop = functools.partial(adaptive_coverage_loop, options=adaptive, retune=retune)
     if loop is None:
-        raise ConfigError("algo.coverage", coverage, "valid loops are sequential (the paper's) and batched")
-    loop(generator, ledger, spec, train_tasks, max_steps, max_passes, report)
+        raise ConfigError("algo.coverage", coverage, COVERAGE_CHOICES)
+    generator = loop(generator, ledger, spec, train_tasks, max_steps, max_passes, report) or generator
     log.info("coverage loop: %d passes, %d oracle calls, %d states given up, %.1fs",
              report.passes, report.coverage_calls, report.given_up_states, time.perf_counter() - t0)
     return generator, report
+
+
+def run(ctx):
+    """`algo=toil` (conf/algo/toil.yaml `_target_`): Algorithm 1 on the training tasks, then
+    Algorithm 3 on the test tasks. Returns (test rollouts, metrics, generator)."""
+    from toil.evaluation import evaluate_generator
+    from toil.settings import feedback_param_indices
+
+    t0 = time.perf_counter()
+    cfg = ctx.cfg
+    feedback = feedback_param_indices(ctx.domain, cfg.setting.name) if ctx.spec.feedback else ()
+    coverage = cfg.algo.get("coverage", "sequential")
+    generator, report = train_toil(ctx.domain, ctx.ledger, ctx.spec, cfg.detector, ctx.train_tasks, ctx.val_tasks,
+                                   cfg.max_steps, cfg.algo.max_passes, feedback, coverage, adaptive_options(cfg))
+    metrics = {"training_time_s": time.perf_counter() - t0, "oracle_calls": ctx.ledger.calls,
+               "oracle_failures": ctx.ledger.failures, "oracle_solve_time_s": ctx.ledger.solve_time_s,
+               "n_controllers": len(generator), "bandwidth": report.bandwidth,
+               "median_bandwidth": report.median_bandwidth, "bandwidth_validation": report.bandwidth_validation,
+               "coverage_passes": report.passes, "coverage_oracle_calls": report.coverage_calls,
+               "given_up_states": report.given_up_states, "hit_max_passes": report.hit_max_passes,
+               "initial_oracle_failures": report.initial_failures, **report.adaptive}
+    if cfg.save_generator:
+        generator.save(ctx.run_dir / "generator.npz")
+    rollouts = evaluate_generator(generator, ctx.test_tasks, cfg.max_steps)
+    metrics["policy_path"] = generator.policy_path  # which backend produced every test control
+    return rollouts, metrics, generator
+
+
+def adaptive_options(cfg):
+    """`coverage=adaptive`: its options (toil/coverage.py); None for the other loops."""
+    from toil.coverage import AdaptiveOptions
+
+    return AdaptiveOptions.from_config(cfg) if cfg.algo.get("coverage", "sequential") == "adaptive" else None
