@@ -105,9 +105,27 @@ def test_auto_certificate_size_is_the_fewest_that_can_reach_the_target():
     assert options(n_certify=7).certify_size(3) == 7
 
 
+def test_planned_certificate_size_follows_the_estimated_rate():
+    from scipy import stats
+
+    from toil.coverage import PLAN_PROBABILITY
+
+    opts = options(target_success=0.9, max_certify=300)
+    fewest = opts.fewest_certify(1)
+    assert opts.certify_size(1, (17, 20)) == fewest  # Laplace estimate 18/22 is not above the target
+    n = opts.certify_size(1, (30, 30))  # estimate 31/32
+    assert fewest < n < 300
+
+    def chance(n):  # of reaching the target on n tasks at the estimated rate
+        need = next(s for s in range(n + 1) if clopper_pearson_lower(s, n, opts.certificate_level(1)) >= 0.9)
+        return stats.binom.sf(need - 1, n, 31 / 32)
+    assert chance(n) >= PLAN_PROBABILITY > max(chance(m) for m in range(fewest, n))
+    assert opts.certify_size(1, (190, 205)) == 300  # just above the target: as many as allowed
+
+
 @pytest.mark.parametrize("key, value", [
     ("target_success", 1.0), ("target_success", 0), ("target_success", "high"), ("confidence", 1.5),
-    ("max_oracle_calls", 0), ("max_oracle_calls", 2.5), ("fresh_per_pass", -1), ("n_certify", 0),
+    ("max_oracle_calls", 0), ("max_oracle_calls", 2.5), ("fresh_per_pass", -1), ("n_certify", 0), ("max_certify", 0),
     ("call_from", "middle"), ("call_uncovered", "yes"),
 ])
 def test_bad_keys_are_config_errors(key, value):

@@ -37,6 +37,7 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import stats
 
 from toil.errors import ConfigError
 from toil.generator import ControllerSpec, TrajectoryGenerator, build_local_controller
@@ -51,6 +52,7 @@ EXPLORE_STREAM = 5  # [seed, 5, pass]: fresh exploration tasks
 CERTIFY_STREAM = 6  # [seed, 6, certificate]: fresh certification tasks
 CALL_FROM = ("x0", "first_uncovered", "before_failure")
 BEFORE_FAILURE_STEPS = 3  # before_failure: this many steps before the rollout ended
+PLAN_PROBABILITY = 0.8  # a planned certificate's chance to reach the target at the estimated rate
 
 
 @dataclass(frozen=True)
@@ -63,7 +65,8 @@ class AdaptiveOptions:
     setting: object  # the `setting` config node: how fresh tasks are drawn
     confidence: float = 0.95
     fresh_per_pass: int = 20
-    n_certify: int | None = None  # None: the fewest tasks on which the bound can reach the target with one failure
+    n_certify: int | None = None  # None: planned from the latest fresh rollouts (certify_size)
+    max_certify: int = 400  # the most certification tasks a planned certificate rolls out
     call_from: str = "first_uncovered"
     call_uncovered: bool = False
 
@@ -73,7 +76,8 @@ class AdaptiveOptions:
         _check_int("algo.max_oracle_calls", self.max_oracle_calls, 1)
         _check_int("algo.fresh_per_pass", self.fresh_per_pass, 0)
         if self.n_certify is not None:
-            _check_int("algo.n_certify", self.n_certify, 1, "or null (the fewest that can reach the target)")
+            _check_int("algo.n_certify", self.n_certify, 1, "or null (planned from the latest fresh rollouts)")
+        _check_int("algo.max_certify", self.max_certify, 1)
         if self.call_from not in CALL_FROM:
             raise ConfigError("algo.call_from", self.call_from, f"valid options are {', '.join(CALL_FROM)}")
         if not isinstance(self.call_uncovered, bool):
@@ -84,7 +88,7 @@ class AdaptiveOptions:
         """From a run's whole config (`algo.*`, `seed`, `setting`); the defaults above where a key is absent."""
         algo = cfg.algo
         defaults = AdaptiveOptions.__dataclass_fields__
-        keys = ("confidence", "fresh_per_pass", "n_certify", "call_from", "call_uncovered")
+        keys = ("confidence", "fresh_per_pass", "n_certify", "max_certify", "call_from", "call_uncovered")
         return AdaptiveOptions(target_success=algo.get("target_success", 0.95),
                                max_oracle_calls=algo.get("max_oracle_calls", 100), seed=cfg.seed,
                                setting=cfg.setting,
@@ -100,14 +104,36 @@ class AdaptiveOptions:
         """Certificate k's one-sided level: the error 1 - confidence spent as halves, quarters, ..."""
         return 1.0 - (1.0 - self.confidence) / 2 ** k
 
-    def certify_size(self, k: int) -> int:
-        """`n_certify`, or the fewest tasks whose bound reaches the target with one failure."""
-        if self.n_certify is not None:
-            return self.n_certify
+    def fewest_certify(self, k: int) -> int:
+        """The fewest tasks on which certificate k's bound can reach the target with one failure."""
         n, level = 2, self.certificate_level(k)
         while clopper_pearson_lower(n - 1, n, level) < self.target_success:
             n += 1
         return n
+
+    def certify_size(self, k: int, recent: tuple[int, int] | None = None) -> int:
+        """`n_certify`, else planned: if the success rate were the Laplace estimate from `recent`
+        (successes, rollouts: fresh tasks rolled out lately, never the certificate's own), the
+        fewest tasks (from `fewest_certify`, at most `max_certify`) on which the bound reaches
+        the target with probability PLAN_PROBABILITY. A certificate costs rollouts only, not
+        oracle calls, so a rate just above the target is worth many tasks; when the estimate is
+        not above the target, the fewest (its failures are repaired at once)."""
+        if self.n_certify is not None:
+            return self.n_certify
+        fewest = min(self.fewest_certify(k), self.max_certify)
+        if recent is None or recent[1] == 0:
+            return fewest
+        p = (recent[0] + 1) / (recent[1] + 2)
+        if p <= self.target_success:
+            return fewest
+        level = self.certificate_level(k)
+        for n in range(fewest, self.max_certify + 1):
+            # the bound reaches t with s successes iff P(Binomial(n, t) >= s) <= 1 - level (Clopper-Pearson)
+            wins = np.arange(1, n + 1)
+            certifying = wins[stats.binom.sf(wins - 1, n, self.target_success) <= 1 - level]
+            if len(certifying) and stats.binom.sf(certifying[0] - 1, n, p) >= PLAN_PROBABILITY:
+                return n
+        return self.max_certify
 
 
 def _check_fraction(key, value):
@@ -167,6 +193,7 @@ class AdaptiveState:
     failed_calls: int = 0
     explored: int = 0
     explored_success: int = 0
+    recent: list = field(default_factory=lambda: [0, 0])  # (successes, rollouts) of fresh tasks lately
     certificates: list = field(default_factory=list)
     hit_budget: bool = False
     given_up: list = field(default_factory=list)
@@ -225,6 +252,7 @@ def explore_and_repair(generator, ledger, spec, tasks, source, options, state, p
         if source == "explore":
             state.explored += 1
             state.explored_success += bool(run.success)
+            state.recent = [state.recent[0] + bool(run.success), state.recent[1] + 1]
         target = call_target(run, task, options, source, i, generator.domain.x0)
         if target is None or (source == "train" and target.step == 0):
             continue  # nothing to repair, or a training task's own x0 plan: in the library already
@@ -242,7 +270,7 @@ def explore_and_repair(generator, ledger, spec, tasks, source, options, state, p
 def certify(generator, options: AdaptiveOptions, state: AdaptiveState, ledger, max_steps) -> tuple:
     """Certify phase: a fresh batch no choice has seen, the generator as it is, the bound."""
     k = len(state.certificates) + 1
-    n = options.certify_size(k)
+    n = options.certify_size(k, tuple(state.recent))
     tasks = draw_fresh(generator.domain, options, CERTIFY_STREAM, k, n)
     policy = generator_policy(generator)
     runs = [rollout(generator.domain, policy, t, max_steps) for t in tasks]
@@ -270,6 +298,8 @@ def adaptive_coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger,
     while True:
         pass_index = state.passes
         state.passes += 1
+        last = state.certificates[-1] if state.certificates else None  # plans the next certificate's size
+        state.recent = [last.n_success, last.n_tasks] if last else [0, 0]
         fresh = draw_fresh(generator.domain, options, EXPLORE_STREAM, pass_index, options.fresh_per_pass)
         made = explore_and_repair(generator, ledger, spec, tasks, "train", options, state, pass_index, max_steps)
         if not state.hit_budget:
