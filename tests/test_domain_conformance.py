@@ -39,6 +39,11 @@ def built(name: str):
     return _CACHE[name][1]
 
 
+def all_domains() -> list:
+    """Every domain a user can pick, built from its conf/domain/*.yaml (other tests reuse this)."""
+    return [built(n) for n in DOMAIN_NAMES]
+
+
 def offered(capabilities):
     """(domain name, capability) for every capability each domain offers."""
     return [pytest.param(n, c, id=f"{n}-{c.__name__}") for n in DOMAIN_NAMES for c in capabilities
