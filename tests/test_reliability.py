@@ -238,7 +238,7 @@ def test_config_validator_rejects_non_integers_and_out_of_range(key, value):
     from toil.cli import validate_config
 
     base = {"n_train": 2, "n_test": 2, "n_val": 2, "max_steps": 5, "seed": 0, "test_seed": 0,
-            "setting": {"name": "observable"}, "algo": {"name": "toil", "max_passes": 1},
+            "setting": {"name": "observable"}, "algo": {"name": "toil", "_target_": "toil.algorithms.toil.run", "max_passes": 1},
             "detector": {"bandwidth": "auto"}}
     base[key] = value
     cfg = OmegaConf.create(base)

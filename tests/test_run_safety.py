@@ -382,7 +382,7 @@ def test_a_ray_address_where_something_else_answers_is_refused_at_once():
 def _cfg(**groups):
     from omegaconf import OmegaConf
 
-    base = {"algo": {"name": "toil", "max_passes": 1, "coverage": "sequential"},
+    base = {"seed": 0, "setting": {"name": "observable"}, "algo": {"name": "toil", "max_passes": 1, "coverage": "sequential"},
             "log": {"name": "none"}, "parallel": {"name": "serial"}}
     for key, value in groups.items():
         base[key] = {**base.get(key, {}), **value}
