@@ -199,15 +199,21 @@ def figure1(run_dir: Path, cfg, domain, rollouts, generator) -> Path:
     colors = controller_colors(generator) / 255.0
     index = most_telling(rollouts)
     all_paths = [seg for r in rollouts for seg in rollout_segments(scene, r)]
-    y_lo, y_hi = extent(domain, all_paths, 1, 0.0)
-    margin = 0.05 * (y_hi - y_lo)  # a twentieth of the drawing's height
-    extents = [extent(domain, [], 0, margin), extent(domain, rollout_segments(scene, rollouts[index]), 0, margin),
-               extent(domain, all_paths, 0, margin)]
-    widths = [hi - lo for lo, hi in extents]
+    (x_lo, x_hi), (y_lo, y_hi) = extent(domain, all_paths, 0, 0.0), extent(domain, all_paths, 1, 0.0)
+    margin = 0.05 * max(x_hi - x_lo, y_hi - y_lo)  # a twentieth of the drawing's larger side
     y_range = (y_lo - margin, y_hi + margin)
-    # equal aspect: size the figure to the data so the panels fill it (5.8 in of plot height)
-    width_in = 5.8 * sum(widths) / (y_range[1] - y_range[0]) + 3.5
-    fig, axes = plt.subplots(1, 3, figsize=(width_in, 7.2), width_ratios=widths, layout="constrained")
+    height = y_range[1] - y_range[0]
+    if x_hi - x_lo > y_hi - y_lo:  # a wide scene: the three panels one above the other, same extent
+        extents = [(x_lo - margin, x_hi + margin)] * 3
+        width = extents[0][1] - extents[0][0]
+        fig, axes = plt.subplots(3, 1, figsize=(9.0, 3 * 9.0 * height / width + 2.5), layout="constrained")
+    else:  # a tall one: side by side, each as wide as what it shows
+        extents = [extent(domain, [], 0, margin), extent(domain, rollout_segments(scene, rollouts[index]), 0, margin),
+                   extent(domain, all_paths, 0, margin)]
+        widths = [hi - lo for lo, hi in extents]
+        # equal aspect: size the figure to the data so the panels fill it (5.8 in of plot height)
+        width_in = 5.8 * sum(widths) / height + 3.5
+        fig, axes = plt.subplots(1, 3, figsize=(width_in, 7.2), width_ratios=widths, layout="constrained")
     draw_layout(axes[0], domain)
     axes[0].set_title(f"(a) layout: start (black triangle),\n{', '.join(n for n in domain.world_2d() if n != 'start')}",
                       fontsize=9)
