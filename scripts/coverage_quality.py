@@ -30,7 +30,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
+import yaml  # noqa: E402
 
 SCRIPT_KEYS = {"quality_n_train": [2, 5], "quality_out": "benchmarks/coverage_quality",
                "quality_bandwidths": [0.1, 0.2, 0.4, 0.8, 1.6, "median"], "quality_neighbors": [1, 2, 4],
@@ -44,8 +44,7 @@ def parse(argv):
     for arg in argv:
         key, _, value = arg.partition("=")
         if key in SCRIPT_KEYS:
-            own[key] = OmegaConf.to_container(OmegaConf.create({"v": value}))["v"] if value.startswith("[") \
-                else (value if key == "quality_out" else OmegaConf.create({"v": value}).v)
+            own[key] = value if key == "quality_out" else yaml.safe_load(value)
         else:
             overrides.append(arg)
     return own, overrides
