@@ -32,8 +32,9 @@ README = ROOT / "README.md"
 BEGIN, END = "<!-- results:begin (scripts/report.py writes this block) -->", "<!-- results:end -->"
 KINDS = ("benchmark", "budget", "ablation", "bench_generation")
 FINAL_TEST_SEED = 1000  # conf/instances/final.yaml
-SETTINGS_ORDER = [("airplane", "observable"), ("airplane", "partial"), ("manip", "observable"), ("manip", "partial")]
-TITLES = {"airplane": "airplane", "manip": "hand (manip)"}
+SETTINGS_ORDER = [("airplane", "observable"), ("airplane", "partial"), ("manip", "observable"), ("manip", "partial"),
+                  ("quadrotor", "observable"), ("quadrotor", "partial")]
+TITLES = {"airplane": "airplane", "manip": "hand (manip)", "quadrotor": "planar quadrotor"}
 
 
 class ReportError(Exception):
