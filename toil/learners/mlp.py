@@ -290,7 +290,7 @@ def sobolev_targets(domain, trajectory, scaler, gains, feedback_params=(), eps: 
     observed-parameter part when `feedback_params`). A regressor sees feature rows, so the
     derivative is asked along the row-space direction each z column moves the row in,
     F_j[:, i] = d row / d z_i at the knot (central differences of the domain's features and
-    the scaler; exact for the airplane's [state, condition]), normalized to unit length:
+    the scaler; exact for features [state, condition]), normalized to unit length:
     directions F_j[:, i] / |F_j[:, i]| and targets -K_j[:, i] / |F_j[:, i]|, i.e. the law's
     slope per unit of standardized feature. A z column the features do not move is dropped
     (zero direction and target).
