@@ -42,6 +42,7 @@ from scipy import stats
 from toil.errors import ConfigError
 from toil.generator import ControllerSpec, TrajectoryGenerator, build_local_controller
 from toil.oracle_store import OracleLedger
+from toil.progress import Progress
 from toil.rollout import generator_policy, rollout
 from toil.settings import local_trajectories, sample_tasks
 from toil.stats import clopper_pearson_lower
@@ -247,7 +248,7 @@ def explore_and_repair(generator, ledger, spec, tasks, source, options, state, p
     repair helps the tasks after it) and repaired where it fails. `runs`: rollouts already made
     (a failed certificate's), used instead of rolling the tasks out again. Returns calls made."""
     made = 0
-    for i, task in enumerate(tasks):
+    for i, task in enumerate(Progress(f"adaptive pass {pass_index + 1} ({source} rollouts)", total=len(tasks)).iterate(tasks)):
         run = runs[i] if runs is not None else rollout(generator.domain, generator_policy(generator), task, max_steps)
         if source == "explore":
             state.explored += 1
@@ -273,7 +274,8 @@ def certify(generator, options: AdaptiveOptions, state: AdaptiveState, ledger, m
     n = options.certify_size(k, tuple(state.recent))
     tasks = draw_fresh(generator.domain, options, CERTIFY_STREAM, k, n)
     policy = generator_policy(generator)
-    runs = [rollout(generator.domain, policy, t, max_steps) for t in tasks]
+    runs = [rollout(generator.domain, policy, t, max_steps)
+            for t in Progress(f"certificate {k} (fresh rollouts)", total=len(tasks)).iterate(tasks)]
     wins = int(sum(r.success for r in runs))
     level = options.certificate_level(k)
     cert = Certificate(index=k, n_tasks=n, n_success=wins, level=level, lcb=clopper_pearson_lower(wins, n, level),
