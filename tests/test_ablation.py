@@ -57,6 +57,7 @@ def test_ablation_writes_one_row_per_part_and_skips_rows_equal_to_toil(tmp_path)
     assert cfg.learner.feedback is False and cfg.learner.name == "tvlqr"
     assert OmegaConf.load(tmp_path / "no_coverage" / "config.yaml").algo.max_passes == 0
     assert by["no_coverage"]["oracle_calls"] == 3 and by["no_coverage"]["coverage_oracle_calls"] == 0
+    assert by["no_coverage"]["hit_max_passes"] is False  # the loop switched off was not cut short
     assert by["no_coverage"]["oracle_calls_reused"] == 3 and by["nearest"]["oracle_calls_reused"] == 3
     md = (tmp_path / "ablation.md").read_text()
     assert md.startswith("`python scripts/ablation.py") and "McNemar p vs toil" in md

@@ -154,8 +154,9 @@ def coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: Co
         if ledger.calls == calls_before:
             break
     else:
-        report.hit_max_passes = True
-        log.warning("coverage loop stopped at max_passes=%d with uncovered states left", max_passes)
+        if max_passes:  # max_passes=0 turns the loop off: nothing was cut short
+            report.hit_max_passes = True
+            log.warning("coverage loop stopped at max_passes=%d with uncovered states left", max_passes)
     report.coverage_calls = sum(1 for e in ledger.events if e["reason"] == "uncovered")
     report.given_up_states = len(given_up)
 
@@ -201,8 +202,9 @@ def batched_coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, 
             else:
                 given_up.append(row)
     else:
-        report.hit_max_passes = True
-        log.warning("coverage loop stopped at max_passes=%d with uncovered states left", max_passes)
+        if max_passes:  # max_passes=0 turns the loop off: nothing was cut short
+            report.hit_max_passes = True
+            log.warning("coverage loop stopped at max_passes=%d with uncovered states left", max_passes)
     report.coverage_calls = sum(1 for e in ledger.events if e["reason"] == "uncovered")
     report.given_up_states = len(given_up)
 
