@@ -40,24 +40,24 @@ def _vector(key: str, value, lengths: Sequence[int]) -> np.ndarray:
     return arr
 
 
-def _positive(key: str, value) -> float:
+def _number(key: str, value, strict: bool) -> float:
+    """A finite number, > 0 (`strict`) or >= 0; a bool is not a number here."""
+    want = "a positive number" if strict else "a non-negative number"
     try:
         number = float(value)
     except (TypeError, ValueError):
-        raise ConfigError(key, value, "expected a positive number")
-    if isinstance(value, bool) or not (math.isfinite(number) and number > 0):
-        raise ConfigError(key, value, "expected a positive number")
+        raise ConfigError(key, value, f"expected {want}")
+    if isinstance(value, bool) or not (math.isfinite(number) and (number > 0 if strict else number >= 0)):
+        raise ConfigError(key, value, f"expected {want}")
     return number
+
+
+def _positive(key: str, value) -> float:
+    return _number(key, value, strict=True)
 
 
 def _non_negative(key: str, value) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(key, value, "expected a non-negative number")
-    if isinstance(value, bool) or not (math.isfinite(number) and number >= 0):
-        raise ConfigError(key, value, "expected a non-negative number")
-    return number
+    return _number(key, value, strict=False)
 
 
 def _range(key: str, value, positive: bool = True) -> tuple[float, float]:
