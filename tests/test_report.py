@@ -58,3 +58,35 @@ def test_the_repository_docs_match_its_results():
     out = subprocess.run([sys.executable, "scripts/report.py", "--check"], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert len((ROOT / "README.md").read_text().splitlines()) <= 150
+
+
+def adaptive_rows(toil_ok=(1, 1, 1, 0), lcb=0.6):
+    out = rows(toil_ok=toil_ok)
+    toil = next(r for r in out if r["name"] == "toil")
+    toil.update(certified_success_lcb=lcb, certificate_level=0.975, certificate_confidence=0.95,
+                certificate_n_tasks=40, certificate_n_success=38, certificate_stream=[0, 6, 1],
+                target_success=0.6, explored_fresh_tasks=20, max_oracle_calls=15)
+    return out
+
+
+def test_an_adaptive_benchmark_is_published_beside_the_paper_loops(tmp_path):
+    for name, data in (("paper", rows()), ("adaptive", adaptive_rows())):
+        run = tmp_path / name
+        run.mkdir()
+        (run / "benchmark.json").write_text(json.dumps(data))
+        report.collect([run], tmp_path / "results")
+    assert {p.name for p in (tmp_path / "results").iterdir()} == {
+        "benchmark-airplane-observable.json", "adaptive-airplane-observable.json"}
+    doc = report.results_markdown(tmp_path / "results")
+    assert "lower bound of 0.600" in doc and "38/40" in doc and "at least the certified bound" in doc
+    block = report.headline_block(tmp_path / "results")
+    assert "certified lower bound 0.600" in block and "agrees with the bound" in block
+
+
+def test_a_final_success_below_the_certificate_is_called_out(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "benchmark.json").write_text(json.dumps(adaptive_rows(toil_ok=(1, 0, 0, 0), lcb=0.6)))
+    report.collect([run], tmp_path / "results")
+    assert "CONTRADICTS the bound" in report.headline_block(tmp_path / "results")
+    assert "BELOW the certified bound" in report.results_markdown(tmp_path / "results")
