@@ -182,8 +182,8 @@ def test_bad_input_is_a_config_error(kwargs, key):
 
 @pytest.mark.parametrize("override", ["domain.radius=-0.01", "domain.goal=[2.0,0.0]",
                                       "domain.fixed_com=[0.1,0,0.05]"])
-def test_bad_input_exits_2_with_one_line(override):
-    out = subprocess.run([sys.executable, "scripts/train.py", "domain=manip", override],
+def test_bad_input_exits_2_with_one_line(override, tmp_path):
+    out = subprocess.run([sys.executable, "scripts/train.py", "domain=manip", override, f"hydra.run.dir={tmp_path}/run"],
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
