@@ -15,7 +15,6 @@ this module imports those two and never the generator, whose policy path is chos
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import zipfile
@@ -28,7 +27,7 @@ from toil.errors import GeneratorFileError
 from toil.controllers import ControllerSet, ControllerSpec, FeatureScaler, LocalController
 from toil.learners.forest import RandomForest
 from toil.learners.mlp import MLPEnsemble
-from toil.oracle_store import _jsonable, atomic_write_bytes
+from toil.oracle_store import _jsonable, arrays_digest, atomic_write_bytes
 from toil.selection import SelectionRule
 from toil.types import Trajectory
 
@@ -38,17 +37,6 @@ READABLE_VERSIONS = (1, 2)
 _FOREST_KEYS = ("feature", "threshold", "left", "right", "value", "depth")
 REGRESSORS = {"random_forest": RandomForest, "mlp_ensemble": MLPEnsemble}
 _SPEC_FIELDS = ("name", "feedback", "fit_on", "tube_samples", "tube_scale", "tube_condition_scale")
-
-
-def _digest(arrays: dict[str, np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for key in sorted(arrays):
-        a = np.ascontiguousarray(arrays[key])
-        h.update(key.encode())
-        h.update(str(a.dtype).encode())
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
 
 
 def _regressor_kind(regressor) -> str:
@@ -116,7 +104,7 @@ def save_controller_set(cset: ControllerSet, rule: SelectionRule, path):
             "spec": {**{f: getattr(spec, f) for f in _SPEC_FIELDS},
                      "regressor": None if spec.regressor is None else
                      {"kind": _regressor_kind(spec.regressor), "params": spec.regressor.get_params()}},
-            "controllers": controllers, "sha256": _digest(arrays)}
+            "controllers": controllers, "sha256": arrays_digest(arrays)}
     buf = io.BytesIO()
     np.savez_compressed(buf, meta=np.array(json.dumps(_jsonable(meta))), **arrays)
     atomic_write_bytes(Path(path), buf.getvalue())
@@ -140,7 +128,7 @@ def load_controller_set(path, domain) -> tuple[ControllerSet, SelectionRule]:
     if meta.get("version") not in READABLE_VERSIONS:
         raise GeneratorFileError(f"{path}: generator format version {meta.get('version')!r}; this TOIL "
                                  f"reads versions {READABLE_VERSIONS} only, retrain with this version")
-    if meta.get("sha256") != _digest(arrays):
+    if meta.get("sha256") != arrays_digest(arrays):
         raise GeneratorFileError(f"{path}: checksum mismatch, the file was modified after it was saved")
     if meta.get("domain") != domain.name:
         raise GeneratorFileError(f"{path}: trained for domain {meta.get('domain')!r}, not {domain.name!r}")
