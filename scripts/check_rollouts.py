@@ -37,6 +37,18 @@ not), and exits 1 on any disagreement (2 on a domain it does not serve). Domains
   stored one (expected: rounding only). A second, independent integration (scipy DOP853, tight
   tolerances) of the same held thrusts reports how far the simulator's RK4 path is from the
   exact solution.
+
+Run-time disturbances (a run with `domain.disturbance.level` > 0, docs/robustness.md): the
+rollouts hold `shocks` (n, H, ds), what each step met, and `states[:, 0]` each episode's own
+start; the replay applies them as the domains document them, with its own simulator:
+- airplane, a row [w_x, w_y, e]: the ground velocity is v (-sin theta, cos theta) + (w_x, w_y)
+  over the step, and the control that acts is clip(u + e, -u_max, u_max) (|u| <= u_max is
+  checked on the commanded u);
+- manip, a row [14 target offsets, log finger-friction factor, log table-friction factor]: each
+  knot's servo target is clip(target + offset, joint range), and the instance's MJCF is filled
+  with finger_friction x exp(column 15) and table_friction x exp(column 16) (constant over the
+  rollout: checked).
+A disturbed quadrotor run is not served (exit 2).
 """
 
 import sys
@@ -59,19 +71,23 @@ def judge(run_dir: Path, sample_dt: float = 0.005):
     u_max, gain_cfg = float(cfg["u_max"]), float(cfg.get("gain", 1.0))
     data = np.load(run_dir / "rollouts.npz", allow_pickle=False)
     verdicts, knot_errors = [], []
+    n, H = data["controls"].shape[:2]
+    shocks = data["shocks"] if "shocks" in data.files else np.zeros((n, H, 3))  # [w_x, w_y, e] per step
     for i in range(len(data["success"])):
         v = float(data["speed"][i])
         gain = float(data["gain"][i]) if "gain" in data.files else gain_cfg
         x = data["states"][i, 0].astype(float)
         verdict, knots = False, [x]
-        for u, dt in zip(data["controls"][i, :, 0], data["durations"][i]):
+        for u, dt, shock in zip(data["controls"][i, :, 0], data["durations"][i], shocks[i]):
             if dt <= 0:
                 break
             if abs(u) > u_max + 1e-9:
                 break
+            wx, wy = float(shock[0]), float(shock[1])
+            acting = float(np.clip(u + shock[2], -u_max, u_max))  # the actuator saturates
 
-            def f(t, s, u=u):
-                return [-v * np.sin(s[2]), v * np.cos(s[2]), s[3], gain * u]
+            def f(t, s, u=acting, wx=wx, wy=wy):
+                return [-v * np.sin(s[2]) + wx, v * np.cos(s[2]) + wy, s[3], gain * u]
 
             ts = np.linspace(0.0, dt, max(2, int(np.ceil(dt / sample_dt)) + 1))
             sol = solve_ivp(f, (0.0, dt), x, t_eval=ts, rtol=1e-10, atol=1e-10, method="DOP853")
@@ -94,7 +110,8 @@ def judge(run_dir: Path, sample_dt: float = 0.005):
 def check_airplane(run_dir: Path, sample_dt: float) -> int:
     mine, stored, err = judge(run_dir, sample_dt)
     agree = mine == stored
-    print(f"{run_dir}: {int(agree.sum())}/{len(agree)} verdicts agree "
+    disturbed = "shocks" in np.load(run_dir / "rollouts.npz", allow_pickle=False).files
+    print(f"{run_dir}: {int(agree.sum())}/{len(agree)} verdicts agree{' (run-time disturbances replayed)' if disturbed else ''} "
           f"(outside check: {int(mine.sum())} successes, stored: {int(stored.sum())}); "
           f"max knot position difference {err.max():.2e} m")
     for i in np.flatnonzero(~agree):
@@ -154,12 +171,17 @@ class HandChecker:
         self.hold_s = float(cfg.get("hold_s") or 0.0)  # a run from before the hold was judged without one
         self._models = {}
 
-    def model(self, params):
+    def model(self, params, friction=(1.0, 1.0)):
+        """The instance's model; `friction` (finger, table) multiplies the hand's two coefficients."""
         cx, cy, cz, r, l = (float(v) for v in params)
-        key = (cx, cy, cz, r, l)
+        f1, f2 = (float(f) for f in friction)
+        key = (cx, cy, cz, r, l, f1, f2)
         if key not in self._models:
+            hand = dict(self.hand)
+            if (f1, f2) != (1.0, 1.0):
+                hand["finger_friction"], hand["table_friction"] = hand["finger_friction"] * f1, hand["table_friction"] * f2
             m = self.mj.MjModel.from_xml_string(
-                instance_mjcf(self.template, r, l, (cx, cy, cz), self.mass, self.goal, self.hand))
+                instance_mjcf(self.template, r, l, (cx, cy, cz), self.mass, self.goal, hand))
             self._models = {key: (m, self._layout(m))}  # one instance at a time
         return self._models[key]
 
@@ -239,10 +261,12 @@ class HandChecker:
                 first = self._violation(d, lay, depth, force, warned)
         return first
 
-    def replay(self, params, x0, controls, durations, n_steps):
-        """(outcome, knot states (k + 1, nq + nv + nu), knots executed) of one stored rollout."""
+    def replay(self, params, x0, controls, durations, n_steps, shocks=None):
+        """(outcome, knot states (k + 1, nq + nv + nu), knots executed) of one stored rollout;
+        `shocks` (H, 16): its run-time disturbance rows (target offsets, log friction factors)."""
         mj = self.mj
-        m, lay = self.model(params)
+        friction = (1.0, 1.0) if shocks is None else tuple(np.exp(np.asarray(shocks[0, -2:], float)))
+        m, lay = self.model(params, friction)
         nq, nv, nu = lay["nq"], lay["nv"], lay["nu"]
         ts = float(m.opt.timestep)
         d = mj.MjData(m)
@@ -258,6 +282,8 @@ class HandChecker:
                 outcome = "invalid"  # nothing simulated; the state stays
                 knots.append(knots[-1].copy())
                 break
+            if shocks is not None:  # the servo saturates at its range
+                target = np.minimum(np.maximum(target + shocks[k, :nu], lo), hi)
             n = max(1, int(round(dt / ts)))
             frac = (np.arange(1, n + 1) / n)[:, None]
             commands = previous + frac * (target - previous)
@@ -290,10 +316,14 @@ def check_manip(run_dir: Path, cfg: dict) -> int:
     stored_ok = data["success"].astype(bool)
     stored_outcome = data["outcome"].astype(str) if "outcome" in data.files else np.where(stored_ok, "goal", "?")
     mine, gaps, problems = [], [], []
+    shocks = data["shocks"] if "shocks" in data.files else None
     for i in range(n):
         n_steps = int(data["n_steps"][i])
+        own = None if shocks is None else shocks[i]
+        if own is not None and n_steps and not np.all(own[:n_steps, -2:] == own[0, -2:]):
+            problems.append((i, "its friction factors change within the rollout (they are one per rollout)"))
         outcome, knots, executed = checker.replay(data["params"][i], data["states"][i, 0], data["controls"][i],
-                                                  data["durations"][i], n_steps)
+                                                  data["durations"][i], n_steps, own)
         mine.append(outcome)
         gaps.append(float(np.max(np.abs(knots - data["states"][i, :len(knots)]))))
         why = []
@@ -308,6 +338,8 @@ def check_manip(run_dir: Path, cfg: dict) -> int:
     mine = np.array(mine)
     agree = n - len(problems)
     hold = f"hold {checker.hold_s:g} s" if checker.has_hold else "no domain.hold_s in the config: no hold, as the run was judged"
+    if shocks is not None:
+        hold += "; run-time disturbances replayed from the stored shocks"
     print(f"{run_dir}: {agree}/{n} verdicts agree (hand, MuJoCo replay; {hold}; outside check: "
           f"{int(np.sum(mine == 'goal'))} successes, stored: {int(stored_ok.sum())}); "
           f"max knot state difference {max(gaps) if gaps else 0.0:.2e}")
@@ -406,6 +438,10 @@ def check_quadrotor(run_dir: Path, cfg: dict) -> int:
         print(f"{run_dir}: its domain config has no {e.args[0]!r}, which the quadrotor's judge needs", file=sys.stderr)
         return 2
     data = np.load(run_dir / "rollouts.npz", allow_pickle=False)
+    if "shocks" in data.files:
+        print(f"{run_dir}: a disturbed quadrotor run (rollouts.npz holds shocks) is not served by this checker",
+              file=sys.stderr)
+        return 2
     n = len(data["success"])
     stored_ok = data["success"].astype(bool)
     stored_outcome = data["outcome"].astype(str)

@@ -331,6 +331,36 @@ def check_Draws3D(domain):
     check_JudgesPlans(domain)
 
 
+def check_RunTimeDisturbances(domain):
+    level = domain.disturbance_level
+    assert isinstance(level, float) and level >= 0
+    assert isinstance(domain.shock_dim, int) and domain.shock_dim >= 0
+    same = domain.at_disturbance_level(level)
+    assert type(same) is type(domain) and same.disturbance_level == level
+    rng = np.random.default_rng(12)
+    task = domain.sample_tasks(1, rng)[0]
+    zero = domain.at_disturbance_level(0.0)
+    one = domain.at_disturbance_level(1.0)
+    assert type(one) is type(domain) and one.disturbance_level == 1.0 and domain.disturbance_level == level
+    quiet = zero.draw_disturbance(np.random.default_rng(5), 6)
+    assert isinstance(quiet, seam.Disturbance) and quiet.shocks.shape == (6, domain.shock_dim)
+    np.testing.assert_array_equal(quiet.start, domain.x0)
+    assert not quiet.shocks.any()  # level 0: the zero (no-op) shock
+    drawn = one.draw_disturbance(np.random.default_rng(5), 6)
+    again = one.draw_disturbance(np.random.default_rng(5), 6)  # the generator's state alone decides
+    np.testing.assert_array_equal(drawn.shocks, again.shocks)
+    np.testing.assert_array_equal(drawn.start, again.start)
+    assert drawn.start.shape == (domain.state_dim,) and np.all(np.isfinite(drawn.shocks))
+    for _ in range(2):
+        u, dt = probe_control(domain, rng)
+        plain = domain.step(domain.x0, u, dt, task.params)
+        calm = zero.step_disturbed(domain.x0, u, dt, task.params, quiet.shocks[0])  # bit for bit
+        assert calm.status == plain.status and np.array_equal(calm.next_state, plain.next_state)
+        shaken = one.step_disturbed(drawn.start, u, dt, task.params, drawn.shocks[0])
+        assert isinstance(shaken, StepResult) and shaken.status != "invalid"  # an accepted control stays so
+        assert np.all(np.isfinite(shaken.next_state))
+
+
 @pytest.mark.parametrize("name, capability", offered(DOMAIN_CAPABILITIES))
 def test_capability_keeps_its_promise(name, capability):
     globals()[f"check_{capability.__name__}"](built(name))

@@ -144,8 +144,8 @@ def check_same_oracle(cfg: DictConfig, run: Path):
         mine = OmegaConf.to_container(cfg[group], resolve=True)
         theirs = OmegaConf.to_container(other[group], resolve=True)
         for key in sorted(set(mine) | set(theirs)):
-            if f"{group}.{key}" in neutral:
-                continue
+            if f"{group}.{key}" in neutral or f"{group}.{key}" == "domain.disturbance":
+                continue  # run-time disturbances never reach an oracle (toil/domain.py RunTimeDisturbances)
             if mine.get(key) != theirs.get(key):
                 raise ConfigError("reuse_oracle_from", str(run),
                                   f"was solved with {group}.{key}={theirs.get(key)!r}, this run has {mine.get(key)!r}: "
@@ -318,7 +318,9 @@ def make_tasks(domain, cfg: DictConfig):
     train = sample_tasks(domain, cfg.setting, cfg.n_train, np.random.default_rng([cfg.seed, 0]))
     val = sample_tasks(domain, cfg.setting, cfg.n_val, np.random.default_rng([cfg.seed, 1]))
     test = sample_tasks(domain, cfg.setting, cfg.n_test, np.random.default_rng([cfg.test_seed, 2]))
-    return train, val, test
+    from toil.rollout import disturb_tasks  # run-time disturbances meet the test tasks only
+
+    return train, val, disturb_tasks(domain, test, cfg.test_seed, cfg.max_steps)
 
 
 # -- train ----------------------------------------------------------------------------------------
@@ -500,6 +502,9 @@ def evaluate_main(argv: list[str]) -> dict:
     n_test = args.get("n_test", cfg.n_test)
     seed = args.get("seed", cfg.test_seed)
     tasks = sample_tasks(domain, cfg.setting, n_test, np.random.default_rng([seed, 2]))
+    from toil.rollout import disturb_tasks
+
+    tasks = disturb_tasks(domain, tasks, seed, cfg.max_steps)
     rollouts = evaluate_generator(generator, tasks, cfg.max_steps)
     metrics = {"algo": cfg.algo.name, "domain": domain.name, "setting": cfg.setting.name,
                "learner": cfg.learner.name, "test_seed": seed, "n_controllers": len(generator),

@@ -33,17 +33,45 @@ class StepResult:
 
 
 @dataclass(frozen=True)
+class Disturbance:
+    """One rollout's run-time disturbance realisation, drawn by a `RunTimeDisturbances` domain.
+
+    `start` (dx,): the state the episode starts in (instead of `Domain.x0`); `shocks` (H, ds):
+    row t is what step t of the rollout is disturbed with (`step_disturbed`); its meaning is the
+    domain's (documented in its disturbance module). Both finite, stored read-only.
+    """
+
+    start: np.ndarray
+    shocks: np.ndarray
+
+    def __post_init__(self):
+        start = np.array(self.start, dtype=float)
+        shocks = np.array(self.shocks, dtype=float)
+        if start.ndim != 1 or shocks.ndim != 2:
+            raise ValueError(f"a disturbance needs start (dx,) and shocks (H, ds), got {start.shape}, {shocks.shape}")
+        if not (np.all(np.isfinite(start)) and np.all(np.isfinite(shocks))):
+            raise ValueError("a disturbance's start and shocks must be finite")
+        for name, arr in (("start", start), ("shocks", shocks)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+
+@dataclass(frozen=True)
 class Task:
     """One problem instance: the true dynamics parameters and what the policy conditions on.
 
     In the partially observable setting `posterior_samples` holds the M draws from
     P(alpha | o) that a robust oracle optimizes over (Eqn. 3); `params` is the one alpha
     the instance is simulated with, and only `condition` (= o) reaches the policy.
+    `disturbance`: the run-time disturbances this instance is executed under (test tasks of a
+    run with `domain.disturbance.level` > 0; toil/rollout.py applies them), else None. No
+    oracle sees it: oracles plan with the undisturbed dynamics.
     """
 
     params: np.ndarray  # true dynamics parameters used in simulation
     condition: np.ndarray  # what the policy sees: alpha (observable) or the observation (partial)
     posterior_samples: np.ndarray | None = None  # (M, n_params) for the robust oracle, or None
+    disturbance: Disturbance | None = None
 
     def __post_init__(self):
         samples = self.posterior_samples
@@ -289,9 +317,45 @@ class Draws3D(JudgesPlans, Protocol):
         """The static 3-D world: named primitives."""
 
 
+@runtime_checkable
+class RunTimeDisturbances(Protocol):
+    """Disturbances at run time (`domain.disturbance`, docs/robustness.md): what no plan expects.
+
+    `disturbance_level` (float >= 0) scales every disturbance of the domain (its per-kind
+    magnitudes are config keys with units, documented in its disturbance module); 0 means off,
+    and then nothing is drawn and every rollout is exactly the undisturbed one.
+    `shock_dim` (ds, an int >= 0): the width of a shock row.
+    `at_disturbance_level(level)` -> a domain of the same type with that level and everything
+    else equal (dynamics, judge, magnitudes); `at_disturbance_level(self.disturbance_level)`
+    behaves as this one.
+    `draw_disturbance(rng, max_steps)` -> a `Disturbance` with start (dx,) and shocks
+    (max_steps, ds), drawn from `rng` alone (same generator state, same realisation). Its
+    draws do not depend on the level (only their scale does), so levels share their random
+    numbers; at level 0, start == x0 and every shock is the zero (no-op) shock.
+    `step_disturbed(state, control, duration, params, shock (ds,))` -> `StepResult`: `step`
+    with the shock applied to the true dynamics (e.g. wind, actuator noise, friction), in
+    `step`'s vocabulary; with the zero shock it equals `step` bit for bit. A control that
+    `step` accepts is never made invalid by the shock (noise saturates at the limits).
+    Nothing of this reaches an oracle: its answers never depend on `domain.disturbance`.
+    """
+
+    disturbance_level: float
+    shock_dim: int
+
+    def at_disturbance_level(self, level: float):
+        """This domain with another disturbance level."""
+
+    def draw_disturbance(self, rng: np.random.Generator, max_steps: int) -> Disturbance:
+        """One rollout's realisation: start state and `max_steps` shock rows."""
+
+    def step_disturbed(self, state: np.ndarray, control: np.ndarray, duration: float,
+                       params: np.ndarray, shock: np.ndarray) -> StepResult:
+        """`step` under one shock row."""
+
+
 DOMAIN_CAPABILITIES = (PartiallyObservableDomain, JudgesPlans, BatchedStep, HotPath, FeedbackLaw,
                        SelectionDefaults, BandwidthCandidates, ControlBox, FeatureRowKernel, NamedStates,
-                       Draws2D, Draws3D)
+                       Draws2D, Draws3D, RunTimeDisturbances)
 
 
 # -- oracles ---------------------------------------------------------------------------------

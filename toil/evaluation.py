@@ -45,6 +45,8 @@ def save_rollouts(path: Path, domain, rollouts: list[Rollout], setting: str = "o
 
     `params` and its named columns are the true dynamics parameters each instance was
     simulated with; in the partial setting `observations (n, do)` is what the policy saw.
+    Under run-time disturbances `shocks (n, H, ds)` holds each step's shock row (the domain's
+    layout, docs/robustness.md) and `states[:, 0]` each episode's own start.
     """
     arrays = {
         "states": np.stack([r.states for r in rollouts]),
@@ -59,6 +61,10 @@ def save_rollouts(path: Path, domain, rollouts: list[Rollout], setting: str = "o
         "params": np.stack([r.params for r in rollouts]),
         "condition": np.stack([r.condition for r in rollouts]),
     }
+    if any(r.shocks is not None for r in rollouts):  # run-time disturbances (docs/robustness.md)
+        ds = next(r.shocks for r in rollouts if r.shocks is not None).shape[1]
+        arrays["shocks"] = np.stack([np.zeros((len(r.controls), ds)) if r.shocks is None else r.shocks
+                                     for r in rollouts])
     for i, name in enumerate(domain.param_names):  # one (n,) column per parameter, by name
         arrays[name] = arrays["params"][:, i]
     if setting == "partial":  # the condition is the observation o (never alpha)

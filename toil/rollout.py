@@ -4,6 +4,16 @@ Only the policy call is timed (`control_time_s`); simulation and judging are not
 Every verdict comes from the domain's simulator applied to the executed controls.
 `rollout_batch` runs B instances in lock step with one `act_batch` call per step for all
 of them; each instance's record equals what `rollout` gives it alone.
+
+Run-time disturbances (`domain.disturbance`, docs/robustness.md): a task that carries a
+`Disturbance` starts in its `start` state and every step is the domain's `step_disturbed` with
+that step's shock row, whatever the policy (TOIL, the table, online trajopt, DAgger, supervised:
+they all go through here), and the record keeps the shocks applied (`Rollout.shocks`), so a
+checker can replay the executed, disturbed controls. The realisations are drawn by
+`disturb_tasks` from each test task's own stream, numpy SeedSequence [test_seed,
+DISTURBANCE_STREAM = 8, instance index] (apart from the streams of toil/coverage.py's
+docstring and bench_policy's [seed, 7]), never from a generator an algorithm shares: every
+algorithm meets the same disturbances on the same instance.
 """
 
 from __future__ import annotations
@@ -13,17 +23,57 @@ from typing import Callable
 
 import numpy as np
 
-from toil.domain import BatchedStep, Task
+from dataclasses import replace
+
+from toil.domain import BatchedStep, RunTimeDisturbances, Task
 from toil.types import Rollout
+
+DISTURBANCE_STREAM = 8  # [test_seed, 8, instance]: the run-time disturbance of each test instance
 
 # policy(state, condition, step) -> (control, duration, selection or None)
 Policy = Callable[[np.ndarray, np.ndarray, int], tuple]
 
 
+def disturbance_on(domain) -> bool:
+    """Whether this domain disturbs its rollouts (the capability, at a level above 0)."""
+    return isinstance(domain, RunTimeDisturbances) and domain.disturbance_level > 0
+
+
+def disturb_tasks(domain, tasks: list[Task], seed: int, max_steps: int) -> list[Task]:
+    """The tasks with their run-time disturbance realisations (instance i from the stream
+    [seed, DISTURBANCE_STREAM, i]); the tasks themselves when the domain disturbs nothing."""
+    if not disturbance_on(domain):
+        return list(tasks)
+    return [replace(t, disturbance=domain.draw_disturbance(
+        np.random.default_rng([int(seed), DISTURBANCE_STREAM, i]), int(max_steps))) for i, t in enumerate(tasks)]
+
+
+def start_state(domain, task: Task) -> np.ndarray:
+    """Where the task's episode starts: its disturbance's start, else the domain's x0 (an online
+    planner plans from here: it observes the state it starts in)."""
+    return np.asarray(domain.x0 if task.disturbance is None else task.disturbance.start, dtype=float)
+
+
+def _shocks_for(task: Task, max_steps: int):
+    d = task.disturbance
+    if d is None:
+        return None
+    if len(d.shocks) < max_steps:
+        raise ValueError(f"the task's disturbance has {len(d.shocks)} shock rows, the rollout {max_steps} steps")
+    return d.shocks
+
+
+def _step(domain, x, u, dt, task, shocks, t):
+    if shocks is None:
+        return domain.step(x, u, dt, task.params)
+    return domain.step_disturbed(x, u, dt, task.params, shocks[t])
+
+
 def rollout(domain, policy: Policy, task: Task, max_steps: int, x0=None,
             record_scores: bool = False) -> Rollout:
-    x = np.asarray(domain.x0 if x0 is None else x0, dtype=float)
+    x = start_state(domain, task) if x0 is None else np.asarray(x0, dtype=float)
     H, du = int(max_steps), domain.control_dim
+    shocks = _shocks_for(task, H)
     states = np.repeat(x[None], H + 1, axis=0)
     controls = np.zeros((H, du))
     durations = np.zeros(H)
@@ -37,7 +87,7 @@ def rollout(domain, policy: Policy, task: Task, max_steps: int, x0=None,
         control_time += time.perf_counter() - t0
         if u is None:  # the policy has nothing more to do (an open-loop plan ran out)
             break
-        result = domain.step(x, u, dt, task.params)
+        result = _step(domain, x, u, dt, task, shocks, t)
         controls[t], durations[t] = u, dt
         if selection is not None:
             selected[t], covered[t] = selection.index, selection.covered
@@ -58,7 +108,16 @@ def rollout(domain, policy: Policy, task: Task, max_steps: int, x0=None,
     return Rollout(states=states, controls=controls, durations=durations, selected=selected,
                    covered=covered, success=outcome == "goal", outcome=outcome, n_steps=n_steps,
                    control_time_s=control_time, params=np.asarray(task.params),
-                   condition=np.asarray(task.condition), mmd=mmd)
+                   condition=np.asarray(task.condition), mmd=mmd, shocks=_applied(shocks, H, n_steps))
+
+
+def _applied(shocks, H: int, n_steps: int):
+    """The shock rows the steps that ran met, zero rows after the episode ended."""
+    if shocks is None:
+        return None
+    out = np.zeros((H, shocks.shape[1]))
+    out[:n_steps] = shocks[:n_steps]
+    return out
 
 
 def generator_policy(generator, record_scores: bool = False) -> Policy:
@@ -90,14 +149,19 @@ def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None)
     """
     generator.prepare()
     B, H, du = len(tasks), int(max_steps), domain.control_dim
-    x = np.repeat(np.asarray(domain.x0 if x0 is None else x0, dtype=float)[None], B, axis=0)
+    if x0 is None:
+        x = np.stack([start_state(domain, t) for t in tasks]) if B else np.zeros((0, domain.state_dim))
+    else:
+        x = np.repeat(np.asarray(x0, dtype=float)[None], B, axis=0)
+    shocks = [_shocks_for(t, H) for t in tasks]
+    disturbed = any(s is not None for s in shocks)
     conds = np.array([np.asarray(t.condition, float) for t in tasks]).reshape(B, -1)
     states = np.repeat(x[:, None], H + 1, axis=1)
     controls, durations = np.zeros((B, H, du)), np.zeros((B, H))
     selected, covered = np.full((B, H), -1, dtype=np.int64), np.zeros((B, H), dtype=bool)
     outcome, n_steps, control_time = ["timeout"] * B, np.zeros(B, np.int64), np.zeros(B)
     active = np.arange(B)
-    step_many = domain.step_many if isinstance(domain, BatchedStep) else None
+    step_many = domain.step_many if isinstance(domain, BatchedStep) and not disturbed else None
     memories = [generator.new_memory() for _ in range(B)] if generator.rule.stateful else None
     for t in range(H):
         if not len(active):
@@ -111,7 +175,7 @@ def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None)
         if step_many is not None:
             results = step_many(x[active], U, DT, [tasks[i].params for i in active])
         else:
-            results = [domain.step(x[i], U[r], DT[r], tasks[i].params) for r, i in enumerate(active)]
+            results = [_step(domain, x[i], U[r], DT[r], tasks[i], shocks[i], t) for r, i in enumerate(active)]
         still = []
         for r, (i, result) in enumerate(zip(active, results)):
             controls[i, t], durations[i, t] = U[r], DT[r]
@@ -127,7 +191,8 @@ def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None)
     return [Rollout(states=states[i], controls=controls[i], durations=durations[i], selected=selected[i],
                     covered=covered[i], success=outcome[i] == "goal", outcome=outcome[i],
                     n_steps=int(n_steps[i]), control_time_s=float(control_time[i]),
-                    params=np.asarray(tasks[i].params), condition=np.asarray(tasks[i].condition))
+                    params=np.asarray(tasks[i].params), condition=np.asarray(tasks[i].condition),
+                    shocks=_applied(shocks[i], H, int(n_steps[i])))
             for i in range(B)]
 
 

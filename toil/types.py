@@ -156,11 +156,16 @@ class Rollout:
     params: np.ndarray
     condition: np.ndarray
     mmd: np.ndarray | None = None  # (H, K) MMD scores of each step, when recorded
+    # (H, ds) the run-time disturbance applied at each step (toil/domain.py RunTimeDisturbances;
+    # zero rows after the episode ended), None for an undisturbed rollout; states[0] is its start
+    shocks: np.ndarray | None = None
 
     def __post_init__(self):
         H = len(self.controls)
         if len(self.states) != H + 1:
             raise ValueError(f"rollout states must have {H + 1} rows, got {len(self.states)}")
+        if self.shocks is not None and (np.ndim(self.shocks) != 2 or len(self.shocks) != H):
+            raise ValueError(f"rollout shocks must be (H={H}, ds), got {np.shape(self.shocks)}")
         for name in ("durations", "selected", "covered"):
             if len(getattr(self, name)) != H:
                 raise ValueError(f"rollout {name} must have {H} rows, got {len(getattr(self, name))}")

@@ -22,3 +22,10 @@ mass_range: [0.5, 2.0]          # o = m ~ U(mass_range), relative to a unit-mass
 partial_speed: 15.0             # speed is fixed (known) in the partial setting
 gain_scale: 1.0                 # median gain of a unit-mass airframe
 gain_log_std: 0.25              # gain | m ~ LogNormal(median gain_scale / m, this log-std)
+# run-time disturbances (docs/robustness.md; domains/airplane/disturbance.py): off at level 0, the paper's setting
+disturbance:
+  level: 0.0                    # scales every magnitude below (dimensionless); scripts/robustness.py sweeps it
+  wind_std: 1.0                 # m/s: the rollout's steady wind, per component, at level 1
+  gust_std: 1.0                 # m/s: the per-step gust (AR(1), held over a step), per component, at level 1
+  gust_correlation: 0.8         # the gust's AR(1) coefficient from one step to the next, in [0, 1)
+  actuator_std: 0.3             # units of u: noise on each step's control (saturated at u_max), at level 1

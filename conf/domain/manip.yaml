@@ -30,3 +30,10 @@ selection:               # TOIL's selection variant here, chosen on development 
   progress: true         # a kept controller's knot advances along its plan (paper: nearest knot by state)
   knot_query: true       # a forest / MLP feed-forward is queried at its knot, so it advances too
   fallback: nearest_knot # when nothing covers (step 0: the home state, where no kernel window reaches): the nearest knot's controller (paper: least MMD)
+disturbance:             # run-time disturbances (docs/robustness.md; domains/manip/disturbance.py): off at level 0, the paper's setting
+  level: 0.0             # scales every magnitude below (dimensionless); scripts/robustness.py sweeps it
+  pose_std: 0.01         # m: the cylinder starts offset by this per planar component, at level 1
+  yaw_std: 0.3           # rad: ... and turned about its axis by this, at level 1
+  palm_noise: 0.002      # m: each knot's palm slide targets are offset by this noise (clipped to the ranges), at level 1
+  joint_noise: 0.02      # rad: ... and its 11 hinge targets by this, at level 1
+  friction_log_std: 0.15 # finger and table friction each x exp(this x N(0, 1)) per rollout, at level 1

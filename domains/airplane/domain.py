@@ -26,6 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from domains.airplane import dynamics
+from domains.airplane.disturbance import AirplaneDisturbanceConfig, AirplaneDisturbances
 from toil.domain import StepResult, Task
 from toil.errors import ConfigError
 
@@ -50,7 +51,7 @@ def _positive(key: str, value) -> float:
     return number
 
 
-class AirplaneDomain:
+class AirplaneDomain(AirplaneDisturbances):
     """Airplane: speed is alpha when observable; the gain is alpha, mass is o, when partial."""
 
     name = "airplane"
@@ -65,7 +66,8 @@ class AirplaneDomain:
                  obstacles=(), speed_range=(5.0, 30.0), gain=1.0, u_max=3.0,
                  thetadot_max=1.5, max_substep=0.05, dt_clip=(0.5, 1.5),
                  lqr_q=(1.0, 1.0, 10.0, 1.0), lqr_r=(1.0, 10.0), lqr_qf=(100.0, 100.0, 10.0, 1.0),
-                 mass_range=(0.5, 2.0), partial_speed=15.0, gain_scale=1.0, gain_log_std=0.25):
+                 mass_range=(0.5, 2.0), partial_speed=15.0, gain_scale=1.0, gain_log_std=0.25,
+                 disturbance=None):
         start = _vector("domain.start", start, (2, 3, 4))
         self.x0 = np.concatenate([start, np.zeros(4 - len(start))])
         self.goal = _vector("domain.goal", goal, (2,))
@@ -90,6 +92,8 @@ class AirplaneDomain:
         self.partial_speed = _positive("domain.partial_speed", partial_speed)
         self.gain_scale = _positive("domain.gain_scale", gain_scale)
         self.gain_log_std = self._validate_spread("domain.gain_log_std", gain_log_std)
+        # run-time disturbances (off at level 0): domains/airplane/disturbance.py
+        self.disturbance = AirplaneDisturbanceConfig.from_config(disturbance)
 
     # -- validation -------------------------------------------------------------------
     @staticmethod

@@ -13,12 +13,16 @@ import math
 import numpy as np
 
 
-def derivative(states: np.ndarray, u: np.ndarray, v: np.ndarray, gain: np.ndarray) -> np.ndarray:
-    """Time derivative of a batch of states (..., 4)."""
+def derivative(states: np.ndarray, u: np.ndarray, v: np.ndarray, gain: np.ndarray, wind=None) -> np.ndarray:
+    """Time derivative of a batch of states (..., 4); `wind` (..., 2) m/s, when given, is added to
+    the ground velocity (run-time disturbances, domains/airplane/disturbance.py)."""
     theta = states[..., 2]
     out = np.empty_like(states)
     out[..., 0] = -v * np.sin(theta)
     out[..., 1] = v * np.cos(theta)
+    if wind is not None:
+        out[..., 0] += wind[..., 0]
+        out[..., 1] += wind[..., 1]
     out[..., 2] = states[..., 3]
     out[..., 3] = gain * u
     return out
@@ -30,20 +34,23 @@ def n_substeps(duration: float, max_substep: float) -> int:
 
 
 def integrate(states: np.ndarray, u: np.ndarray, durations: np.ndarray, v: np.ndarray,
-              gain: np.ndarray, n_sub: int) -> np.ndarray:
-    """RK4 over one held control for a batch; returns every substep point (n_sub + 1, B, 4)."""
+              gain: np.ndarray, n_sub: int, wind=None) -> np.ndarray:
+    """RK4 over one held control for a batch; returns every substep point (n_sub + 1, B, 4).
+    `wind` (2,) or (B, 2) m/s, held over the step like the control: see `derivative`."""
     x = np.array(states, dtype=float, ndmin=2)
     u = np.broadcast_to(np.asarray(u, dtype=float), x.shape[:1])
     v = np.broadcast_to(np.asarray(v, dtype=float), x.shape[:1])
     gain = np.broadcast_to(np.asarray(gain, dtype=float), x.shape[:1])
+    if wind is not None:
+        wind = np.broadcast_to(np.asarray(wind, dtype=float), x.shape[:1] + (2,))
     h = (np.broadcast_to(np.asarray(durations, dtype=float), x.shape[:1]) / n_sub)[:, None]
     points = np.empty((n_sub + 1,) + x.shape)
     points[0] = x
     for i in range(n_sub):
-        k1 = derivative(x, u, v, gain)
-        k2 = derivative(x + 0.5 * h * k1, u, v, gain)
-        k3 = derivative(x + 0.5 * h * k2, u, v, gain)
-        k4 = derivative(x + h * k3, u, v, gain)
+        k1 = derivative(x, u, v, gain, wind)
+        k2 = derivative(x + 0.5 * h * k1, u, v, gain, wind)
+        k3 = derivative(x + 0.5 * h * k2, u, v, gain, wind)
+        k4 = derivative(x + h * k3, u, v, gain, wind)
         x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         points[i + 1] = x
     return points

@@ -22,6 +22,7 @@ import math
 import numpy as np
 
 from domains.manip import judge as judging
+from domains.manip.disturbance import HandDisturbanceConfig, HandDisturbances
 from domains.manip.model import (CTRL, N_HAND, NV, OBJ_LINVEL, OBJ_POS, OBJ_QUAT, PLAIN_FEATURES, STATE_DIM,
                                  STATE_NAMES, TIP_SITES, HandGeometry, ModelCache, Simulator, model_xml, ramp_controls)
 from domains.manip.plans import Scene
@@ -54,7 +55,7 @@ def _pair(key, value, lo=0.0) -> tuple[float, float]:
     return a, b
 
 
-class ManipDomain:
+class ManipDomain(HandDisturbances):
     name = "manip"
     state_dim = STATE_DIM
     control_dim = N_HAND
@@ -66,7 +67,7 @@ class ManipDomain:
                  radius_range=(0.03, 0.04), length_range=(0.13, 0.17), dt_range=(0.02, 1.0),
                  tolerances=None, hand=None, feedback_gain=0.0, fixed_com=None, n_threads=2,
                  posterior_clip=0.85, com_clip=0.95, selection=None, bandwidth_candidates=None,
-                 fingertip_features=False, hold_s=1.0):
+                 fingertip_features=False, hold_s=1.0, disturbance=None):
         self.radius = _number("domain.radius", radius, 0.0, 0.06)
         self.length = _number("domain.length", length, 0.0, 0.2)
         self.mass = _number("domain.mass", mass, 0.0, 5.0)
@@ -89,6 +90,8 @@ class ManipDomain:
         # a goal counts only if the cylinder stays there while the hand keeps its last target this long
         self.hold_s = _number("domain.hold_s", hold_s, 0.0, 10.0, strict_lo=False)
         self.selection = self._validate_selection(selection)
+        # run-time disturbances (off at level 0): domains/manip/disturbance.py
+        self.disturbance = HandDisturbanceConfig.from_config(disturbance)
         self.bandwidth_candidates = self._validate_candidates(bandwidth_candidates)
         if not isinstance(fingertip_features, bool):
             raise ConfigError("domain.fingertip_features", fingertip_features, "expected true or false")
@@ -219,11 +222,12 @@ class ManipDomain:
     def n_substeps(self, duration: float) -> int:
         return max(1, int(round(float(duration) / self.hand.timestep)))
 
-    def simulate(self, params_list, states, targets, durations):
+    def simulate(self, params_list, states, targets, durations, models=None):
         """Execute knot plans: B start states, targets (B, K, 14), durations (B, K) -> fine path.
 
         Plans of different lengths are padded by holding their last target; returns states
-        (B, T, 55), sensors (B, T, 12), reset flags (B,), and per-plan knot-end step indices."""
+        (B, T, 55), sensors (B, T, 12), reset flags (B,), and per-plan knot-end step indices.
+        `models`: B compiled models instead of each instance's own (run-time disturbances)."""
         states = np.atleast_2d(states)
         targets = np.asarray(targets, float).reshape(len(states), -1, N_HAND)
         durations = np.asarray(durations, float).reshape(len(states), -1)
@@ -234,7 +238,8 @@ class ManipDomain:
             ramp = ramp_controls(states[b, CTRL], targets[b], steps[b])
             controls[b, :len(ramp)] = ramp
             controls[b, len(ramp):] = targets[b, -1]
-        models = [self.model_for(p) for p in np.atleast_2d(params_list)]
+        if models is None:
+            models = [self.model_for(p) for p in np.atleast_2d(params_list)]
         fine, sensors, reset = self.sim.run(models, states, controls)
         return fine, sensors, reset, np.cumsum(steps, axis=1) - 1
 
@@ -242,7 +247,7 @@ class ManipDomain:
         """Physics steps of the hold after a knot at the goal (0: no hold)."""
         return self.n_substeps(self.hold_s) if self.hold_s > 0 else 0
 
-    def hold_verdicts(self, knot_states, params_list) -> list[str]:
+    def hold_verdicts(self, knot_states, params_list, models=None) -> list[str]:
         """The success test's hold, for B knot-end states at the goal: from each, the hand keeps
         its servo target (the state's last target) for `hold_s` seconds; "goal" where nothing is
         violated meanwhile and the cylinder is still at the goal, upright and at rest, at the
@@ -252,7 +257,8 @@ class ManipDomain:
         if n == 0 or not len(knot_states):
             return ["goal"] * len(knot_states)
         controls = np.repeat(knot_states[:, None, CTRL], n, axis=1)
-        models = [self.model_for(p) for p in np.atleast_2d(params_list)]
+        if models is None:  # else B compiled models instead of each instance's own (run-time disturbances)
+            models = [self.model_for(p) for p in np.atleast_2d(params_list)]
         fine, sensors, reset = self.sim.run(models, knot_states, controls)
         return [judging.hold_verdict(fine[b], sensors[b], reset[b], self.goal, self.tol, self.hand.table_half)
                 for b in range(len(knot_states))]

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from string import Template
 
@@ -83,15 +83,21 @@ class ModelCache:
         self._models: OrderedDict = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(self, radius: float, length: float, com):
+    def get(self, radius: float, length: float, com, friction_scale=(1.0, 1.0)):
+        """`friction_scale` (finger, table) multiplies the hand's two friction coefficients (run-time
+        disturbances, domains/manip/disturbance.py); (1, 1) is the configured model itself."""
         import mujoco
 
-        key = (float(radius), float(length), *map(float, com))
+        scale = tuple(float(f) for f in friction_scale)
+        key = (float(radius), float(length), *map(float, com)) + (() if scale == (1.0, 1.0) else scale)
         with self._lock:
             if key in self._models:
                 self._models.move_to_end(key)
                 return self._models[key]
-        model = mujoco.MjModel.from_xml_string(model_xml(radius, length, com, self.mass, self.goal, self.hand))
+        hand = self.hand if scale == (1.0, 1.0) else replace(
+            self.hand, finger_friction=self.hand.finger_friction * scale[0],
+            table_friction=self.hand.table_friction * scale[1])
+        model = mujoco.MjModel.from_xml_string(model_xml(radius, length, com, self.mass, self.goal, hand))
         with self._lock:
             self._models[key] = model
             while len(self._models) > self.max_size:

@@ -1,4 +1,5 @@
-"""Online trajectory optimization: solve from x0 for each test task and execute the plan.
+"""Online trajectory optimization: solve from the start state (x0, or a disturbed task's own
+start) for each test task and execute the plan.
 
 The plan is executed open loop through the same simulator that judges every method; a
 solve that fails (or whose plan fails when re-simulated) is a failed test instance.
@@ -10,7 +11,7 @@ from __future__ import annotations
 import time
 
 from toil.progress import Progress
-from toil.rollout import plan_policy, rollout
+from toil.rollout import plan_policy, rollout, start_state
 from toil.types import Rollout
 
 
@@ -19,7 +20,7 @@ def run_trajopt(domain, ledger, tasks, max_steps: int) -> list[Rollout]:
     with Progress("online oracle calls", total=len(tasks)) as bar:
         for i, task in enumerate(tasks):
             t0 = time.perf_counter()
-            plan = ledger.solve(domain.x0, task, "online", local=True, task_index=i)
+            plan = ledger.solve(start_state(domain, task), task, "online", local=True, task_index=i)
             solve_time = time.perf_counter() - t0
             if plan:
                 r = rollout(domain, plan_policy(plan.controls, plan.durations), task, max_steps)
