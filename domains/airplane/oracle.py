@@ -15,6 +15,14 @@ instead: one shared control sequence and knot durations, one state trajectory pe
 sample, every constraint per sample, the cost averaged over samples. It is built once
 per sample count M and warm-started from the nominal (mean-parameter) solution; the plan
 must pass re-simulation under every sample, else the call is an `OracleFailure`.
+
+When no plan is robust to all M samples (`robust_max_dropped` > 0), the call falls back to
+the scenario approach with discarded constraints: it drops the most extreme gains (the most
+sluggish first, the sample that usually makes the shared controls infeasible), at most
+`robust_max_dropped` of them, and returns the plan robust to the rest; the dropped samples
+are named in `info["dropped_samples"]`, and local trajectories exist only for the kept ones.
+`robust_u_margin` < 1 bounds the robust plan's controls to that fraction of `u_max`, so a
+feedback law around it keeps authority to correct for the hidden gain.
 """
 
 from __future__ import annotations
@@ -40,10 +48,11 @@ class AirplaneOracle:
                  time_bounds: tuple[float, float] = (0.9, 1.6), n_retries: int = 2,
                  retry_bulge: float = 8.0, max_iter: int = 1000, max_cpu_time: float = 10.0,
                  robust_samples: int | None = None, robust_goal_softness: float = 0.1,
-                 robust_goal_window: int = 8, robust_max_iter: int = 400):
+                 robust_goal_window: int = 8, robust_max_iter: int = 400, robust_max_dropped: int = 0,
+                 robust_u_margin: float = 1.0):
         for key, value, lo in (("n_knots", n_knots, 3), ("substeps", substeps, 1), ("n_retries", n_retries, 0),
                                ("max_iter", max_iter, 1), ("robust_goal_window", robust_goal_window, 1),
-                               ("robust_max_iter", robust_max_iter, 1)):
+                               ("robust_max_iter", robust_max_iter, 1), ("robust_max_dropped", robust_max_dropped, 0)):
             if isinstance(value, bool) or not isinstance(value, int) or value < lo:
                 raise ConfigError(f"oracle.{key}", value, f"expected an integer >= {lo}")
         for key, value in (("obstacle_margin", obstacle_margin), ("w_clear", w_clear)):
@@ -60,6 +69,8 @@ class AirplaneOracle:
         if not (isinstance(robust_goal_softness, (int, float)) and math.isfinite(robust_goal_softness)
                 and robust_goal_softness > 0):
             raise ConfigError("oracle.robust_goal_softness", robust_goal_softness, "expected a positive number")
+        if not (isinstance(robust_u_margin, (int, float)) and 0 < robust_u_margin <= 1):
+            raise ConfigError("oracle.robust_u_margin", robust_u_margin, "expected a number in (0, 1]")
         if len(time_bounds) != 2 or not 0 < time_bounds[0] < time_bounds[1]:
             raise ConfigError("oracle.time_bounds", list(time_bounds), "expected [lo, hi] with 0 < lo < hi")
         self.domain = domain
@@ -69,7 +80,8 @@ class AirplaneOracle:
                          "time_bounds": tuple(time_bounds), "n_retries": n_retries, "retry_bulge": retry_bulge,
                          "max_iter": max_iter, "max_cpu_time": max_cpu_time, "robust_samples": robust_samples,
                          "robust_goal_softness": robust_goal_softness, "robust_goal_window": robust_goal_window,
-                         "robust_max_iter": robust_max_iter}
+                         "robust_max_iter": robust_max_iter,
+                         "robust_max_dropped": robust_max_dropped, "robust_u_margin": robust_u_margin}
         self.n_intervals = int(n_knots) - 1
         self.substeps = int(substeps)
         self.obstacle_margin = float(obstacle_margin)
@@ -85,6 +97,8 @@ class AirplaneOracle:
         self.robust_goal_softness = float(robust_goal_softness)
         self.robust_goal_window = min(int(robust_goal_window), self.n_intervals)
         self.robust_max_iter = int(robust_max_iter)
+        self.robust_max_dropped = int(robust_max_dropped)
+        self.robust_u_margin = float(robust_u_margin)
         t0 = time.perf_counter()
         self._build()
         self.build_time_s = time.perf_counter() - t0
@@ -333,6 +347,7 @@ class AirplaneOracle:
     # -- robust solve (Eqn. 3) ------------------------------------------------------------
     def _robust_bounds(self, x0, T_range, n_samples: int):
         d = self.domain
+        u_bound = self.robust_u_margin * d.u_max
         free = (np.array([-np.inf, -np.inf, -np.inf, -d.thetadot_max]),
                 np.array([np.inf, np.inf, np.inf, d.thetadot_max]))
         lbx, ubx = [np.array([T_range[0]])], [np.array([T_range[1]])]
@@ -341,8 +356,8 @@ class AirplaneOracle:
             lbx += [lo] * n_samples
             ubx += [hi] * n_samples
             if k < self.n_intervals:
-                lbx.append(np.array([-d.u_max]))
-                ubx.append(np.array([d.u_max]))
+                lbx.append(np.array([-u_bound]))
+                ubx.append(np.array([u_bound]))
         return np.concatenate(lbx), np.concatenate(ubx)
 
     def _pack_robust(self, T, sample_states, U) -> np.ndarray:
@@ -362,7 +377,7 @@ class AirplaneOracle:
     def _robust_warm_start(self, x0, nominal_sol, samples) -> np.ndarray:
         """The nominal solution's T and controls; each sample's states simulated under them."""
         T, _, U = self._unpack(np.asarray(nominal_sol["x"]).ravel())
-        U = np.clip(U, -self.domain.u_max, self.domain.u_max)
+        U = np.clip(U, -self.robust_u_margin * self.domain.u_max, self.robust_u_margin * self.domain.u_max)
         durations = np.full(self.n_intervals, T / self.n_intervals)
         states = np.stack([self.domain.judge_plan(x0, U[:, None], durations, s)[2] for s in samples])
         if states.shape[1] != self.n_intervals + 1:  # judge_plan rejected the plan: copy x0
@@ -373,59 +388,82 @@ class AirplaneOracle:
         """Re-simulate the shared plan under every sample with the fine simulator."""
         return [self.domain.judge_plan(x0, U[:, None], durations, s) for s in samples]
 
+    def sample_subsets(self, samples) -> list[np.ndarray]:
+        """Indices of the sample sets a robust solve tries, in order: all M, then (up to
+        `robust_max_dropped`) with the most extreme gains dropped, the most sluggish first."""
+        order = np.argsort(np.asarray(samples, float)[:, 1], kind="stable")
+        M = len(order)
+        subsets = [np.arange(M)]
+        for k in range(1, min(self.robust_max_dropped, M - 1) + 1):
+            for low in range(k, -1, -1):  # drop `low` smallest gains and `k - low` largest
+                subsets.append(np.sort(order[low:M - (k - low)]))
+        return subsets
+
     def solve_robust(self, x0, task: Task):
         """Eqn. 3: one control sequence (and knot durations) for all posterior samples.
 
         Warm-started from the nominal solution (the single-sample NLP at the samples'
         mean parameters). The plan is accepted only if, re-simulated with the fine
-        simulator, it reaches the goal without collision under every sample. The
-        returned states are the plan simulated under `task.params`, the parameters the
-        task is simulated with (one of the samples in `setting=partial`), so a local
-        controller fit to it tracks what the plan really does there; every sample's
-        states are in `info["sample_states"]`.
+        simulator, it reaches the goal without collision under every sample it was
+        solved for (all of them, or the subset left by `sample_subsets` once the full
+        set has failed from the straight initial guess). The returned states are the plan
+        simulated under `task.params`, the parameters the task is simulated with (one
+        of the samples in `setting=partial`), so a local controller fit to it tracks
+        what the plan really does there; every kept sample's states are in
+        `info["sample_states"]`, those samples in `info["posterior_samples"]`.
         """
         x0 = np.asarray(x0, dtype=float)
-        samples = np.asarray(task.posterior_samples, dtype=float)
+        all_samples = np.asarray(task.posterior_samples, dtype=float)
         params = np.asarray(task.params, dtype=float)
-        problem = self.robust_problem(len(samples))
-        nominal = samples.mean(axis=0)
+        nominal = all_samples.mean(axis=0)
         nominal_T = self._time_range(x0, float(nominal[0]))
         lbx_nom, ubx_nom = self._bounds(x0, nominal_T)
-        ranges = [self._time_range(x0, float(v)) for v in samples[:, 0]]
-        lbx, ubx = self._robust_bounds(x0, (max(r[0] for r in ranges), max(r[1] for r in ranges)), len(samples))
+        ranges = [self._time_range(x0, float(v)) for v in all_samples[:, 0]]
+        T_range = (max(r[0] for r in ranges), max(r[1] for r in ranges))
         attempts, t_start = [], time.perf_counter()
+        u_bound = self.robust_u_margin * self.domain.u_max
+        # every sample set from the straight initial guess, then the full set from the bent
+        # ones: a bent guess rescued no robust solve from x0 that the straight one could not
+        # (development instances, test_seed=1), and a call that fails costs every attempt
         for bulge in self._bulges():
             nominal_attempt, nominal_sol = self._solve_nominal_nlp(x0, nominal, nominal_T, lbx_nom, ubx_nom, bulge)
-            attempt = {"bulge": bulge, "nominal_status": nominal_attempt["status"],
-                       "nominal_solve_time_s": nominal_attempt["solve_time_s"]}
-            attempts.append(attempt)
-            if nominal_sol is None:
-                attempt["status"] = "nominal: " + nominal_attempt["status"]
-                continue
-            sol = self._robust_nlp(problem, self._robust_warm_start(x0, nominal_sol, samples), lbx, ubx,
-                                   samples, attempt)
-            if sol is None:
-                continue
-            T, _, U = self._unpack_robust(np.asarray(sol["x"]).ravel(), len(samples))
-            U = np.clip(U, -self.domain.u_max, self.domain.u_max)
-            durations = np.full(self.n_intervals, T / self.n_intervals)
-            checks = self._verify_on_samples(x0, U, durations, samples)
-            attempt["sample_verdicts"] = [c[0] for c in checks]
-            failed = [i for i, c in enumerate(checks) if c[0] != "goal"]
-            if failed:
-                attempt["status"] = (f"shared controls fail on sample {failed[0]} "
-                                     f"({checks[failed[0]][0] or 'no goal'}) when re-simulated")
-                continue
-            verdict, _, knots = self.domain.judge_plan(x0, U[:, None], durations, params)
-            info = {"status": attempt["status"], "cost": float(sol["f"]), "attempts": attempts, "robust": True,
-                    "verdict": verdict, "posterior_samples": samples,
-                    "sample_states": np.stack([c[2] for c in checks]),
-                    "solve_time_s": time.perf_counter() - t_start}
-            return Trajectory(states=knots, controls=U[:, None], durations=durations, params=params,
-                              condition=np.asarray(task.condition, float), info=info)
-        return OracleFailure(reason=f"no robust plan for {len(samples)} samples after {len(attempts)} attempts "
+            nominal_status, nominal_time = nominal_attempt["status"], nominal_attempt["solve_time_s"]
+            subsets = self.sample_subsets(all_samples) if bulge == 0.0 else [np.arange(len(all_samples))]
+            for keep in subsets:
+                samples = all_samples[keep]
+                problem = self.robust_problem(len(samples))
+                lbx, ubx = self._robust_bounds(x0, T_range, len(samples))
+                attempt = {"bulge": bulge, "samples": keep.tolist(), "nominal_status": nominal_status,
+                           "nominal_solve_time_s": nominal_time}
+                attempts.append(attempt)
+                if nominal_sol is None:
+                    attempt["status"] = "nominal: " + nominal_status
+                    break
+                sol = self._robust_nlp(problem, self._robust_warm_start(x0, nominal_sol, samples), lbx, ubx,
+                                       samples, attempt)
+                if sol is None:
+                    continue
+                T, _, U = self._unpack_robust(np.asarray(sol["x"]).ravel(), len(samples))
+                U = np.clip(U, -u_bound, u_bound)
+                durations = np.full(self.n_intervals, T / self.n_intervals)
+                checks = self._verify_on_samples(x0, U, durations, samples)
+                attempt["sample_verdicts"] = [c[0] for c in checks]
+                failed = [i for i, c in enumerate(checks) if c[0] != "goal"]
+                if failed:
+                    attempt["status"] = (f"shared controls fail on sample {int(keep[failed[0]])} "
+                                         f"({checks[failed[0]][0] or 'no goal'}) when re-simulated")
+                    continue
+                verdict, _, knots = self.domain.judge_plan(x0, U[:, None], durations, params)
+                dropped = sorted(set(range(len(all_samples))) - set(keep.tolist()))
+                info = {"status": attempt["status"], "cost": float(sol["f"]), "attempts": attempts, "robust": True,
+                        "verdict": verdict, "posterior_samples": samples, "dropped_samples": dropped,
+                        "sample_states": np.stack([c[2] for c in checks]),
+                        "solve_time_s": time.perf_counter() - t_start}
+                return Trajectory(states=knots, controls=U[:, None], durations=durations, params=params,
+                                  condition=np.asarray(task.condition, float), info=info)
+        return OracleFailure(reason=f"no robust plan for {len(all_samples)} samples after {len(attempts)} attempts "
                                     f"(last: {attempts[-1]['status']})",
-                             info={"attempts": attempts, "robust": True, "posterior_samples": samples,
+                             info={"attempts": attempts, "robust": True, "posterior_samples": all_samples,
                                    "solve_time_s": time.perf_counter() - t_start})
 
     def _robust_nlp(self, problem, warm_start, lbx, ubx, samples, attempt):
