@@ -33,10 +33,17 @@ from numba import njit, types
 from numba.extending import overload
 
 from toil.domain import ControlBox, FeatureRowKernel, HotPath
+from toil.selection_index import INDEX_MIN_CONTROLLERS, build_selection_index
 from toil.types import HotPathSpec  # the record lives with the other records; re-exported here
 
 KIND_CODES = {"mmd": 0, "knn": 1}
 _COVER_TOL = 1e-12  # the reference path's `score <= threshold + 1e-12`
+# a bound's squared MMD is lowered by this before its square root: rounding in 1 - 2 m + G is
+# far smaller, and near a score of 0 a relative slack on the root alone would not cover it
+_SQUARED_SLACK = 1e-12
+# a kernel value exp(-x) with x >= _FAR is bounded by _EXP_FAR (>= exp(-_FAR)) without an exp
+_FAR = 30.0
+_EXP_FAR = math.exp(-_FAR) * (1.0 + 1e-9)
 
 
 def find_hot_path_spec(domain) -> HotPathSpec | None:
@@ -170,7 +177,7 @@ def _lower_bound(row, k, sel):
         g = lo - q if q < lo else (q - hi if q > hi else 0.0)
         s += g * g
     if sel[KIND] == 0:
-        v = 1.0 - 2.0 * math.exp(-sel[GAMMA] * s) + sel[GRAM][k]
+        v = 1.0 - 2.0 * math.exp(-sel[GAMMA] * s) + sel[GRAM][k] - _SQUARED_SLACK
         lb = math.sqrt(v) if v > 0.0 else 0.0
     else:
         lb = math.sqrt(s)
@@ -213,6 +220,233 @@ def _nearest_knot(row, k, sel):
         if s < best:
             best, j = s, i
     return j
+
+
+# -- the indexed selection (toil/selection_index.py builds the tree) --------------------------
+@njit(cache=True)
+def _heap_push(keys, items, n, key, item):
+    i = n
+    keys[i], items[i] = key, item
+    while i > 0:
+        parent = (i - 1) // 2
+        if keys[parent] <= keys[i]:
+            break
+        keys[parent], keys[i] = keys[i], keys[parent]
+        items[parent], items[i] = items[i], items[parent]
+        i = parent
+    return n + 1
+
+
+@njit(cache=True)
+def _heap_pop(keys, items, n):
+    """(key, item, new size) of the least key."""
+    key, item = keys[0], items[0]
+    n -= 1
+    keys[0], items[0] = keys[n], items[n]
+    i = 0
+    while True:
+        a, b, m = 2 * i + 1, 2 * i + 2, i
+        if a < n and keys[a] < keys[m]:
+            m = a
+        if b < n and keys[b] < keys[m]:
+            m = b
+        if m == i:
+            break
+        keys[m], keys[i] = keys[i], keys[m]
+        items[m], items[i] = items[i], items[m]
+        i = m
+    return key, item, n
+
+
+@njit(cache=True)
+def _env_d2(row, node, n_max, idx, out):
+    """out[i] = squared distance from the row to the box of knot position i of a node."""
+    center, half = idx[2], idx[3]
+    for i in range(n_max):
+        out[i] = 0.0
+    for j in range(row.shape[0]):  # positions innermost: contiguous, so the loop vectorizes
+        q, c, h = row[j], center[node, j], half[node, j]
+        for i in range(n_max):
+            g = max(abs(q - c[i]) - h[i], 0.0)
+            out[i] += g * g
+
+
+@njit(cache=True)
+def _box_bound(row, node, sel, idx):
+    """A cheap lower bound on a score in the node: from the box of all its knots (O(d))."""
+    box = idx[5]
+    s = 0.0
+    for j in range(row.shape[0]):
+        g = max(abs(row[j] - box[node, 0, j]) - box[node, 1, j], 0.0)
+        s += g * g
+    if sel[KIND] == 0:
+        upper = math.exp(-sel[GAMMA] * s)
+        return _mmd_lower(upper, idx[4][node, 0]), upper
+    return math.sqrt(s) * (1.0 - 1e-9), 0.0
+
+
+@njit(cache=True)
+def _node_bound(row, node, sel, idx, buf):
+    """(lower bound on a score in the node, the node's kernel-mean upper bound (MMD) or 0)."""
+    nodes = idx[0]
+    n_min, n_max = nodes[node, 4], nodes[node, 5]
+    _env_d2(row, node, n_max, idx, buf)
+    if sel[KIND] == 0:
+        gamma = sel[GAMMA]
+        for i in range(n_max):  # most positions are far: their kernel bound is a constant above it
+            x = gamma * buf[i]
+            buf[i] = math.exp(-x) if x < _FAR else _EXP_FAR
+        total = 0.0
+        if n_min == n_max:
+            for i in range(n_max):
+                total += buf[i]
+            upper = total / n_max
+        else:
+            upper = 0.0
+            for i in range(n_max):
+                total += buf[i]
+                if i + 1 >= n_min:  # a controller with i + 1 knots: its mean is at most this
+                    upper = max(upper, total / (i + 1))
+        return _mmd_lower(upper, idx[4][node, 0]), upper
+    kk = min(sel[N_NEIGHBORS], n_min)  # k-NN: the kk-th smallest box distance
+    for r in range(kk):
+        best = r
+        for i in range(r + 1, n_max):
+            if buf[i] < buf[best]:
+                best = i
+        buf[r], buf[best] = buf[best], buf[r]
+    return math.sqrt(buf[kk - 1]) * (1.0 - 1e-9), 0.0
+
+
+@njit(cache=True)
+def _mmd_lower(upper, gram):
+    v = 1.0 - 2.0 * upper + gram - _SQUARED_SLACK
+    return (math.sqrt(v) if v > 0.0 else 0.0) * (1.0 - 1e-9)
+
+
+@njit(cache=True)
+def _may_cover(lb, upper, node, sel, idx):
+    """Whether some controller of the node may cover the row, given the node's bound."""
+    if sel[KIND] == 0:  # 1 - 2 U + G_k <= t_k^2 for some k: the node keeps min(G_k - t_k^2)
+        return 1.0 - 2.0 * upper + idx[4][node, 1] - _SQUARED_SLACK <= 0.0
+    return lb <= idx[4][node, 2]
+
+
+@njit(cache=True)
+def _select_indexed(row, sel, idx):
+    """`_select` by best-first search over the tree: the same (k, covered), ties included.
+
+    One search serves both of Algorithm 2's cases: until a covering controller is found, a
+    node is opened if it may cover the row or may hold a score not above the least found;
+    after, only if it may cover with a score not above the least covering one."""
+    nodes, order = idx[0], idx[1]
+    thr, gram = sel[THRESHOLDS], sel[GRAM]
+    n_nodes = nodes.shape[0]
+    keys, items = np.empty(n_nodes), np.empty(n_nodes, dtype=np.int64)
+    uppers, covers = np.empty(n_nodes), np.empty(n_nodes, dtype=np.bool_)
+    buf = np.empty(max(sel[DATA].shape[1], idx[2].shape[2]))
+    best_cov, k_cov, best, k_best = np.inf, -1, np.inf, -1
+    lb, upper = _node_bound(row, 0, sel, idx, buf)
+    uppers[0], covers[0] = upper, _may_cover(lb, upper, 0, sel, idx)
+    n = _heap_push(keys, items, 0, lb, 0)
+    while n > 0:
+        key, node, n = _heap_pop(keys, items, n)
+        if k_cov >= 0:
+            if key > best_cov:
+                break  # every node left is bounded above the least covering score
+            if not covers[node]:
+                continue
+        elif key > best and not covers[node]:
+            continue
+        left = nodes[node, 2]
+        if left >= 0:
+            for child in (left, nodes[node, 3]):
+                lb, upper = _box_bound(row, child, sel, idx)
+                cov = _may_cover(lb, upper, child, sel, idx)
+                if not ((cov and lb <= best_cov) or (k_cov < 0 and lb <= best)):
+                    continue  # pruned by the cheap bound
+                lb, upper = _node_bound(row, child, sel, idx, buf)
+                cov = _may_cover(lb, upper, child, sel, idx)
+                if (cov and lb <= best_cov) or (k_cov < 0 and lb <= best):
+                    uppers[child], covers[child] = upper, cov
+                    n = _heap_push(keys, items, n, lb, child)
+            continue
+        upper = uppers[node]  # a leaf: bound each controller by the leaf's envelope, score the rest
+        for p in range(nodes[node, 0], nodes[node, 1]):
+            k = order[p]
+            lb_k = _mmd_lower(upper, gram[k]) if sel[KIND] == 0 else key
+            cov = lb_k <= thr[k] + _COVER_TOL
+            if not ((cov and lb_k <= best_cov) or (k_cov < 0 and lb_k <= best)):
+                continue
+            s = _score(row, k, sel, buf)
+            if s < best or (s == best and k < k_best):
+                best, k_best = s, k
+            if s <= thr[k] + _COVER_TOL and (s < best_cov or (s == best_cov and k < k_cov)):
+                best_cov, k_cov = s, k
+    if k_cov >= 0:
+        return k_cov, True
+    return k_best, False
+
+
+@njit(cache=True)
+def _nearest_controller_indexed(row, sel, idx):
+    """`nearest_controller` by best-first search on the envelopes' box distances."""
+    nodes, order = idx[0], idx[1]
+    data = sel[DATA]
+    n_nodes = nodes.shape[0]
+    keys, items = np.empty(n_nodes), np.empty(n_nodes, dtype=np.int64)
+    buf = np.empty(idx[2].shape[2])
+    best, kb, jb = np.inf, 0, 0
+    n = _heap_push(keys, items, 0, 0.0, 0)
+    while n > 0:
+        key, node, n = _heap_pop(keys, items, n)
+        if key > best:
+            break
+        left = nodes[node, 2]
+        if left < 0:
+            for p in range(nodes[node, 0], nodes[node, 1]):
+                k = order[p]
+                for i in range(sel[SIZES][k]):
+                    s = _d2(row, data, k, i)
+                    if s < best or (s == best and (k < kb or (k == kb and i < jb))):
+                        best, kb, jb = s, k, i
+            continue
+        for child in (left, nodes[node, 3]):
+            _env_d2(row, child, nodes[child, 5], idx, buf)
+            lb = np.inf
+            for i in range(nodes[child, 5]):
+                lb = min(lb, buf[i])
+            lb *= 1.0 - 1e-12
+            if lb <= best:
+                n = _heap_push(keys, items, n, lb, child)
+    return kb, jb
+
+
+def _select_any(row, sel, idx):
+    """(k, covered): the brute-force `_select` without an index (`idx` empty), else the tree's."""
+    raise NotImplementedError("a numba overload: called from compiled code only")
+
+
+@overload(_select_any)
+def _select_any_kind(row, sel, idx):
+    if not isinstance(idx, types.BaseTuple):
+        return None
+    if len(idx) == 0:
+        return lambda row, sel, idx: _select(row, sel)
+    return lambda row, sel, idx: _select_indexed(row, sel, idx)
+
+
+def _nearest_controller_any(row, sel, idx):
+    raise NotImplementedError("a numba overload: called from compiled code only")
+
+
+@overload(_nearest_controller_any)
+def _nearest_controller_any_kind(row, sel, idx):
+    if not isinstance(idx, types.BaseTuple):
+        return None
+    if len(idx) == 0:
+        return lambda row, sel, idx: _nearest_controller(row, sel)
+    return lambda row, sel, idx: _nearest_controller_indexed(row, sel, idx)
 
 
 @njit(cache=True)
@@ -370,10 +604,10 @@ def _feed_forward(row, k, j, ctl, reg):
 
 
 @njit(cache=True)
-def _act_row(x, c, sel, ctl, reg):
+def _act_row(x, c, sel, ctl, reg, idx):
     row = np.empty(sel[FEAT].shape[1])
     _feature_row(x, c, sel[FEAT], row)
-    k, covered = _select(row, sel)
+    k, covered = _select_any(row, sel, idx)
     knot = _nearest_knot(row, k, sel)
     j = min(knot, ctl[HORIZONS][k] - 1)
     w = _feed_forward(row, k, j, ctl, reg)
@@ -383,14 +617,14 @@ def _act_row(x, c, sel, ctl, reg):
 
 # -- entry points (what Python calls) -----------------------------------------------------------
 @njit(cache=True)
-def act_one(x, c, sel, ctl, reg):
+def act_one(x, c, sel, ctl, reg, idx):
     """Features + selection + nearest knot + feed-forward + feedback + clip for one state:
-    (u, dt, controller, covered, knot)."""
-    return _act_row(x, c, sel, ctl, reg)
+    (u, dt, controller, covered, knot). `idx`: `()` (brute force) or a `SelectionIndex` tuple."""
+    return _act_row(x, c, sel, ctl, reg, idx)
 
 
 @njit(cache=True)
-def act_many(X, C, sel, ctl, reg):
+def act_many(X, C, sel, ctl, reg, idx):
     """`act_one` row by row over a batch (each row identical to a single call)."""
     B = X.shape[0]
     du = ctl[FF].shape[2] - 1
@@ -398,7 +632,7 @@ def act_many(X, C, sel, ctl, reg):
     index, knots = np.empty(B, dtype=np.int64), np.empty(B, dtype=np.int64)
     covered = np.empty(B, dtype=np.bool_)
     for b in range(B):
-        u, dt, k, cov, knot = _act_row(X[b], C[b], sel, ctl, reg)
+        u, dt, k, cov, knot = _act_row(X[b], C[b], sel, ctl, reg, idx)
         U[b], DT[b], index[b], covered[b], knots[b] = u, dt, k, cov, knot
     return U, DT, index, covered, knots
 
@@ -414,18 +648,18 @@ def control_one(x, c, k, knot, sel, ctl, reg):
 
 
 @njit(cache=True)
-def select_one(x, c, sel):
+def select_one(x, c, sel, idx):
     """Features + selection + nearest knot only (the benchmark's 'selection' part)."""
     row = np.empty(sel[FEAT].shape[1])
     _feature_row(x, c, sel[FEAT], row)
-    k, covered = _select(row, sel)
+    k, covered = _select_any(row, sel, idx)
     return k, covered, _nearest_knot(row, k, sel)
 
 
 @njit(cache=True)
-def select_row(row, sel):
+def select_row(row, sel, idx):
     """Selection for a feature row the caller already has."""
-    k, covered = _select(row, sel)
+    k, covered = _select_any(row, sel, idx)
     return k, covered, _nearest_knot(row, k, sel)
 
 
@@ -441,8 +675,13 @@ def nearest_knot(row, k, sel):
 
 
 @njit(cache=True)
-def nearest_controller(row, sel):
+def nearest_controller(row, sel, idx):
     """(controller, knot) of the knot nearest the row over all controllers (first of equals)."""
+    return _nearest_controller_any(row, sel, idx)
+
+
+@njit(cache=True)
+def _nearest_controller(row, sel):
     data, sizes = sel[DATA], sel[SIZES]
     best, kb, jb = np.inf, 0, 0
     for k in range(sizes.shape[0]):
@@ -454,7 +693,7 @@ def nearest_controller(row, sel):
 
 
 @njit(cache=True)
-def _rule_select(row, prev, prev_knot, flags, sel):
+def _rule_select(row, prev, prev_knot, flags, sel, idx):
     """The stateful selection rule (`SelectionRule`: sticky, progress, fallback) in one call;
     the same decisions as `ReferenceSelection.select_with_rule`. (k, covered, knot)."""
     sizes, thr = sel[SIZES], sel[THRESHOLDS]
@@ -463,12 +702,12 @@ def _rule_select(row, prev, prev_knot, flags, sel):
     if keep and score_one(row, prev, sel) <= thr[prev] + _COVER_TOL:
         k, covered, base_k, base_knot = prev, True, -1, -1
     else:
-        k, covered = _select(row, sel)
+        k, covered = _select_any(row, sel, idx)
         base_k, base_knot = k, _nearest_knot(row, k, sel)
         if keep and not covered:
             k = prev  # none covers: keep the current one
         elif not covered and flags[NEAREST_FALLBACK] == 1:
-            k, base_knot = nearest_controller(row, sel)
+            k, base_knot = _nearest_controller_any(row, sel, idx)
             base_k = k
     if progress and k == prev:
         knot = min(prev_knot + 1, sizes[k] - 1)
@@ -498,11 +737,11 @@ def _box_clip(w, box):
 
 
 @njit(cache=True)
-def rule_step(row, prev, prev_knot, flags, sel, reg, n_out, cond_dim, box):
+def rule_step(row, prev, prev_knot, flags, sel, reg, n_out, cond_dim, box, idx):
     """Stateful selection + the selected controller's feed-forward (at its knot with
     `knot_query`), clipped to `box` when the domain gives one and there is no feedback to add
     first: (k, covered, knot, w); w is empty without a regressor."""
-    k, covered, knot = _rule_select(row, prev, prev_knot, flags, sel)
+    k, covered, knot = _rule_select(row, prev, prev_knot, flags, sel, idx)
     q = _knot_query_row(row, k, knot, sel, cond_dim) if flags[KNOT_QUERY] == 1 else row
     return k, covered, knot, _rule_feed_forward(q, k, reg, n_out, box)
 
@@ -533,7 +772,14 @@ def _compilable_selector(controller_set):
 
 def selection_tables(controller_set, selector, d: int, dx: int) -> SelectionTables:
     scaler = controller_set.scaler
+    return stacked_selection_tables(selector, np.vstack([scaler.mean_, scaler.scale_]), dx)
+
+
+def stacked_selection_tables(selector, feat: np.ndarray, dx: int) -> SelectionTables:
+    """The tables of a stacked detector (`selector`: its `data_np`, `sizes`, `kernel_terms()`,
+    `thresholds`, `kind`), with the scaler's (2, d) mean and scale and `dx` state columns."""
     data = np.ascontiguousarray(selector.data_np, dtype=float)
+    d = data.shape[2]
     sizes = np.ascontiguousarray(selector.sizes, dtype=np.int64)
     gamma_or_k, gram = selector.kernel_terms()
     kind = KIND_CODES[selector.kind]
@@ -543,7 +789,7 @@ def selection_tables(controller_set, selector, d: int, dx: int) -> SelectionTabl
         box[0, k] = data[k, :n, dx:].min(axis=0)
         box[1, k] = data[k, :n, dx:].max(axis=0)
     return SelectionTables(
-        feat=np.ascontiguousarray(np.vstack([scaler.mean_, scaler.scale_]), dtype=float), data=data, sizes=sizes,
+        feat=np.ascontiguousarray(feat, dtype=float), data=data, sizes=sizes,
         kind=kind, n_neighbors=int(gamma_or_k) if kind == 1 else 0, gamma=float(gamma_or_k) if kind == 0 else 0.0,
         gram=np.ascontiguousarray(gram, float), thresholds=np.ascontiguousarray(selector.thresholds, dtype=float),
         cond_cols=cond_cols, cond_box=box)
@@ -584,7 +830,7 @@ class CompiledPolicy:
     """A generator's controllers as padded arrays, and the kernels that act on them: the full
     compiled step for a domain with a `HotPathSpec`."""
 
-    def __init__(self, controller_set, spec: HotPathSpec):
+    def __init__(self, controller_set, spec: HotPathSpec, index: bool | None = None):
         selector = _compilable_selector(controller_set)
         controllers = controller_set.controllers
         dx = controller_set.domain.state_dim
@@ -597,22 +843,34 @@ class CompiledPolicy:
         self.regressor_kind, self.regressor = regressor_tables(controllers)
         # plain tuples for the kernels, made once (see the module's docstring)
         self._sel, self._ctl, self._reg = tuple(self.tables), tuple(self.control), tuple(self.regressor)
+        self.index = selection_index(self.tables, index)
+        self._idx = () if self.index is None else tuple(self.index)
+
+    selection_method = property(lambda self: "brute_force" if self.index is None else "indexed")
+
+    def with_index(self, index: bool) -> "CompiledPolicy":
+        """The same tables with the selection index on or off (for checks and benchmarks)."""
+        other = object.__new__(CompiledPolicy)
+        other.__dict__.update(self.__dict__)
+        other.index = self.index if index and self.index is not None else selection_index(self.tables, index)
+        other._idx = () if other.index is None else tuple(other.index)
+        return other
 
     # Inputs are made writable and contiguous: numba compiles one specialization per array
     # flavour, and a read-only input (a Trajectory's states) would otherwise compile a second
     # one inside a timed step.
     def act(self, x, c):
-        return act_one(_plain(x), _plain(c), self._sel, self._ctl, self._reg)
+        return act_one(_plain(x), _plain(c), self._sel, self._ctl, self._reg, self._idx)
 
     def act_batch(self, X, C):
         return act_many(np.array(X, dtype=float, order="C"), np.array(C, dtype=float, order="C"),
-                        self._sel, self._ctl, self._reg)
+                        self._sel, self._ctl, self._reg, self._idx)
 
     def select(self, x, c):
-        return select_one(_plain(x), _plain(c), self._sel)
+        return select_one(_plain(x), _plain(c), self._sel, self._idx)
 
     def select_row(self, row):
-        return select_row(_plain(row), self._sel)
+        return select_row(_plain(row), self._sel, self._idx)
 
     def control_at(self, x, c, k, knot):
         """(u, dt) of controller k at `knot` (the benchmark's 'regression' part)."""
@@ -631,7 +889,7 @@ class RowKernels:
     or MLP; the stateful selection variants (sticky / progress) run in one call (`rule_step`).
     """
 
-    def __init__(self, controller_set, rule):
+    def __init__(self, controller_set, rule, index: bool | None = None):
         selector = _compilable_selector(controller_set)
         controllers = controller_set.controllers
         domain = controller_set.domain
@@ -640,6 +898,8 @@ class RowKernels:
         self.tables = selection_tables(controller_set, selector, d, d - cond_dim)
         self.regressor_kind, self.regressor = regressor_tables(controllers)
         self._sel, self._reg = tuple(self.tables), tuple(self.regressor)
+        self.index = selection_index(self.tables, index)
+        self._idx = () if self.index is None else tuple(self.index)
         self.n_out = controllers[0].trajectory.controls.shape[1] + 1
         self.cond_dim = cond_dim
         row_fn = domain.feature_row_kernel() if isinstance(domain, FeatureRowKernel) else None
@@ -656,15 +916,29 @@ class RowKernels:
                                         knot_query=int(rule.knot_query),
                                         nearest_fallback=int(rule.fallback == "nearest_knot")), np.int64)
 
+    selection_method = property(lambda self: "brute_force" if self.index is None else "indexed")
+
+    def with_index(self, index: bool) -> "RowKernels":
+        """The same tables with the selection index on or off (for checks and benchmarks)."""
+        other = object.__new__(RowKernels)
+        other.__dict__.update(self.__dict__)
+        other.index = self.index if index and self.index is not None else selection_index(self.tables, index)
+        other._idx = () if other.index is None else tuple(other.index)
+        return other
+
+    def nearest_controller(self, row):
+        """(controller, knot) of the knot nearest the row over every controller."""
+        return nearest_controller(_plain(row), self._sel, self._idx)
+
     def rule_step(self, row, prev: int, prev_knot: int):
         """(k, covered, knot, feed-forward or None): one step of the stateful rule, compiled; with
         `clips`, the feed-forward is already the clipped [u..., dt]."""
         k, covered, knot, w = rule_step(_plain(row), int(prev), int(prev_knot), self.flags, self._sel, self._reg,
-                                        self.n_out, self.cond_dim, self.box)
+                                        self.n_out, self.cond_dim, self.box, self._idx)
         return k, covered, knot, (w if self.regressor_kind else None)
 
     def select_row(self, row):
-        return select_row(_plain(row), self._sel)
+        return select_row(_plain(row), self._sel, self._idx)
 
     def score(self, row, k: int) -> float:
         return score_one(_plain(row), int(k), self._sel)
@@ -677,6 +951,17 @@ class RowKernels:
         if not self.regressor_kind:
             return None
         return predict(_plain(row), int(k), self._reg, self.n_out)
+
+
+def selection_index(tables: SelectionTables, index: bool | None):
+    """The tree for indexed selection, or None for the brute force: `index=None` builds it
+    from `INDEX_MIN_CONTROLLERS` controllers on (toil/selection_index.py)."""
+    K = len(tables.sizes)
+    if index is None:
+        index = K >= INDEX_MIN_CONTROLLERS
+    if not index:
+        return None
+    return build_selection_index(tables.data, tables.sizes, tables.gram, tables.thresholds, _COVER_TOL)
 
 
 def _plain(a) -> np.ndarray:

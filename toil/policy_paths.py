@@ -11,7 +11,11 @@
 
 `choose_policy_path` tries them fastest first and keeps the first that matches the reference on
 probe states (`check_compiled_policy`, `check_row_kernels`); a mismatch is a warning and the
-next path. Every path answers `with_scores=True` on the reference path (scores are for
+next path. The compiled paths select by brute force or, for a large library (from
+`toil.selection_index.INDEX_MIN_CONTROLLERS` controllers), through the selection index
+(`selection_method`: "brute_force" / "indexed"); an indexed path is also checked to make
+exactly the brute-force choice on probe rows near, between and far from the plans
+(`check_selection_index`), else it selects by brute force, with a warning. Every path answers `with_scores=True` on the reference path (scores are for
 recordings and tests, not the timed step). All paths agree on the controller, the knot and the
 control to 1e-9 (tests/test_compiled.py, tests/test_selection.py).
 """
@@ -33,6 +37,7 @@ class ReferencePath:
     """The reference step: domain methods, `ReferenceSelection`, the controllers' own `control`."""
 
     name = "reference"
+    selection_method = "reference"
 
     def __init__(self, controller_set, rule, reason: str = ""):
         self.cset, self.rule = controller_set, rule
@@ -106,6 +111,7 @@ class RowKernelPath(ReferencePath):
     def __init__(self, controller_set, rule, kernels: RowKernels):
         super().__init__(controller_set, rule)
         self.kernels = kernels
+        self.selection_method = kernels.selection_method
 
     def act(self, state, condition, with_scores: bool = False, memory=None):
         return self._act_rows(state, condition, with_scores, memory, None if with_scores else self.kernels)
@@ -122,6 +128,7 @@ class CompiledPath(ReferencePath):
     def __init__(self, controller_set, rule, policy: CompiledPolicy):
         super().__init__(controller_set, rule)
         self.policy = policy
+        self.selection_method = policy.selection_method
 
     def select(self, row, with_scores: bool = False, memory=None) -> Selection:
         if with_scores:
@@ -159,7 +166,7 @@ def choose_policy_path(controller_set, rule, compiled: bool = True) -> Reference
         reasons.append("the selection rule is stateful")
     else:
         try:
-            policy = CompiledPolicy(controller_set, spec)
+            policy = _checked_index(CompiledPolicy(controller_set, spec), rule)
             problem = check_compiled_policy(controller_set, rule, policy, spec)
         except NotCompilable as exc:
             policy, problem = None, None
@@ -170,7 +177,7 @@ def choose_policy_path(controller_set, rule, compiled: bool = True) -> Reference
         elif policy is not None:
             return CompiledPath(controller_set, rule, policy)
     try:
-        kernels = RowKernels(controller_set, rule)
+        kernels = _checked_index(RowKernels(controller_set, rule), rule)
         problem = check_row_kernels(controller_set, rule, kernels)
     except NotCompilable as exc:
         return ReferencePath(controller_set, rule, "; ".join(reasons + [str(exc)]))
@@ -180,7 +187,54 @@ def choose_policy_path(controller_set, rule, compiled: bool = True) -> Reference
     return RowKernelPath(controller_set, rule, kernels)
 
 
+def _checked_index(kernels, rule):
+    """The kernels with their selection index if it makes the brute force's choices on probes,
+    else the same kernels selecting by brute force."""
+    if kernels.index is None:
+        return kernels
+    problem = check_selection_index(kernels, kernels.with_index(False), rule)
+    if problem:
+        log.warning("the selection index disagrees with the brute-force selection (%s); not using it", problem)
+        return kernels.with_index(False)
+    log.info("selection: indexed over %d controllers", len(kernels.tables.sizes))
+    return kernels
+
+
 # -- verification on probes ----------------------------------------------------------------------
+def check_selection_index(indexed, brute, rule, n_probes: int = 48) -> str | None:
+    """Compare indexed with brute-force selection (`CompiledPolicy` or `RowKernels`, the same
+    tables) on probe rows: on knots, near them, between plans and far from all; exact equality
+    of (controller, covered, knot), and of the nearest-knot fallback and the stateful rule step
+    where the rule has them. A description of the first mismatch."""
+    rng = np.random.default_rng(54321)
+    data, sizes = indexed.tables.data, indexed.tables.sizes
+    K = len(sizes)
+    scale = np.maximum(data.reshape(-1, data.shape[2]).std(axis=0), 1e-12)
+    for p in range(n_probes):
+        k = int(rng.integers(K))
+        row = data[k, int(rng.integers(sizes[k]))].copy()
+        kind = p % 4
+        if kind == 1:  # near a knot
+            row += rng.normal(0.0, 0.02, row.shape) * scale
+        elif kind == 2:  # between two plans
+            k2 = int(rng.integers(K))
+            row = 0.5 * (row + data[k2, int(rng.integers(sizes[k2]))])
+        elif kind == 3:  # far from every plan (nothing covers)
+            row += rng.normal(0.0, 3.0, row.shape) * scale
+        got, ref = indexed.select_row(row), brute.select_row(row)
+        if (int(got[0]), bool(got[1]), int(got[2])) != (int(ref[0]), bool(ref[1]), int(ref[2])):
+            return f"probe {p}: selection {tuple(got)} vs {tuple(ref)}"
+        if isinstance(indexed, RowKernels):
+            if rule.fallback == "nearest_knot" and indexed.nearest_controller(row) != brute.nearest_controller(row):
+                return f"probe {p}: nearest knot {indexed.nearest_controller(row)} vs {brute.nearest_controller(row)}"
+            if rule.stateful:
+                prev, prev_knot = (k, int(rng.integers(sizes[k]))) if p % 3 else (-1, -1)
+                a, b = indexed.rule_step(row, prev, prev_knot), brute.rule_step(row, prev, prev_knot)
+                if a[:3] != b[:3] or (a[3] is not None and not np.array_equal(a[3], b[3])):
+                    return f"probe {p}: rule step {a[:3]} vs {b[:3]}"
+    return None
+
+
 def reference_clip(spec, w, dt, nominal):
     """What a `HotPathSpec` promises `clip_control(w, dt, nominal)` returns."""
     u = np.clip(w, spec.control_low, spec.control_high)

@@ -1,0 +1,133 @@
+"""A tree over the controllers for exact selection in time sublinear in the library size.
+
+Algorithm 2 scores every controller against the query. With thousands of controllers most
+of them cannot cover the query and cannot have the least score, and a lower bound on their
+scores that is cheaper than the scores shows it. The bound here uses every feature column:
+
+- The controllers are split recursively (balanced, at the median of the coordinate of widest
+  spread) by a signature of their plan: its knots in order, padded with the last, flattened.
+  Controllers in one node therefore have similar knots at the same knot position.
+- Each node keeps, per knot position i, the box of its controllers' i-th knots (the knot
+  envelope). For any controller k of the node, knot i of k lies in box i, so its kernel value
+  exp(-gamma |q - x_i|^2) is at most exp(-gamma D_i^2) with D_i the distance from the query to
+  box i; hence the kernel mean, and so the Gaussian MMD score sqrt(1 - 2 mean + Gram term),
+  is bounded below by the node's envelope and its least Gram term. For the k-NN distance the
+  bound is the k-th smallest D_i.
+- The search is best-first on the node bounds: only controllers whose bound admits both
+  coverage and a score not above the best found so far are scored, with the same score kernel
+  as the brute-force selection (so bit-identical scores and the same ties: lowest index).
+  When nothing covers, a second best-first pass finds the least score overall; the
+  nearest-knot fallback is a third one on the envelope's box distances.
+
+The bounds are computed so that floating-point rounding can only loosen them (see
+`toil.compiled`: the squared score is lowered by 1e-12, the score by 1e-9 relative), so the
+indexed choice is exactly the brute-force one (tests/test_selection_index.py). It pays only
+for large libraries: `INDEX_MIN_CONTROLLERS` below which the brute force is kept.
+The search kernels live in `toil.compiled` beside the score kernel they must share; this
+module builds the tables (numpy) and says when to use them.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+# Below this many controllers the brute-force selection (with its condition-column pruning)
+# is kept: chosen by measurement (scripts/bench_policy.py section 5 names the domain, setting
+# and library it measured), on development instances (test_seed=1).
+INDEX_MIN_CONTROLLERS = 512
+LEAF_SIZE = 4  # controllers per leaf: a leaf's bound is shared, then each member is scored
+
+# a node row of `SelectionIndex.nodes`
+N_START, N_END, N_LEFT, N_RIGHT, N_MIN_KNOTS, N_MAX_KNOTS = range(6)
+I_NODES, I_ORDER, I_CENTER, I_HALF, I_TERMS, I_BOX = range(6)  # fields of `SelectionIndex`
+# a node row of `SelectionIndex.terms`
+T_GRAM_MIN, T_COVER_MIN, T_THRESHOLD_MAX = range(3)
+
+
+class SelectionIndex(NamedTuple):
+    """The tree over K controllers, as the compiled search reads it."""
+
+    nodes: np.ndarray  # (n_nodes, 6) int64: start, end (into `order`), left, right (-1: leaf), min and max knots
+    order: np.ndarray  # (K,) int64: controller indices, each node's controllers contiguous
+    center: np.ndarray  # (n_nodes, d, n_max): per knot position, the centre of the box of the node's knots
+    half: np.ndarray  # (n_nodes, d, n_max): its half-widths (-inf where no controller of the node has the knot)
+    terms: np.ndarray  # (n_nodes, 3): least Gram term, least (Gram term - inflated threshold^2), largest threshold
+    box: np.ndarray  # (n_nodes, 2, d): centre and half-width of the box of all the node's knots (a cheap first bound)
+
+
+def inflated_threshold(thresholds: np.ndarray, cover_tol: float) -> np.ndarray:
+    """The coverage test's bound `threshold + tol`, raised a little so a rounded bound never
+    excludes a controller that covers."""
+    return (np.asarray(thresholds, float) + cover_tol) * (1.0 + 1e-9) + 1e-12
+
+
+def build_selection_index(data: np.ndarray, sizes: np.ndarray, gram: np.ndarray, thresholds: np.ndarray,
+                          cover_tol: float, leaf_size: int = LEAF_SIZE) -> SelectionIndex:
+    """The tree over padded knot features `data` (K, n_max, d) with `sizes` (K,) knots each,
+    their detector's Gram terms (zeros for k-NN) and coverage thresholds."""
+    data = np.asarray(data, float)
+    sizes = np.asarray(sizes, np.int64)
+    K, n_max, d = data.shape
+    if K == 0 or np.any(sizes < 1) or np.any(sizes > n_max):
+        raise ValueError(f"a selection index needs K >= 1 controllers with 1..{n_max} knots each")
+    signature = data.copy()
+    for k in range(K):  # pad with the last knot, so short plans sort beside their prefixes
+        signature[k, sizes[k]:] = data[k, sizes[k] - 1]
+    signature = signature.reshape(K, n_max * d)
+    gram = np.asarray(gram, float)
+    t = inflated_threshold(thresholds, cover_tol)
+    cover = gram - t * t
+
+    nodes, order = [], np.empty(K, np.int64)
+
+    def build(ids: np.ndarray, start: int) -> int:
+        node = len(nodes)
+        nodes.append([start, start + len(ids), -1, -1, 0, 0])
+        if len(ids) <= leaf_size:
+            order[start:start + len(ids)] = ids
+            return node
+        spread = signature[ids].max(axis=0) - signature[ids].min(axis=0)
+        col = int(np.argmax(spread))
+        ids = ids[np.argsort(signature[ids, col], kind="stable")]
+        half = len(ids) // 2
+        nodes[node][2] = build(ids[:half], start)
+        nodes[node][3] = build(ids[half:], start + half)
+        return node
+
+    build(np.arange(K, dtype=np.int64), 0)
+    nodes = np.array(nodes, dtype=np.int64)
+    n_nodes = len(nodes)
+    env = np.empty((n_nodes, 2, n_max, d))
+    env[:, 0], env[:, 1] = np.inf, -np.inf
+    terms = np.empty((n_nodes, 3))
+    valid = np.arange(n_max)[None, :] < sizes[:, None]  # (K, n_max)
+    lo_all = np.where(valid[:, :, None], data, np.inf)
+    hi_all = np.where(valid[:, :, None], data, -np.inf)
+    for node in range(n_nodes - 1, -1, -1):  # children come after their parent: bottom-up
+        start, end, left, right = nodes[node, :4]
+        if left < 0:
+            ids = order[start:end]
+            env[node, 0], env[node, 1] = lo_all[ids].min(axis=0), hi_all[ids].max(axis=0)
+        else:
+            env[node, 0] = np.minimum(env[left, 0], env[right, 0])
+            env[node, 1] = np.maximum(env[left, 1], env[right, 1])
+        ids = order[start:end]
+        nodes[node, N_MIN_KNOTS], nodes[node, N_MAX_KNOTS] = sizes[ids].min(), sizes[ids].max()
+        terms[node] = gram[ids].min(), cover[ids].min(), t[ids].max()
+    with np.errstate(invalid="ignore"):  # positions no controller of a node has: never read
+        center = np.where(np.isfinite(env[:, 0]), 0.5 * (env[:, 0] + env[:, 1]), 0.0)
+        half = np.where(np.isfinite(env[:, 0]), 0.5 * (env[:, 1] - env[:, 0]), -np.inf)
+    # the centre and half-width are rounded: widen each box by a few ulps of its corners, so
+    # every knot stays inside it (a bound may only be looser than the exact one)
+    with np.errstate(invalid="ignore"):
+        corner = np.where(np.isfinite(env[:, 0]), np.maximum(np.abs(env[:, 0]), np.abs(env[:, 1])), 0.0)
+    half = half + 8.0 * np.finfo(float).eps * corner + 1e-300
+    lo, hi = env[:, 0].min(axis=1), env[:, 1].max(axis=1)  # (n_nodes, d): over every knot position
+    box = np.stack([0.5 * (lo + hi), 0.5 * (hi - lo) + 8.0 * np.finfo(float).eps * np.maximum(np.abs(lo), np.abs(hi))
+                    + 1e-300], axis=1)
+    # knot position last, so the kernel's inner loop runs over contiguous positions
+    return SelectionIndex(nodes=nodes, order=order, center=np.ascontiguousarray(center.transpose(0, 2, 1)),
+                          half=np.ascontiguousarray(half.transpose(0, 2, 1)), terms=terms,
+                          box=np.ascontiguousarray(box))
