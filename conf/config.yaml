@@ -23,6 +23,7 @@ save_generator: true
 resume: null       # resume=DIR continues an interrupted run (scripts/train.py)
 reuse_oracle_from: []   # run dirs whose oracle answers to identical questions are reused (time charged): ablations
 inject_oracle_failures: 0   # k > 0: every k-th oracle call raises (fault-injection testing)
+train_disturbance_level: 0.0   # > 0: training and validation tasks meet run-time disturbances at this level too (domain.disturbance, docs/robustness.md)
 benchmark_algos: [trajopt, toil, dagger, supervised, nearest]   # scripts/benchmark.py runs these
 budget_grid: [1, 2, 5, 10, 20, 40]   # scripts/budget.py: the n_train values (training budgets) it runs every algorithm at
 budget_algos: [toil, toil_no_coverage, nearest, supervised, dagger]   # scripts/budget.py's rows (toil_no_coverage: algo.max_passes=0)

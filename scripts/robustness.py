@@ -5,17 +5,20 @@ same disturbance realisations (docs/robustness.md).
 
     python scripts/robustness.py [domain=manip learner=rf] [instances=final]
         [robustness.levels=[0,0.5,1,2]] [robustness.methods=[toil,nearest,trajopt,mpc]]
-        [robustness.n_online=N] [robustness.replan_every=K] [overrides]
+        [robustness.n_online=N] [robustness.n_mpc=M] [robustness.online_levels=[...]]
+        [robustness.replan_every=K] [overrides]
 
-TOIL is trained once (undisturbed: disturbances meet only the test instances) in RUN_DIR/toil;
-the table keeps the same initial oracle plans (their answers reused from the TOIL run). Every
+TOIL is trained once in RUN_DIR/toil: undisturbed (disturbances meet only the test instances),
+or with `train_disturbance_level=L` its training and validation tasks meet the disturbances at
+level L (each from its own start, its coverage loop repairing where they fail). The table keeps
+the initial oracle plans from the undisturbed start (with L = 0 TOIL's own, reused). Every
 level then evaluates both on all `n_test` test instances, each carrying its realisation from its
 own stream [test_seed, 8, instance] (toil/rollout.py), drawn once per level from level-free
 standard normals, so the levels share their random numbers. Online trajopt (`trajopt`: one solve
 from the episode's own start, executed open loop) and MPC (`mpc`: a solve from the current state
 every `replan_every` steps, with the remaining knot budget where the oracle has one; each solve's
-wall time is the row's generation time) run on the first `n_online` instances (null: all of
-them), every solve made again at every level (an online solve is timed as generation, so it is
+wall time is the row's generation time) run on the first `n_online` (MPC: `n_mpc`, null: as
+trajopt) instances (null: all of them), at `online_levels` (null: every level), every solve made again at every level (an online solve is timed as generation, so it is
 never answered from another run: toil/oracle_store.py).
 
 Writes RUN_DIR/robustness.json (one row per level and method: domain, setting, test_seed, level,
@@ -45,7 +48,8 @@ from toil.errors import ConfigError  # noqa: E402
 from toil.interrupt import stop_cleanly  # noqa: E402
 
 METHODS = ("toil", "nearest", "trajopt", "mpc")
-DEFAULTS = {"levels": [0.0, 0.5, 1.0, 2.0], "methods": list(METHODS), "n_online": None, "replan_every": 5}
+DEFAULTS = {"levels": [0.0, 0.5, 1.0, 2.0], "methods": list(METHODS), "n_online": None, "n_mpc": None,
+            "online_levels": None, "replan_every": 5}
 OPTIONS: dict = {}  # robustness.* from the command line, checked before Hydra runs
 ALGO_OVERRIDES: list[str] = []
 COMMAND_ARGS: list[str] = []
@@ -80,7 +84,14 @@ def check_options(o: dict):
         raise ConfigError("robustness.methods", methods, f"expected a non-empty list of {', '.join(METHODS)}")
     if "toil" not in methods:
         raise ConfigError("robustness.methods", methods, "must include toil (every row's paired test is against it)")
-    for key, null in (("n_online", "every test instance"), ("replan_every", None)):
+    online = o["online_levels"]
+    if online is not None:
+        if not isinstance(online, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                   and float(v) in o["levels"] for v in online):
+            raise ConfigError("robustness.online_levels", online, f"expected null (every level) or a list of "
+                                                                  f"robustness.levels {o['levels']}")
+        o["online_levels"] = sorted({float(v) for v in online})
+    for key, null in (("n_online", "every test instance"), ("n_mpc", "robustness.n_online"), ("replan_every", None)):
         v = o[key]
         if v is None and null:
             continue
@@ -148,12 +159,16 @@ def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str) -> lis
         fail(f"invalid domain={base.name}: it has no run-time disturbances (domain.disturbance); "
              "valid: airplane, manip")
     toil_metrics = run_variant(toil_cfg, run_dir / "toil", "toil")
-    print(f"toil trained: {toil_metrics['n_success']}/{toil_metrics['n_test']} undisturbed, "
+    print(f"toil trained (train_disturbance_level={toil_cfg.get('train_disturbance_level', 0.0)}): "
+          f"{toil_metrics['n_success']}/{toil_metrics['n_test']} undisturbed, "
           f"{toil_metrics['oracle_calls']} oracle calls, {toil_metrics['training_time_s']:.0f} s", flush=True)
     generator = TrajectoryGenerator.load(run_dir / "toil" / "generator.npz", base)
     library = None
     if "nearest" in methods:
-        nearest_cfg = compose_variant(Variant("nearest", "nearest"), at_level, ALGO_OVERRIDES)
+        # the table keeps plans from the undisturbed start (it never looks at the state); with
+        # train_disturbance_level 0 they are TOIL's initial answers, reused
+        nearest_cfg = compose_variant(Variant("nearest", "nearest"), [*at_level, "train_disturbance_level=0.0"],
+                                      ALGO_OVERRIDES)
         ctx = prepare(nearest_cfg, run_dir / "nearest", reuse_from=[run_dir / "toil" / "oracle"])
         try:
             library = NearestPlanPolicy(initial_trajectories(ctx))
@@ -161,6 +176,8 @@ def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str) -> lis
             ctx.ledger.close()
     test_tasks = make_tasks(base, toil_cfg)[2]  # undisturbed: level 0
     n_online = len(test_tasks) if options["n_online"] is None else min(options["n_online"], len(test_tasks))
+    n_mpc = n_online if options["n_mpc"] is None else min(options["n_mpc"], len(test_tasks))
+    online_levels = options["levels"] if options["online_levels"] is None else options["online_levels"]
 
     rows = []
     for level in options["levels"]:
@@ -183,6 +200,8 @@ def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str) -> lis
                    "generation_time_s": float(times.mean()), "generation_time_median_s": float(np.median(times)),
                    "outcomes": {o: int(sum(r.outcome == o for r in runs)) for o in sorted({r.outcome for r in runs})},
                    "disturbance": disturbance, "n_train": int(cfg.n_train), "learner": cfg.learner.name,
+                   "train_disturbance_level": float(toil_cfg.get("train_disturbance_level", 0.0) or 0.0)
+                   if method == "toil" else 0.0,
                    "run_dir": str(sub), **extra, "command": command}
             rows.append(row)
             print(f"  level {level:g} {method:<8} {row['n_success']}/{row['n_test']}  "
@@ -202,14 +221,14 @@ def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str) -> lis
                 runs.append(type(r)(**{**r.__dict__, "control_time_s": r.control_time_s + lookup}))
             record("nearest", runs, {"policy_path": "lookup_table"})
         for method in ("trajopt", "mpc"):
-            if method not in methods:
+            if method not in methods or level not in online_levels:
                 continue
             sub_cfg = compose_variant(Variant("trajopt", "trajopt"), [*overrides, f"domain.disturbance.level={level!r}"],
                                       ALGO_OVERRIDES)
             sub = run_dir / f"level{level:g}" / method
             ctx = prepare(sub_cfg, sub)
             try:
-                chosen = tasks[:n_online]
+                chosen = tasks[:n_online if method == "trajopt" else n_mpc]
                 if method == "trajopt":
                     runs = run_trajopt(domain, ctx.ledger, chosen, H)
                     extra = {"online_solves": len(chosen)}

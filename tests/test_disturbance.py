@@ -291,7 +291,7 @@ def airplane_cfg(level):
 def test_checker_replays_disturbed_airplane_rollouts(tmp_path, small_trajectories):
     from toil.cli import instantiate_checked
 
-    cfg = airplane_cfg(0.2)
+    cfg = airplane_cfg(2.0)
     domain = instantiate_checked(__import__("omegaconf").OmegaConf.create(cfg))
     tasks = disturb_tasks(domain, domain.sample_tasks(6, np.random.default_rng(11)), 1, 40)
     gen = tvlqr_generator(domain, small_trajectories)
@@ -372,3 +372,39 @@ def test_robustness_end_to_end_tiny(tmp_path):
     # an online row's generation time is its solves: MPC solved at least once per episode
     mpc = next(r for r in rows if r["level"] == 1.0 and r["method"] == "mpc")
     assert mpc["online_solves"] >= 1 and mpc["generation_time_s"] >= mpc["solve_time_s"] * 0.5
+
+
+def test_training_meets_disturbances_only_when_asked(tmp_path):
+    from hydra import compose, initialize_config_dir
+
+    from toil.cli import CONF_DIR, build_domain, make_tasks
+    from toil.rollout import TRAIN_DISTURBANCE_STREAM, VAL_DISTURBANCE_STREAM, check_train_disturbance
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=["train_disturbance_level=2.0", "n_train=2", "n_val=2", "n_test=2"])
+    domain = build_domain(cfg)
+    assert domain.disturbance_level == 0.0
+    train, val, test = make_tasks(domain, cfg)
+    assert all(t.disturbance is None for t in test)  # the test level is domain.disturbance.level
+    trained = domain.at_disturbance_level(2.0)
+    for tasks, stream, seed in ((train, TRAIN_DISTURBANCE_STREAM, cfg.seed), (val, VAL_DISTURBANCE_STREAM, cfg.seed)):
+        for i, t in enumerate(tasks):
+            own = trained.draw_disturbance(np.random.default_rng([seed, stream, i]), cfg.max_steps)
+            np.testing.assert_array_equal(t.disturbance.shocks, own.shocks)
+    for bad in (-1.0, "x", True):
+        with pytest.raises(ConfigError, match="train_disturbance_level"):
+            check_train_disturbance(domain, bad)
+
+
+def test_initial_plans_start_where_a_disturbed_training_task_starts(airplane, oracle):
+    from types import SimpleNamespace
+
+    from toil.algorithms.supervised import initial_trajectories
+    from toil.oracle_store import OracleLedger
+
+    task = airplane.sample_tasks(1, np.random.default_rng(3))[0]
+    start = airplane.x0 + np.array([0.8, 0.0, 0.0, 0.0])
+    moved = type(task)(params=task.params, condition=task.condition,
+                       disturbance=Disturbance(start=start, shocks=np.zeros((40, airplane.shock_dim))))
+    trajs = initial_trajectories(SimpleNamespace(ledger=OracleLedger(oracle=oracle), domain=airplane, train_tasks=[moved]))
+    np.testing.assert_array_equal(trajs[0].states[0], start)

@@ -318,8 +318,13 @@ def make_tasks(domain, cfg: DictConfig):
     train = sample_tasks(domain, cfg.setting, cfg.n_train, np.random.default_rng([cfg.seed, 0]))
     val = sample_tasks(domain, cfg.setting, cfg.n_val, np.random.default_rng([cfg.seed, 1]))
     test = sample_tasks(domain, cfg.setting, cfg.n_test, np.random.default_rng([cfg.test_seed, 2]))
-    from toil.rollout import disturb_tasks  # run-time disturbances meet the test tasks only
+    from toil.rollout import TRAIN_DISTURBANCE_STREAM, VAL_DISTURBANCE_STREAM, disturb_tasks
 
+    train_level = OmegaConf.select(cfg, "train_disturbance_level", default=0.0) or 0.0
+    if train_level > 0:  # training meets run-time disturbances too (at its own level and streams)
+        trained = domain.at_disturbance_level(float(train_level))
+        train = disturb_tasks(trained, train, cfg.seed, cfg.max_steps, TRAIN_DISTURBANCE_STREAM)
+        val = disturb_tasks(trained, val, cfg.seed, cfg.max_steps, VAL_DISTURBANCE_STREAM)
     return train, val, disturb_tasks(domain, test, cfg.test_seed, cfg.max_steps)
 
 
@@ -377,6 +382,9 @@ def prepare(cfg: DictConfig, run_dir: Path, reuse_from=()) -> RunContext:
         validate_config(cfg)
         domain = build_domain(cfg)
         check_setting(domain, cfg.setting)
+        from toil.rollout import check_train_disturbance
+
+        check_train_disturbance(domain, OmegaConf.select(cfg, "train_disturbance_level", default=0.0))
         spec = instantiate_checked(cfg.learner)
         check_estimator("learner.regressor", spec.regressor, domain)
         if OmegaConf.select(cfg, "algo.regressor") is not None:

@@ -13,7 +13,10 @@ checker can replay the executed, disturbed controls. The realisations are drawn 
 `disturb_tasks` from each test task's own stream, numpy SeedSequence [test_seed,
 DISTURBANCE_STREAM = 8, instance index] (apart from the streams of toil/coverage.py's
 docstring and bench_policy's [seed, 7]), never from a generator an algorithm shares: every
-algorithm meets the same disturbances on the same instance.
+algorithm meets the same disturbances on the same instance. With `train_disturbance_level` > 0
+the training and validation tasks meet them too, at that level ([seed, 9, i] and [seed, 10, i]):
+a learner's initial calls plan from each task's own start and its coverage loop sees where the
+disturbed rollouts fail.
 """
 
 from __future__ import annotations
@@ -26,9 +29,12 @@ import numpy as np
 from dataclasses import replace
 
 from toil.domain import BatchedStep, RunTimeDisturbances, Task
+from toil.errors import ConfigError
 from toil.types import Rollout
 
 DISTURBANCE_STREAM = 8  # [test_seed, 8, instance]: the run-time disturbance of each test instance
+TRAIN_DISTURBANCE_STREAM = 9  # [seed, 9, task]: a training task's (train_disturbance_level > 0)
+VAL_DISTURBANCE_STREAM = 10  # [seed, 10, task]: a validation task's
 
 # policy(state, condition, step) -> (control, duration, selection or None)
 Policy = Callable[[np.ndarray, np.ndarray, int], tuple]
@@ -39,13 +45,23 @@ def disturbance_on(domain) -> bool:
     return isinstance(domain, RunTimeDisturbances) and domain.disturbance_level > 0
 
 
-def disturb_tasks(domain, tasks: list[Task], seed: int, max_steps: int) -> list[Task]:
+def disturb_tasks(domain, tasks: list[Task], seed: int, max_steps: int, stream: int = DISTURBANCE_STREAM) -> list[Task]:
     """The tasks with their run-time disturbance realisations (instance i from the stream
-    [seed, DISTURBANCE_STREAM, i]); the tasks themselves when the domain disturbs nothing."""
+    [seed, stream, i]); the tasks themselves when the domain disturbs nothing."""
     if not disturbance_on(domain):
         return list(tasks)
     return [replace(t, disturbance=domain.draw_disturbance(
-        np.random.default_rng([int(seed), DISTURBANCE_STREAM, i]), int(max_steps))) for i, t in enumerate(tasks)]
+        np.random.default_rng([int(seed), int(stream), i]), int(max_steps))) for i, t in enumerate(tasks)]
+
+
+def check_train_disturbance(domain, level) -> None:
+    """`train_disturbance_level`: a number in [0, 100], above 0 only for a domain with run-time
+    disturbances (a ConfigError before any oracle call)."""
+    ok = isinstance(level, (int, float)) and not isinstance(level, bool) and 0 <= level <= 100
+    if not ok:
+        raise ConfigError("train_disturbance_level", level, "expected a number in [0, 100] (0: undisturbed training)")
+    if level > 0 and not isinstance(domain, RunTimeDisturbances):
+        raise ConfigError("train_disturbance_level", level, f"domain {domain.name} has no run-time disturbances; valid: 0")
 
 
 def start_state(domain, task: Task) -> np.ndarray:

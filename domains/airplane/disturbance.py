@@ -36,10 +36,10 @@ class AirplaneDisturbanceConfig:
     """The `domain.disturbance` keys (units in the module docstring), validated on construction."""
 
     level: float = 0.0  # scales every magnitude below; 0: off
-    wind_std: float = 1.0  # m/s, steady wind per component, at level 1
-    gust_std: float = 1.0  # m/s, gust per component, at level 1
+    wind_std: float = 0.1  # m/s, steady wind per component, at level 1
+    gust_std: float = 0.1  # m/s, gust per component, at level 1
     gust_correlation: float = 0.8  # AR(1) coefficient of the gust from one step to the next, in [0, 1)
-    actuator_std: float = 0.3  # units of u (|u| <= u_max), per step, at level 1
+    actuator_std: float = 0.03  # units of u (|u| <= u_max), per step, at level 1
 
     def __post_init__(self):
         for f in fields(self):

@@ -41,7 +41,9 @@ def initial_trajectories(ctx):
     """One oracle call from x0 per training task (failures counted, not used)."""
     from toil.oracle_store import CallSpec
 
-    results = ctx.ledger.solve_many([CallSpec(ctx.domain.x0, task, "initial", {"task_index": i})
+    from toil.rollout import start_state  # a training task's own start (train_disturbance_level > 0)
+
+    results = ctx.ledger.solve_many([CallSpec(start_state(ctx.domain, task), task, "initial", {"task_index": i})
                                      for i, task in enumerate(ctx.train_tasks)])
     trajs = [t for t in results if t]
     if not trajs:

@@ -31,7 +31,7 @@ from toil.generator import (ControllerSpec, FeatureScaler, SelectionRule, Trajec
                             build_local_controller)
 from toil.oracle_store import CallSpec, OracleLedger
 from toil.progress import Progress
-from toil.rollout import generator_policy, rollout
+from toil.rollout import generator_policy, rollout, start_state
 from toil.settings import local_trajectories  # a robust plan: one local trajectory per sample
 
 log = logging.getLogger(__name__)
@@ -53,7 +53,7 @@ class ToilReport:
 def initial_controllers(domain, ledger: OracleLedger, spec: ControllerSpec, tasks, feedback_params,
                         report: ToilReport, condition_weight: float = 1.0):
     """Phase 1: one oracle trajectory from x0 per training task, and the feature scaler."""
-    results = ledger.solve_many([CallSpec(domain.x0, task, "initial", {"task_index": i})
+    results = ledger.solve_many([CallSpec(start_state(domain, task), task, "initial", {"task_index": i})
                                  for i, task in enumerate(tasks)])  # independent: solved concurrently
     trajectories = []
     for i, traj in enumerate(results):
