@@ -2,6 +2,7 @@
 """Online speed, side by side in one run: oracles vs generators, per-step latency, batches.
 
     python scripts/bench_policy.py [--out DIR] [--n-test 50] [--ks 10,50,200] [--batches 1,64,1024]
+                                   [--scale-ks 10,50,200,1000,10000] [--rounds 5] [--only-scale]
 
 On the airplane (observable, default layout and seeds) it prints:
   1. per test trajectory, on the same test instances: the online oracle's solve time for each
@@ -11,7 +12,18 @@ On the airplane (observable, default layout and seeds) it prints:
   2. per-step latency (median, p99) split into selection and regression, K in --ks;
   3. batched throughput (control queries per second of `act_batch`), B in --batches;
   4. the exported ONNX graph (toil/export.py) of the tvlqr and mlp generators in onnxruntime:
-     latency per step (B = 1) and per batch, its parity with `act` (skipped without onnxruntime).
+     latency per step (B = 1) and per batch, its parity with `act` (skipped without onnxruntime);
+  5. selection at scale: the compiled step with brute-force vs indexed selection
+     (toil/selection_index.py) for K in --scale-ks, on the states visited by the test rollouts
+     of that K's generator; wall-clock median, mean and p99 per step and CPU time per step
+     (thread_time over each pass), `--rounds` passes of each alternating, and the controls,
+     controller, coverage and knot of the two checked equal on every measured step
+     (DIR/bench_policy_scale.json; --only-scale runs this section alone).
+     The large libraries are real plans: 10,000 tasks (`default_rng([seed, 7])`, speeds uniform
+     over the domain's range) each solved by the warm-started oracle (`oracle=casadi_warm`,
+     the same NLP and verification as the cold one, started from the nearest solution it has
+     found); the first K make the K-controller library. Solved once, cached under DIR/cache;
+     the built generators too (generator.npz).
 Everything runs on one thread (torch.set_num_threads(1); the kernels are single-threaded).
 Oracle trajectories are solved once and cached under DIR/cache (delete it to re-solve).
 Generators use the training speeds of `seed=0` and the bandwidth `auto` picks there (0.1).
@@ -60,6 +72,114 @@ def cached_trajectories(directory: Path, oracle, domain, tasks) -> list:
             save_trajectory(path, traj)
         out.append(traj)
     return out
+
+
+def warm_library(directory: Path, domain, n: int, seed: int, start=()) -> list:
+    """n real plans for a large library: tasks `default_rng([seed, 7])`, each solved by the
+    warm-started oracle (`oracle=casadi_warm`, seeded with `start`, remembering each solution
+    it finds) and verified like any oracle answer; cached as NNNN.npz under `directory`."""
+    tasks = domain.sample_tasks(n, np.random.default_rng([seed, 7]))
+    directory.mkdir(parents=True, exist_ok=True)
+    if all((directory / f"{i:04d}.npz").is_file() or (directory / f"{i:04d}.failed").is_file() for i in range(n)):
+        from toil.oracle_store import load_trajectory
+
+        return [load_trajectory(directory / f"{i:04d}.npz")[0] for i in range(n) if (directory / f"{i:04d}.npz").is_file()]
+    from toil.cli import instantiate_checked
+    from toil.oracle_store import load_trajectory, save_trajectory
+
+    warm = instantiate_checked(compose_config(["oracle=casadi_warm"]).oracle, domain=domain)
+    for t in start:
+        warm.remember_trajectory(t)
+    out, t0 = [], time.perf_counter()
+    for i, task in enumerate(tasks):
+        path = directory / f"{i:04d}.npz"
+        if path.is_file():
+            traj, _ = load_trajectory(path)
+            warm.remember_trajectory(traj)
+        elif (directory / f"{i:04d}.failed").is_file():
+            continue
+        else:
+            traj = warm.solve(domain.x0, task)
+            if not traj:
+                (directory / f"{i:04d}.failed").write_text("no plan\n")
+                continue
+            save_trajectory(path, traj)
+        out.append(traj)
+        if (i + 1) % 500 == 0:
+            print(f"  library: {i + 1}/{n} tasks solved ({time.perf_counter() - t0:.0f} s)", flush=True)
+    return out
+
+
+def library_generator(cache: Path, domain, trajectories, spec):
+    """`build_generator`, saved to (and loaded from) `cache` (the TVLQR fits of thousands of
+    plans take minutes)."""
+    from toil.generator import TrajectoryGenerator
+
+    if cache.is_file():
+        gen = TrajectoryGenerator.load(cache, domain)
+        if len(gen) == len(trajectories):
+            return gen
+    gen = build_generator(domain, trajectories, spec)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    gen.save(cache)
+    return gen
+
+
+def scale_section(args, cfg, domain, test_tasks) -> list:
+    """Brute-force vs indexed selection on the same visited states, alternating passes."""
+    from toil.policy_paths import CompiledPath
+
+    ks = [int(k) for k in args.scale_ks.split(",")]
+    library = warm_library(args.out / "cache" / f"warm{max(ks)}_seed{cfg.seed}", domain, max(ks), cfg.seed)
+    print(f"\n## Selection at scale: compiled step, brute-force vs indexed selection (µs per step, one thread), "
+          f"states visited on the {len(test_tasks)} test rollouts (test_seed={cfg.test_seed}), "
+          f"{args.rounds} alternating passes each")
+    print("| K | selection | median | mean | p99 | CPU mean | steps | uncovered | same controls |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    for K in ks:
+        gen = library_generator(args.out / "cache" / f"gen_tvlqr_warm{K}_seed{cfg.seed}.npz", domain, library[:K],
+                                learner_spec("tvlqr"))
+        policy = gen.compiled_policy
+        paths = {m: CompiledPath(gen.controller_set, gen.rule, policy.with_index(m == "indexed"))
+                 for m in ("brute_force", "indexed")}
+        X, C = visited_queries(gen, test_tasks, cfg.max_steps, limit=args.steps)
+        wall = {m: [] for m in paths}
+        cpu = {m: [] for m in paths}
+        outputs = {}
+        for r in range(args.rounds + 1):  # round 0 warms caches (not counted)
+            for m in (list(paths) if r % 2 else list(paths)[::-1]):
+                act, clock, t = paths[m].act, time.perf_counter_ns, np.empty(len(X))
+                out = []
+                c0 = time.thread_time_ns()
+                for i, (x, c) in enumerate(zip(X, C)):
+                    t0 = clock()
+                    u, dt, sel = act(x, c)
+                    t[i] = clock() - t0
+                    out.append((u, dt, sel))
+                c1 = time.thread_time_ns()
+                if r:
+                    wall[m].append(t / 1e3)
+                    cpu[m].append((c1 - c0) / len(X) / 1e3)
+                outputs.setdefault(m, out)
+        same = all(np.array_equal(a[0], b[0]) and a[1] == b[1] and tuple(a[2][:3]) == tuple(b[2][:3])
+                   for a, b in zip(outputs["brute_force"], outputs["indexed"]))
+        uncovered = int(sum(not o[2].covered for o in outputs["brute_force"]))
+        for m in paths:
+            v = np.concatenate(wall[m])
+            row = {"domain": domain.name, "setting": cfg.setting.name,
+                   "test_seed": int(cfg.test_seed), "K": len(gen), "path": f"compiled/{m}",
+                   "p50_us": pct(v, 50), "mean_us": float(v.mean()), "p99_us": pct(v, 99),
+                   "cpu_mean_us": float(np.mean(cpu[m])), "cpu_mean_us_per_pass": [float(c) for c in cpu[m]],
+                   "p99_us_per_pass": [pct(w, 99) for w in wall[m]], "n_steps": int(len(X)),
+                   "passes": args.rounds, "uncovered_steps": uncovered, "same_controls_as_brute_force": bool(same),
+                   "default_selection": policy.selection_method}
+            rows.append(row)
+            print(f"| {row['K']} | {m} | {row['p50_us']:.1f} | {row['mean_us']:.1f} | {row['p99_us']:.1f} "
+                  f"| {row['cpu_mean_us']:.1f} | {len(X)} | {uncovered} | {'yes' if same else 'NO'} |", flush=True)
+        if not same:
+            raise SystemExit(f"K = {K}: the indexed selection's controls differ from the brute force's")
+    return rows
 
 
 def build_generator(domain, trajectories, spec):
@@ -211,6 +331,10 @@ def main(argv=None) -> int:
     parser.add_argument("--n-test", type=int, default=50)
     parser.add_argument("--ks", default="10,50,200")
     parser.add_argument("--batches", default="1,64,1024")
+    parser.add_argument("--scale-ks", default="10,50,200,1000,10000")
+    parser.add_argument("--rounds", type=int, default=5, help="alternating passes per selection method (section 5)")
+    parser.add_argument("--steps", type=int, default=1000, help="visited states timed per pass (section 5)")
+    parser.add_argument("--only-scale", action="store_true", help="run section 5 alone")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     from toil.cli import build_domain, instantiate_checked, make_tasks
@@ -224,6 +348,12 @@ def main(argv=None) -> int:
     batches = [int(b) for b in args.batches.split(",")]
     results = {"machine_note": "2-core CPU, one thread", "n_test": len(test_tasks)}
     t_start = time.perf_counter()
+    if args.only_scale:
+        scale = scale_section(args, cfg, domain, test_tasks)
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "bench_policy_scale.json").write_text(json.dumps(scale, indent=2) + "\n")
+        print(f"\n({time.perf_counter() - t_start:.0f} s; numbers in {args.out / 'bench_policy_scale.json'})")
+        return 0
 
     # 1. oracles and generators on the same test instances -------------------------------------
     train = cached_trajectories(args.out / "cache" / f"train_seed{cfg.seed}", cold, domain, train_tasks)
@@ -291,6 +421,11 @@ def main(argv=None) -> int:
 
     # 4. the exported graph in onnxruntime ------------------------------------------------------
     results["onnx"] = onnx_section(generators, test_tasks, cfg.max_steps, batches, args.out)
+
+    # 5. selection at scale: brute force vs the index ---------------------------------------------
+    results["scale"] = scale_section(args, cfg, domain, test_tasks)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "bench_policy_scale.json").write_text(json.dumps(results["scale"], indent=2) + "\n")
 
     results["bench_time_s"] = time.perf_counter() - t_start
     args.out.mkdir(parents=True, exist_ok=True)

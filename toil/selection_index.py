@@ -34,9 +34,10 @@ from typing import NamedTuple
 import numpy as np
 
 # Below this many controllers the brute-force selection (with its condition-column pruning)
-# is kept: chosen by measurement (scripts/bench_policy.py section 5 names the domain, setting
-# and library it measured), on development instances (test_seed=1).
-INDEX_MIN_CONTROLLERS = 512
+# is kept: where the index first paid in median and CPU time per step, measured with
+# `scripts/bench_policy.py --only-scale` (its section 5 docstring names the library) on the
+# observable setting's development instances (test_seed=1); at 50 it cost more.
+INDEX_MIN_CONTROLLERS = 200
 LEAF_SIZE = 4  # controllers per leaf: a leaf's bound is shared, then each member is scored
 
 # a node row of `SelectionIndex.nodes`
