@@ -224,38 +224,45 @@ def _nearest_knot(row, k, sel):
 
 # -- the indexed selection (toil/selection_index.py builds the tree) --------------------------
 @njit(cache=True)
-def _heap_push(keys, items, n, key, item):
+def _heap_push(heap, n, key, item, upper, cover):
+    """Push onto the binary min-heap `heap` (4, capacity): rows key, node, upper bound, may
+    cover; a full heap is doubled. (heap, new size)."""
+    if n == heap.shape[1]:
+        grown = np.empty((4, 2 * n))
+        grown[:, :n] = heap
+        heap = grown
     i = n
-    keys[i], items[i] = key, item
+    heap[0, i], heap[1, i], heap[2, i], heap[3, i] = key, item, upper, cover
     while i > 0:
         parent = (i - 1) // 2
-        if keys[parent] <= keys[i]:
+        if heap[0, parent] <= heap[0, i]:
             break
-        keys[parent], keys[i] = keys[i], keys[parent]
-        items[parent], items[i] = items[i], items[parent]
+        for r in range(4):
+            heap[r, parent], heap[r, i] = heap[r, i], heap[r, parent]
         i = parent
-    return n + 1
+    return heap, n + 1
 
 
 @njit(cache=True)
-def _heap_pop(keys, items, n):
-    """(key, item, new size) of the least key."""
-    key, item = keys[0], items[0]
+def _heap_pop(heap, n):
+    """(key, node, upper bound, may cover, new size) of the least key."""
+    key, item, upper, cover = heap[0, 0], int(heap[1, 0]), heap[2, 0], heap[3, 0] > 0.5
     n -= 1
-    keys[0], items[0] = keys[n], items[n]
+    for r in range(4):
+        heap[r, 0] = heap[r, n]
     i = 0
     while True:
         a, b, m = 2 * i + 1, 2 * i + 2, i
-        if a < n and keys[a] < keys[m]:
+        if a < n and heap[0, a] < heap[0, m]:
             m = a
-        if b < n and keys[b] < keys[m]:
+        if b < n and heap[0, b] < heap[0, m]:
             m = b
         if m == i:
             break
-        keys[m], keys[i] = keys[i], keys[m]
-        items[m], items[i] = items[i], items[m]
+        for r in range(4):
+            heap[r, m], heap[r, i] = heap[r, i], heap[r, m]
         i = m
-    return key, item, n
+    return key, item, upper, cover, n
 
 
 @njit(cache=True)
@@ -269,20 +276,6 @@ def _env_d2(row, node, n_max, idx, out):
         for i in range(n_max):
             g = max(abs(q - c[i]) - h[i], 0.0)
             out[i] += g * g
-
-
-@njit(cache=True)
-def _box_bound(row, node, sel, idx):
-    """A cheap lower bound on a score in the node: from the box of all its knots (O(d))."""
-    box = idx[5]
-    s = 0.0
-    for j in range(row.shape[0]):
-        g = max(abs(row[j] - box[node, 0, j]) - box[node, 1, j], 0.0)
-        s += g * g
-    if sel[KIND] == 0:
-        upper = math.exp(-sel[GAMMA] * s)
-        return _mmd_lower(upper, idx[4][node, 0]), upper
-    return math.sqrt(s) * (1.0 - 1e-9), 0.0
 
 
 @njit(cache=True)
@@ -341,37 +334,29 @@ def _select_indexed(row, sel, idx):
     after, only if it may cover with a score not above the least covering one."""
     nodes, order = idx[0], idx[1]
     thr, gram = sel[THRESHOLDS], sel[GRAM]
-    n_nodes = nodes.shape[0]
-    keys, items = np.empty(n_nodes), np.empty(n_nodes, dtype=np.int64)
-    uppers, covers = np.empty(n_nodes), np.empty(n_nodes, dtype=np.bool_)
+    heap = np.empty((4, 64))
     buf = np.empty(max(sel[DATA].shape[1], idx[2].shape[2]))
     best_cov, k_cov, best, k_best = np.inf, -1, np.inf, -1
     lb, upper = _node_bound(row, 0, sel, idx, buf)
-    uppers[0], covers[0] = upper, _may_cover(lb, upper, 0, sel, idx)
-    n = _heap_push(keys, items, 0, lb, 0)
+    heap, n = _heap_push(heap, 0, lb, 0, upper, _may_cover(lb, upper, 0, sel, idx))
     while n > 0:
-        key, node, n = _heap_pop(keys, items, n)
+        key, node, upper, node_covers, n = _heap_pop(heap, n)
         if k_cov >= 0:
             if key > best_cov:
                 break  # every node left is bounded above the least covering score
-            if not covers[node]:
+            if not node_covers:
                 continue
-        elif key > best and not covers[node]:
+        elif key > best and not node_covers:
             continue
         left = nodes[node, 2]
         if left >= 0:
             for child in (left, nodes[node, 3]):
-                lb, upper = _box_bound(row, child, sel, idx)
-                cov = _may_cover(lb, upper, child, sel, idx)
-                if not ((cov and lb <= best_cov) or (k_cov < 0 and lb <= best)):
-                    continue  # pruned by the cheap bound
-                lb, upper = _node_bound(row, child, sel, idx, buf)
-                cov = _may_cover(lb, upper, child, sel, idx)
+                lb, child_upper = _node_bound(row, child, sel, idx, buf)
+                cov = _may_cover(lb, child_upper, child, sel, idx)
                 if (cov and lb <= best_cov) or (k_cov < 0 and lb <= best):
-                    uppers[child], covers[child] = upper, cov
-                    n = _heap_push(keys, items, n, lb, child)
+                    heap, n = _heap_push(heap, n, lb, child, child_upper, cov)
             continue
-        upper = uppers[node]  # a leaf: bound each controller by the leaf's envelope, score the rest
+        # a leaf: bound each controller by the leaf's envelope, score the rest
         for p in range(nodes[node, 0], nodes[node, 1]):
             k = order[p]
             lb_k = _mmd_lower(upper, gram[k]) if sel[KIND] == 0 else key
@@ -393,13 +378,12 @@ def _nearest_controller_indexed(row, sel, idx):
     """`nearest_controller` by best-first search on the envelopes' box distances."""
     nodes, order = idx[0], idx[1]
     data = sel[DATA]
-    n_nodes = nodes.shape[0]
-    keys, items = np.empty(n_nodes), np.empty(n_nodes, dtype=np.int64)
+    heap = np.empty((4, 64))
     buf = np.empty(idx[2].shape[2])
     best, kb, jb = np.inf, 0, 0
-    n = _heap_push(keys, items, 0, 0.0, 0)
+    heap, n = _heap_push(heap, 0, 0.0, 0, 0.0, False)
     while n > 0:
-        key, node, n = _heap_pop(keys, items, n)
+        key, node, _, _, n = _heap_pop(heap, n)
         if key > best:
             break
         left = nodes[node, 2]
@@ -418,7 +402,7 @@ def _nearest_controller_indexed(row, sel, idx):
                 lb = min(lb, buf[i])
             lb *= 1.0 - 1e-12
             if lb <= best:
-                n = _heap_push(keys, items, n, lb, child)
+                heap, n = _heap_push(heap, n, lb, child, 0.0, False)
     return kb, jb
 
 

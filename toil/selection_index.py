@@ -42,7 +42,7 @@ LEAF_SIZE = 4  # controllers per leaf: a leaf's bound is shared, then each membe
 
 # a node row of `SelectionIndex.nodes`
 N_START, N_END, N_LEFT, N_RIGHT, N_MIN_KNOTS, N_MAX_KNOTS = range(6)
-I_NODES, I_ORDER, I_CENTER, I_HALF, I_TERMS, I_BOX = range(6)  # fields of `SelectionIndex`
+I_NODES, I_ORDER, I_CENTER, I_HALF, I_TERMS = range(5)  # fields of `SelectionIndex`
 # a node row of `SelectionIndex.terms`
 T_GRAM_MIN, T_COVER_MIN, T_THRESHOLD_MAX = range(3)
 
@@ -55,7 +55,6 @@ class SelectionIndex(NamedTuple):
     center: np.ndarray  # (n_nodes, d, n_max): per knot position, the centre of the box of the node's knots
     half: np.ndarray  # (n_nodes, d, n_max): its half-widths (-inf where no controller of the node has the knot)
     terms: np.ndarray  # (n_nodes, 3): least Gram term, least (Gram term - inflated threshold^2), largest threshold
-    box: np.ndarray  # (n_nodes, 2, d): centre and half-width of the box of all the node's knots (a cheap first bound)
 
 
 def inflated_threshold(thresholds: np.ndarray, cover_tol: float) -> np.ndarray:
@@ -125,10 +124,6 @@ def build_selection_index(data: np.ndarray, sizes: np.ndarray, gram: np.ndarray,
     with np.errstate(invalid="ignore"):
         corner = np.where(np.isfinite(env[:, 0]), np.maximum(np.abs(env[:, 0]), np.abs(env[:, 1])), 0.0)
     half = half + 8.0 * np.finfo(float).eps * corner + 1e-300
-    lo, hi = env[:, 0].min(axis=1), env[:, 1].max(axis=1)  # (n_nodes, d): over every knot position
-    box = np.stack([0.5 * (lo + hi), 0.5 * (hi - lo) + 8.0 * np.finfo(float).eps * np.maximum(np.abs(lo), np.abs(hi))
-                    + 1e-300], axis=1)
     # knot position last, so the kernel's inner loop runs over contiguous positions
     return SelectionIndex(nodes=nodes, order=order, center=np.ascontiguousarray(center.transpose(0, 2, 1)),
-                          half=np.ascontiguousarray(half.transpose(0, 2, 1)), terms=terms,
-                          box=np.ascontiguousarray(box))
+                          half=np.ascontiguousarray(half.transpose(0, 2, 1)), terms=terms)
