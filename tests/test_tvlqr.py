@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 
 from toil.learners.tvlqr import linearize_step, tvlqr_gains
@@ -37,3 +39,16 @@ def test_feedback_corrects_a_perturbed_start(airplane, small_trajectories):
     assert results[True].success
     gains = tvlqr_gains(airplane, traj, (0,))
     assert gains.shape == (traj.horizon, 2, 5) and np.all(np.isfinite(gains))
+
+
+def test_multiple_model_gains_reduce_to_tvlqr_for_one_model_and_differ_for_a_spread(airplane, small_trajectories):
+    traj = small_trajectories[0]
+    single = tvlqr_gains(airplane, traj)
+    np.testing.assert_allclose(tvlqr_gains(airplane, traj, (), [traj.params]), single)
+    np.testing.assert_allclose(tvlqr_gains(airplane, traj, (), [traj.params, traj.params]), single)
+    low, high = traj.params * np.array([1.0, 0.5]), traj.params * np.array([1.0, 2.0])
+    shared = tvlqr_gains(airplane, traj, (), [low, high])
+    assert shared.shape == single.shape and np.all(np.isfinite(shared))
+    for params in (low, high):  # one law for both gains: neither one's own TVLQR
+        own = tvlqr_gains(airplane, dataclasses.replace(traj, params=params))
+        assert np.abs(shared - own).max() > 1e-3

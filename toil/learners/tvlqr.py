@@ -41,8 +41,15 @@ def linearize_step(domain, state, control, duration, params, feedback_params=(),
     return A, B
 
 
-def tvlqr_gains(domain, trajectory: Trajectory, feedback_params=()) -> np.ndarray:
+def tvlqr_gains(domain, trajectory: Trajectory, feedback_params=(), models=None) -> np.ndarray:
     """Gains K_k (N, du + 1, dx + n_fb): w_k = w_k* - K_k [x - x_k*; p - p*].
+
+    `models` (n_models, n_params), when given: parameter vectors the law must hold up under
+    (the posterior samples of a robust plan, in a partially observable setting). The step
+    map is linearized along the same trajectory once per model, and one gain per knot
+    minimizes the cost-to-go summed over the models (multiple-model LQR, averaged cost:
+    K = (R + mean_j B_j' P_j B_j)^-1 mean_j B_j' P_j A_j, each P_j its own Riccati step with
+    that shared K). With one model, or none, it is the ordinary TVLQR of `trajectory.params`.
 
     A domain whose simulator is too costly or too non-smooth to linearize by finite
     differences (contact-rich physics) supplies its own law (the `FeedbackLaw` capability).
@@ -55,16 +62,16 @@ def tvlqr_gains(domain, trajectory: Trajectory, feedback_params=()) -> np.ndarra
     Qf = np.diag(np.concatenate([weights["Qf"], np.zeros(n_fb)]))
     R = np.diag(weights["R"])
     N = trajectory.horizon
+    models = (np.asarray(trajectory.params, float)[None] if models is None
+              else np.atleast_2d(np.asarray(models, dtype=float)))
     gains = np.zeros((N, R.shape[0], Q.shape[0]))
-    P = Qf
-    linear = [linearize_step(domain, trajectory.states[k], trajectory.controls[k],
-                             trajectory.durations[k], trajectory.params, feedback_params)
+    linear = [[linearize_step(domain, trajectory.states[k], trajectory.controls[k],
+                              trajectory.durations[k], params, feedback_params) for params in models]
               for k in range(N)]
+    P = [Qf] * len(models)
     for k in reversed(range(N)):
-        A, B = linear[k]
-        S = R + B.T @ P @ B
-        K = np.linalg.solve(S, B.T @ P @ A)
-        P = Q + A.T @ P @ (A - B @ K)
-        P = 0.5 * (P + P.T)
+        S = R + np.mean([B.T @ Pj @ B for (A, B), Pj in zip(linear[k], P)], axis=0)
+        K = np.linalg.solve(S, np.mean([B.T @ Pj @ A for (A, B), Pj in zip(linear[k], P)], axis=0))
+        P = [0.5 * (Pn + Pn.T) for Pn in (Q + A.T @ Pj @ (A - B @ K) for (A, B), Pj in zip(linear[k], P))]
         gains[k] = K
     return gains
