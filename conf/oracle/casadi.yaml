@@ -18,4 +18,4 @@ robust_goal_softness: 0.1   # m^2: soft-min temperature of each sample's goal di
 robust_goal_window: 8       # each sample must pass the goal disk within the last intervals
 robust_max_iter: 150        # IPOPT iterations of a robust solve: the solved ones need far fewer, a hard one fails fast (chosen on development instances, test_seed=1)
 robust_max_dropped: 1       # no plan robust to all M samples: drop up to this many extreme gains, most sluggish first (scenario approach; chosen on development instances, test_seed=1)
-robust_u_margin: 1.0        # robust plans keep |u| <= this fraction of u_max (headroom for feedback)
+robust_u_margin: 1.0        # robust plans keep |u| <= this fraction of u_max, headroom for feedback (1.0 chosen on development instances, test_seed=1: 0.85 failed more calls and did not help TOIL)
