@@ -6,8 +6,8 @@ JSON files under `results/` that the measuring scripts wrote.
     python scripts/report.py                                  # write docs/results.md and the README block
     python scripts/report.py --check                          # exit 1 if either does not match results/
 
-`collect` copies a run directory's `benchmark.json`, `budget.json`, `ablation.json` or
-`bench_generation.json` byte for byte to `results/<kind>-<domain>-<setting>.json`, and refuses
+`collect` copies a run directory's `benchmark.json`, `budget.json`, `ablation.json`,
+`bench_generation.json` or `robustness.json` byte for byte to `results/<kind>-<domain>-<setting>.json`, and refuses
 results measured on development instances (docs/protocol.md): only final instances are reported.
 A benchmark whose TOIL row ran the adaptive coverage loop (it carries `certified_success_lcb`)
 is published as kind `adaptive`, beside the paper loop's benchmark rather than over it.
@@ -32,7 +32,7 @@ RESULTS = ROOT / "results"
 DOCS = ROOT / "docs" / "results.md"
 README = ROOT / "README.md"
 BEGIN, END = "<!-- results:begin (scripts/report.py writes this block) -->", "<!-- results:end -->"
-KINDS = ("benchmark", "budget", "ablation", "bench_generation")
+KINDS = ("benchmark", "budget", "ablation", "bench_generation", "robustness")
 FINAL_TEST_SEED = 1000  # conf/instances/final.yaml
 SETTINGS_ORDER = [("airplane", "observable"), ("airplane", "partial"), ("manip", "observable"), ("manip", "partial"),
                   ("quadrotor", "observable"), ("quadrotor", "partial")]
@@ -66,7 +66,8 @@ def collect(run_dirs: list[Path], results: Path = RESULTS) -> list[Path]:
             results.mkdir(parents=True, exist_ok=True)
             dst = results / f"{published}-{domain}-{setting}.json"
             shutil.copyfile(src, dst)
-            for png in {"budget": ["budget.png"], "ablation": ["ablation.png"], "benchmark": ["success.png"]}.get(kind, []):
+            for png in {"budget": ["budget.png"], "ablation": ["ablation.png"], "benchmark": ["success.png"],
+                        "robustness": ["robustness.png"]}.get(kind, []):
                 if (run / png).is_file():
                     shutil.copyfile(run / png, results / f"{published}-{domain}-{setting}.png")
             written.append(dst)
@@ -75,8 +76,9 @@ def collect(run_dirs: list[Path], results: Path = RESULTS) -> list[Path]:
 
 def published_kind(kind: str, rows: list[dict]) -> str:
     """`adaptive` for a benchmark whose TOIL row certified its own result, else the file's kind."""
-    toil = by_name(rows).get("toil", {})
-    return "adaptive" if kind == "benchmark" and toil.get("certified_success_lcb") is not None else kind
+    if kind != "benchmark":
+        return kind
+    return "adaptive" if by_name(rows).get("toil", {}).get("certified_success_lcb") is not None else kind
 
 
 # -- render ---------------------------------------------------------------------------------------------
@@ -173,6 +175,10 @@ def headline_block(results: Path) -> str:
         lines.append(headline(*key, rows))
     for key, rows in load(results, "adaptive").items():
         lines.append(adaptive_headline(*key, rows))
+    for key, rows in load(results, "robustness").items():
+        text = robustness_headline(*key, rows)
+        if text:
+            lines.append(text)
     for key, rows in load(results, "budget").items():
         text = budget_headline(*key, rows)
         if text:
@@ -203,6 +209,55 @@ def adaptive_section(domain: str, setting: str, rows: list[dict]) -> list[str]:
             f"(test_seed={first['test_seed']}) TOIL's success is {rate(toil)}: "
             f"{'at least' if certificate_holds(toil) else 'BELOW'} the certified bound. The other rows use the "
             "same training tasks.", "", *results_table(rows), ""]
+
+
+ROBUSTNESS_METHODS = {"toil": "TOIL", "nearest": "look-up table", "trajopt": "online trajopt, open loop",
+                      "mpc": "online trajopt, replanning"}
+
+
+def robustness_cell(r: dict | None) -> str:
+    if r is None:
+        return "-"
+    text = rate(r)
+    if r["method"] != "toil":
+        text += f", p {format_p(r.get('p_vs_toil'))}"
+        if r.get("toil_on_same_instances") is not None:
+            text += f" (TOIL {r['toil_on_same_instances']}/{r['n_test']} on these)"
+    return text
+
+
+def robustness_headline(domain: str, setting: str, rows: list[dict]) -> str:
+    """TOIL at the smallest level where the table has fallen to 0.6 or below."""
+    cell = {(r["method"], r["level"]): r for r in rows}
+    fallen = sorted(r["level"] for r in rows if r["method"] == "nearest" and r["success_rate"] <= 0.6 and r["level"] > 0)
+    if not fallen or ("toil", fallen[0]) not in cell:
+        return ""
+    level = fallen[0]
+    toil, table = cell[("toil", level)], cell[("nearest", level)]
+    return (f"- **Disturbances, {TITLES[domain]} {setting}**: at level {level:g} (the lowest above 0 where the "
+            f"table is at most 0.6) TOIL {rate(toil)}, look-up table {rate(table)}: TOIL is "
+            f"{verdict(toil, table, 'the table')} (every level and online trajopt: docs/results.md).")
+
+
+def robustness_section(domain: str, setting: str, rows: list[dict]) -> list[str]:
+    levels = sorted({r["level"] for r in rows})
+    methods = [m for m in ROBUSTNESS_METHODS if any(r["method"] == m for r in rows)]
+    cell = {(r["method"], r["level"]): r for r in rows}
+    first = rows[0]
+    magnitudes = ", ".join(f"{k} {v:g}" for k, v in first.get("disturbance", {}).items())
+    replan = next((r.get("replan_every") for r in rows if r["method"] == "mpc"), None)
+    lines = [f"### {TITLES[domain]}, {setting}: success against the disturbance level", "",
+             f"`{first.get('command', '?')}`", "",
+             f"Final instances (test_seed={first['test_seed']}); at level 1: {magnitudes} (docs/robustness.md). "
+             "Each test task's disturbance is drawn from its own stream, so every method meets the same "
+             "disturbances; rows on fewer instances use the first ones, and their McNemar p pairs them with TOIL "
+             f"on those. Replanning: every {replan} steps, its solve time counted." if replan else
+             f"Final instances (test_seed={first['test_seed']}); at level 1: {magnitudes} (docs/robustness.md).",
+             "", "| level | " + " | ".join(ROBUSTNESS_METHODS[m] for m in methods) + " |",
+             "|---|" + "---|" * len(methods)]
+    for level in levels:
+        lines.append(f"| {level:g} | " + " | ".join(robustness_cell(cell.get((m, level))) for m in methods) + " |")
+    return lines + [""]
 
 
 def budget_section(domain: str, setting: str, rows: list[dict]) -> list[str]:
@@ -282,7 +337,8 @@ def results_markdown(results: Path) -> str:
                 ("Adaptive coverage: the certified bound against the final instances", "adaptive", adaptive_section),
                 ("Budget curves", "budget", budget_section),
                 ("Ablations", "ablation", ablation_section),
-                ("Generation time", "bench_generation", generation_section))
+                ("Generation time", "bench_generation", generation_section),
+                ("Disturbances at run time", "robustness", robustness_section))
     for title, kind, render in sections:
         found = load(results, kind)
         lines += [f"## {title}", ""]

@@ -90,3 +90,26 @@ def test_a_final_success_below_the_certificate_is_called_out(tmp_path):
     report.collect([run], tmp_path / "results")
     assert "CONTRADICTS the bound" in report.headline_block(tmp_path / "results")
     assert "BELOW the certified bound" in report.results_markdown(tmp_path / "results")
+
+
+def robustness_rows():
+    def row(level, method, ok, n=None):
+        ok = list(ok)
+        return {"domain": "airplane", "setting": "observable", "test_seed": 1000, "level": level, "method": method,
+                "n_test": len(ok), "n_success": sum(ok), "success_rate": sum(ok) / len(ok),
+                "p_vs_toil": None if method == "toil" else 0.01, "toil_on_same_instances": n,
+                "disturbance": {"wind_std": 0.1}, "replan_every": 5, "command": "python scripts/robustness.py x"}
+    return [row(0.0, "toil", (1, 1, 1, 1)), row(0.0, "nearest", (1, 1, 1, 0)),
+            row(1.0, "toil", (1, 1, 1, 0)), row(1.0, "nearest", (1, 0, 0, 0)), row(1.0, "mpc", (1, 1), n=2)]
+
+
+def test_a_robustness_sweep_is_published_and_names_the_level_where_the_table_falls(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "robustness.json").write_text(json.dumps(robustness_rows()))
+    (dst,) = report.collect([run], tmp_path / "results")
+    assert dst.name == "robustness-airplane-observable.json"
+    doc = report.results_markdown(tmp_path / "results")
+    assert "| 1 | 0.75" in doc and "(TOIL 2/2 on these)" in doc and "every 5 steps" in doc
+    block = report.headline_block(tmp_path / "results")
+    assert "at level 1 (the lowest above 0 where the table is at most 0.6) TOIL 0.75" in block
