@@ -11,7 +11,9 @@ not), and exits 1 on any disagreement (2 on a domain it does not serve). Domains
 
 - airplane: scipy's adaptive integrator (DOP853, not the project's RK4), the path sampled every
   `sample_dt` seconds; success = the path enters the goal disk before any point lies inside an
-  obstacle, and |u| <= u_max.
+  obstacle, and |u| <= u_max. A run with more uncertain parameters (`domain.uncertain`) stores
+  wind_x, wind_y (m/s, added to the ground velocity) and drag (1/s: thetadot' = gain u - drag
+  thetadot) columns; a run without them has none of either.
 - manip (the hand): MuJoCo stepped here one physics step at a time (`mj_step`, not the project's
   batched `mujoco.rollout`), on the instance's model compiled from the MJCF template
   domains/manip/hand_cylinder.xml (read as a data file, filled in here with the stored alpha and
@@ -76,6 +78,8 @@ def judge(run_dir: Path, sample_dt: float = 0.005):
     for i in range(len(data["success"])):
         v = float(data["speed"][i])
         gain = float(data["gain"][i]) if "gain" in data.files else gain_cfg
+        steady = [float(data[k][i]) if k in data.files else 0.0 for k in ("wind_x", "wind_y")]
+        drag = float(data["drag"][i]) if "drag" in data.files else 0.0
         x = data["states"][i, 0].astype(float)
         verdict, knots = False, [x]
         for u, dt, shock in zip(data["controls"][i, :, 0], data["durations"][i], shocks[i]):
@@ -83,11 +87,11 @@ def judge(run_dir: Path, sample_dt: float = 0.005):
                 break
             if abs(u) > u_max + 1e-9:
                 break
-            wx, wy = float(shock[0]), float(shock[1])
+            wx, wy = steady[0] + float(shock[0]), steady[1] + float(shock[1])
             acting = float(np.clip(u + shock[2], -u_max, u_max))  # the actuator saturates
 
             def f(t, s, u=acting, wx=wx, wy=wy):
-                return [-v * np.sin(s[2]) + wx, v * np.cos(s[2]) + wy, s[3], gain * u]
+                return [-v * np.sin(s[2]) + wx, v * np.cos(s[2]) + wy, s[3], gain * u - drag * s[3]]
 
             ts = np.linspace(0.0, dt, max(2, int(np.ceil(dt / sample_dt)) + 1))
             sol = solve_ivp(f, (0.0, dt), x, t_eval=ts, rtol=1e-10, atol=1e-10, method="DOP853")

@@ -399,9 +399,9 @@ def prepare(cfg: DictConfig, run_dir: Path, reuse_from=()) -> RunContext:
                                 OmegaConf.to_container(cfg.oracle, resolve=True), faults, domain, oracle)
         parallel = OmegaConf.select(cfg, "parallel", default=None) or {"name": "serial"}
         backend = make_backend(parallel, factory)
+        train_tasks, val_tasks, test_tasks = make_tasks(domain, cfg)  # a domain may refuse the setting's draws
     except ConfigError as exc:
         fail(str(exc))
-    train_tasks, val_tasks, test_tasks = make_tasks(domain, cfg)
     resume = OmegaConf.select(cfg, "resume", default=None) is not None
     ledger = OracleLedger(directory=run_dir / "oracle", resume=resume, factory=factory, backend=backend,
                           reuse_from=[*reuse_dirs(cfg), *reuse_from])

@@ -9,6 +9,13 @@ obstacles:                      # [x, y, r]
   - [3.5, 62.0, 4.0]
   - [-2.0, 82.0, 3.0]
 speed_range: [5.0, 30.0]        # the dynamics parameter v ~ U(speed_range)
+# the uncertain (and observed) parameters of the observable setting, any subset of speed, gain,
+# wind_x, wind_y, drag; the condition is their vector in this order (docs/airplane.md)
+uncertain: [speed]              # the default: params [speed, gain], the paper's setting
+gain_range: [0.8, 1.2]          # gain ~ U(gain_range) when uncertain lists gain
+wind_range: [-1.0, 1.0]         # m/s, each of wind_x, wind_y ~ U(wind_range): a steady wind added to the ground velocity
+drag_range: [0.0, 0.2]          # 1/s, drag ~ U(drag_range): thetadot' = gain * u - drag * thetadot
+# ranges chosen on development instances (test_seed=1): wide enough to matter, narrow enough that the oracle still plans every draw
 gain: 1.0                       # d(thetadot)/dt = gain * u
 u_max: 3.0                      # |u| bound, part of success
 thetadot_max: 1.5               # the oracle's turn-rate bound

@@ -93,17 +93,18 @@ class AirplaneDisturbances:
         return Disturbance(start=np.array(self.x0, dtype=float), shocks=shocks)
 
     def step_disturbed(self, state, control, duration, params, shock) -> StepResult:
-        """`step` in the row's wind with its actuator error (saturated at u_max); the same judge,
-        its Hermite points with the ground velocity the wind gives."""
+        """`step` in the row's wind (added to the task's own steady wind) with its actuator error
+        (saturated at u_max); the same judge, its Hermite points with the ground velocity the wind gives."""
         control = np.asarray(control, dtype=float).reshape(-1)
         shock = np.asarray(shock, dtype=float).reshape(-1)
         if (not np.isfinite(duration) or duration <= 0 or not np.all(np.isfinite(control))
                 or np.any(np.abs(control) > self.u_max + 1e-9)):
             return StepResult(np.asarray(state, dtype=float), "invalid")
-        wind = shock[:2]
+        steady, drag = self.wind_and_drag(params)  # the task's own uncertain wind and drag, if any
+        wind = shock[:2] if steady is None else shock[:2] + steady
         u = np.clip(control[0] + shock[2], -self.u_max, self.u_max)
         n_sub = self.n_substeps(duration)
-        points = dynamics.integrate(state, u, duration, params[0], params[1], n_sub, wind=wind)[:, 0]
+        points = dynamics.integrate(state, u, duration, params[0], params[1], n_sub, wind=wind, drag=drag)[:, 0]
         if not np.all(np.isfinite(points)):
             return StepResult(points[-1], "invalid")
         status, _ = self.judge_points(dense_positions_in_wind(points, params[0], duration / n_sub, wind,

@@ -16,6 +16,15 @@ lighter airframe through proportionally smaller or larger angles (heading = gain
 integral of u), so a plan that weaves through the obstacles and ends straight on the
 goal axis can stay valid for all samples; uncertain speed, by contrast, scales every
 sample's path length differently for a shared duration (see docs/airplane.md).
+
+More uncertain parameters (`domain.uncertain`, observable setting only): any subset of
+UNCERTAIN_NAMES, each drawn uniformly from its range (speed_range, gain_range, wind_range for
+both wind components, drag_range) and observed; the condition is their vector in the order
+listed. The default [speed] keeps today's 2-element params [speed, gain]; any other choice
+gives every task the 5-element params [speed, gain, wind_x, wind_y, drag], the ones not listed
+fixed at their nominal values (speed partial_speed, gain `gain`, no wind, no drag). The wind
+(m/s) is added to the ground velocity; drag (1/s) damps the turn rate:
+thetadot' = gain * u - drag * thetadot (domains/airplane/dynamics.py).
 """
 
 from __future__ import annotations
@@ -29,6 +38,9 @@ from domains.airplane import dynamics
 from domains.airplane.disturbance import AirplaneDisturbanceConfig, AirplaneDisturbances
 from toil.domain import StepResult, Task
 from toil.errors import ConfigError
+
+UNCERTAIN_NAMES = ("speed", "gain", "wind_x", "wind_y", "drag")  # the full params vector's order
+DEFAULT_UNCERTAIN = ("speed",)  # params [speed, gain], the paper's setting
 
 
 def _vector(key: str, value, lengths: Sequence[int]) -> np.ndarray:
@@ -67,7 +79,8 @@ class AirplaneDomain(AirplaneDisturbances):
                  thetadot_max=1.5, max_substep=0.05, dt_clip=(0.5, 1.5),
                  lqr_q=(1.0, 1.0, 10.0, 1.0), lqr_r=(1.0, 10.0), lqr_qf=(100.0, 100.0, 10.0, 1.0),
                  mass_range=(0.5, 2.0), partial_speed=15.0, gain_scale=1.0, gain_log_std=0.25,
-                 disturbance=None):
+                 disturbance=None, uncertain=DEFAULT_UNCERTAIN, gain_range=(0.8, 1.2),
+                 wind_range=(-1.0, 1.0), drag_range=(0.0, 0.2)):
         start = _vector("domain.start", start, (2, 3, 4))
         self.x0 = np.concatenate([start, np.zeros(4 - len(start))])
         self.goal = _vector("domain.goal", goal, (2,))
@@ -94,6 +107,23 @@ class AirplaneDomain(AirplaneDisturbances):
         self.gain_log_std = self._validate_spread("domain.gain_log_std", gain_log_std)
         # run-time disturbances (off at level 0): domains/airplane/disturbance.py
         self.disturbance = AirplaneDisturbanceConfig.from_config(disturbance)
+        # uncertain parameters of the observable setting (module docstring)
+        self.uncertain = self._validate_uncertain(uncertain)
+        self.gain_range = self._validate_range("domain.gain_range", gain_range)
+        self.wind_range = self._validate_signed_range("domain.wind_range", wind_range)
+        lo, hi = _vector("domain.drag_range", drag_range, (2,))
+        if not (0 <= lo < hi):
+            raise ConfigError("domain.drag_range", drag_range, "expected [lo, hi] with 0 <= lo < hi (1/s)")
+        self.drag_range = (float(lo), float(hi))
+        if self.uncertain != DEFAULT_UNCERTAIN:
+            self.param_names = UNCERTAIN_NAMES
+            self.observed_param_indices = tuple(UNCERTAIN_NAMES.index(n) for n in self.uncertain)
+            slowest = self.speed_range[0] if "speed" in self.uncertain else self.partial_speed
+            strongest = math.hypot(*(2 * [max(abs(w) for w in self.wind_range)]))
+            if {"wind_x", "wind_y"} & set(self.uncertain) and strongest >= slowest:
+                raise ConfigError("domain.wind_range", list(wind_range),
+                                  f"the strongest wind ({strongest:.3g} m/s) must be slower than the slowest "
+                                  f"airspeed ({slowest:.3g} m/s)")
 
     # -- validation -------------------------------------------------------------------
     @staticmethod
@@ -125,6 +155,32 @@ class AirplaneDomain(AirplaneDisturbances):
         return float(lo), float(hi)
 
     @staticmethod
+    def _validate_uncertain(value) -> tuple[str, ...]:
+        valid = f"expected a non-empty list of distinct names from {', '.join(UNCERTAIN_NAMES)}"
+        if isinstance(value, str):
+            raise ConfigError("domain.uncertain", value, valid + " (a list, e.g. [speed, gain])")
+        try:
+            names = tuple(value)
+        except TypeError:
+            raise ConfigError("domain.uncertain", value, valid)
+        if not names:
+            raise ConfigError("domain.uncertain", list(names), valid)
+        for name in names:
+            if name not in UNCERTAIN_NAMES:
+                raise ConfigError("domain.uncertain", name, f"unknown parameter; {valid}")
+        for name in names:
+            if names.count(name) > 1:
+                raise ConfigError("domain.uncertain", list(names), f"names {name} twice; {valid}")
+        return names
+
+    @staticmethod
+    def _validate_signed_range(key: str, value) -> tuple[float, float]:
+        lo, hi = _vector(key, value, (2,))
+        if not lo < hi:
+            raise ConfigError(key, value, "expected [lo, hi] with lo < hi (a non-empty range)")
+        return float(lo), float(hi)
+
+    @staticmethod
     def _validate_spread(key: str, value) -> float:
         try:
             number = float(value)
@@ -149,15 +205,32 @@ class AirplaneDomain(AirplaneDisturbances):
 
     # -- tasks and features -------------------------------------------------------------
     def sample_tasks(self, n: int, rng: np.random.Generator) -> list[Task]:
-        speeds = rng.uniform(*self.speed_range, size=n)
-        return [Task(params=np.array([v, self.gain]), condition=np.array([v])) for v in speeds]
+        if self.uncertain == DEFAULT_UNCERTAIN:  # the paper's draws, unchanged
+            speeds = rng.uniform(*self.speed_range, size=n)
+            return [Task(params=np.array([v, self.gain]), condition=np.array([v])) for v in speeds]
+        ranges = {"speed": self.speed_range, "gain": self.gain_range, "wind_x": self.wind_range,
+                  "wind_y": self.wind_range, "drag": self.drag_range}
+        params = np.tile([self.partial_speed, self.gain, 0.0, 0.0, 0.0], (n, 1))
+        for name in self.uncertain:  # one column at a time, in the order listed
+            params[:, UNCERTAIN_NAMES.index(name)] = rng.uniform(*ranges[name], size=n)
+        idx = list(self.observed_param_indices)
+        return [Task(params=p, condition=p[idx].copy()) for p in params]
+
+    def check_partial(self):
+        """A ConfigError unless setting=partial can draw this airplane's tasks (the default [speed])."""
+        if self.uncertain != DEFAULT_UNCERTAIN:
+            raise ConfigError("domain.uncertain", list(self.uncertain),
+                              "setting=partial hides the gain with the speed known; it serves only the "
+                              "default [speed] (valid: setting=observable with any subset)")
 
     def sample_observation(self, rng: np.random.Generator) -> np.ndarray:
         """Partial setting: the observed mass m ~ U(mass_range), shape (1,)."""
+        self.check_partial()
         return np.array([rng.uniform(*self.mass_range)])
 
     def sample_posterior(self, observation, n: int, rng: np.random.Generator) -> np.ndarray:
         """n draws of [speed, gain] given o = [m]: speed fixed, gain ~ LogNormal(gain_scale / m)."""
+        self.check_partial()
         mass = float(np.asarray(observation, dtype=float).reshape(-1)[0])
         if not mass > 0:
             raise ValueError(f"mass must be positive, got {mass}")
@@ -204,10 +277,19 @@ class AirplaneDomain(AirplaneDisturbances):
     def n_substeps(self, duration: float) -> int:
         return dynamics.n_substeps(duration, self.max_substep)
 
+    @staticmethod
+    def wind_and_drag(params):
+        """(wind (..., 2), drag (...,)) of params (..., 2 or 5); None, None for [speed, gain]."""
+        params = np.asarray(params, dtype=float)
+        if params.shape[-1] == 2:
+            return None, None
+        return params[..., 2:4], params[..., 4]
+
     def step_batch(self, states, controls, durations, params, n_substeps: int) -> np.ndarray:
         params = np.atleast_2d(params)
+        wind, drag = self.wind_and_drag(params)
         return dynamics.integrate(states, np.asarray(controls).reshape(len(np.atleast_2d(states)), -1)[:, 0],
-                                  durations, params[:, 0], params[:, 1], n_substeps)[-1]
+                                  durations, params[:, 0], params[:, 1], n_substeps, wind, drag)[-1]
 
     def clip_control(self, control, duration, nominal_duration):
         u = np.clip(control, -self.u_max, self.u_max)
@@ -231,17 +313,19 @@ class AirplaneDomain(AirplaneDisturbances):
         i = int(np.argmax(event))
         return ("collision" if inside_obstacle[i] else "goal"), i
 
-    def dense_positions(self, points: np.ndarray, speed: float, h) -> np.ndarray:
+    def dense_positions(self, points: np.ndarray, speed: float, h, wind=None) -> np.ndarray:
         """Positions between consecutive simulator points, `JUDGE_REFINE` per interval.
 
-        Cubic Hermite interpolation with the exact velocity (-v sin(theta), v cos(theta)) at
-        both ends (error below 1e-6 m at 0.05 s substeps), so a path that grazes an obstacle
+        Cubic Hermite interpolation with the exact velocity (-v sin(theta), v cos(theta)) (plus
+        the steady `wind` (2,) m/s, when given) at both ends (error below 1e-6 m at 0.05 s substeps), so a path that grazes an obstacle
         edge between two substep points (0.75 m apart at 15 m/s) is still seen. Each interval
         ends exactly on the next simulator point; `h` is the interval's duration (scalar or
         one per interval). Returns ((len(points) - 1) * JUDGE_REFINE, 2).
         """
         p, theta = points[:, :2], points[:, 2]
         m = speed * np.column_stack([-np.sin(theta), np.cos(theta)])
+        if wind is not None:
+            m = m + np.asarray(wind, dtype=float)[None]
         h = np.broadcast_to(np.asarray(h, dtype=float), (len(p) - 1,))[:, None, None]
         s = (np.arange(self.JUDGE_REFINE) + 1.0) / self.JUDGE_REFINE
         h00, h10 = 2 * s ** 3 - 3 * s ** 2 + 1, s ** 3 - 2 * s ** 2 + s
@@ -256,10 +340,11 @@ class AirplaneDomain(AirplaneDisturbances):
                 or np.any(np.abs(control) > self.u_max + 1e-9)):
             return StepResult(np.asarray(state, dtype=float), "invalid")
         n_sub = self.n_substeps(duration)
-        points = dynamics.integrate(state, control[0], duration, params[0], params[1], n_sub)[:, 0]
+        wind, drag = self.wind_and_drag(params)
+        points = dynamics.integrate(state, control[0], duration, params[0], params[1], n_sub, wind, drag)[:, 0]
         if not np.all(np.isfinite(points)):
             return StepResult(points[-1], "invalid")
-        status, _ = self.judge_points(self.dense_positions(points, params[0], duration / n_sub))
+        status, _ = self.judge_points(self.dense_positions(points, params[0], duration / n_sub, wind))
         return StepResult(points[-1], status)
 
     def judge_plan(self, x0, controls, durations, params) -> tuple[str | None, np.ndarray, np.ndarray]:
@@ -267,11 +352,12 @@ class AirplaneDomain(AirplaneDisturbances):
         controls = np.asarray(controls, dtype=float).reshape(len(durations), -1)
         if np.any(np.abs(controls) > self.u_max + 1e-9) or np.any(np.asarray(durations) <= 0):
             return "invalid", np.atleast_2d(x0), np.atleast_2d(x0)
+        wind, drag = self.wind_and_drag(params)
         fine, knots = dynamics.simulate_path(x0, controls, durations, params[0], params[1],
-                                             self.max_substep)
+                                             self.max_substep, wind, drag)
         if not np.all(np.isfinite(fine)):
             return "invalid", fine, knots
         n_sub = np.array([self.n_substeps(dt) for dt in durations])
         h = np.repeat(np.asarray(durations, dtype=float) / n_sub, n_sub)  # one per fine interval
-        status, _ = self.judge_points(np.vstack([fine[:1, :2], self.dense_positions(fine, params[0], h)]))
+        status, _ = self.judge_points(np.vstack([fine[:1, :2], self.dense_positions(fine, params[0], h, wind)]))
         return status, fine, knots

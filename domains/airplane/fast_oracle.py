@@ -56,7 +56,7 @@ class WarmStartAirplaneOracle(AirplaneOracle):
         T = float(np.sum(trajectory.durations))
         w = self._pack(T, np.asarray(trajectory.states), np.asarray(trajectory.controls)[:, 0])
         x0, params = np.asarray(trajectory.states[0], float), np.asarray(trajectory.params, float)
-        T_range = self._time_range(x0, float(params[0]))
+        T_range = self._time_range(x0, float(params[0]), self.wind_speed(params))
         lbx, ubx = self._bounds(x0, T_range)
         w[0] = np.clip(w[0], *T_range)
         sol = self._solver(x0=w, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg, p=params)
@@ -77,9 +77,11 @@ class WarmStartAirplaneOracle(AirplaneOracle):
         length = max(float(np.linalg.norm(d.goal - d.x0[:2])), 1.0)
         X0 = np.array([s[0] for s in self._stored])
         P = np.array([s[1] for s in self._stored])
+        # relative differences in speed and gain; wind (m/s) and drag (1/s), which may be 0, on unit scales
+        floor = np.r_[1e-9, 1e-9, np.ones(len(params) - 2)]
         dist = (np.linalg.norm(X0[:, :2] - x0[:2], axis=1) / length + np.abs(X0[:, 2] - x0[2]) / np.pi
                 + np.abs(X0[:, 3] - x0[3]) / d.thetadot_max
-                + np.linalg.norm((P - params) / np.maximum(np.abs(params), 1e-9), axis=1))
+                + np.linalg.norm((P - params) / np.maximum(np.abs(params), floor), axis=1))
         return self._stored[int(np.argmin(dist))]
 
     # -- solving ----------------------------------------------------------------------------------

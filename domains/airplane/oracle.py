@@ -73,6 +73,8 @@ class AirplaneOracle:
             raise ConfigError("oracle.robust_u_margin", robust_u_margin, "expected a number in (0, 1]")
         if len(time_bounds) != 2 or not 0 < time_bounds[0] < time_bounds[1]:
             raise ConfigError("oracle.time_bounds", list(time_bounds), "expected [lo, hi] with 0 < lo < hi")
+        if robust_samples is not None:  # setting=partial: refused before any build with more uncertain parameters
+            domain.check_partial()
         self.domain = domain
         # what `with_knots` builds a variant from (subclasses add their own options)
         self._options = {"substeps": substeps, "obstacle_margin": obstacle_margin, "goal_fraction": goal_fraction,
@@ -120,8 +122,10 @@ class AirplaneOracle:
         return type(self)(self.domain, n_knots=int(n_knots), **self._options)
 
     # -- NLP construction (once) --------------------------------------------------------
-    def _sample_block(self, xs, us, T, v, gain):
+    def _sample_block(self, xs, us, T, v, gain, wind=None, drag=None):
         """One state trajectory under one parameter sample: shooting constraints and cost terms.
+        `wind` (2 symbols, m/s) and `drag` (1/s): the uncertain wind and turn-rate damping of
+        params [speed, gain, wind_x, wind_y, drag] (domains/airplane/dynamics.py), when present.
 
         Returns (g, lbg, ubg, clearance rewards per knot, effort, substep positions).
         """
@@ -129,7 +133,10 @@ class AirplaneOracle:
         h = T / N / M
 
         def f(x, u):
-            return ca.vertcat(-v * ca.sin(x[2]), v * ca.cos(x[2]), x[3], gain * u)
+            if wind is None:  # params [speed, gain]: the paper's model
+                return ca.vertcat(-v * ca.sin(x[2]), v * ca.cos(x[2]), x[3], gain * u)
+            return ca.vertcat(-v * ca.sin(x[2]) + wind[0], v * ca.cos(x[2]) + wind[1], x[3],
+                              gain * u - drag * x[3])
 
         obstacles = d.obstacles
         g, lbg, ubg = [], [], []
@@ -171,12 +178,13 @@ class AirplaneOracle:
 
     def _build(self):
         d, N = self.domain, self.n_intervals
-        p = ca.SX.sym("p", 2)  # speed, gain
+        dp = len(d.param_names)  # [speed, gain] or [speed, gain, wind_x, wind_y, drag]
+        p = ca.SX.sym("p", dp)
         v, gain = p[0], p[1]
         T = ca.SX.sym("T")
         xs = [ca.SX.sym(f"x{k}", 4) for k in range(N + 1)]
         us = [ca.SX.sym(f"u{k}") for k in range(N)]
-        g, lbg, ubg, clear_terms, effort, _ = self._sample_block(xs, us, T, v, gain)
+        g, lbg, ubg, clear_terms, effort, _ = self._sample_block(xs, us, T, v, gain, *self._wind_drag(p))
         gx, gy = d.goal
         g.append((xs[N][0] - gx) ** 2 + (xs[N][1] - gy) ** 2)
         lbg.append(0.0)
@@ -192,6 +200,13 @@ class AirplaneOracle:
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         self._n_w = 1 + 5 * N + 4
 
+    @staticmethod
+    def _wind_drag(p):
+        """(wind, drag) symbols of one sample's params, or (None, None) for [speed, gain]."""
+        if p.numel() == 2:
+            return None, None
+        return p[2:4], p[4]
+
     def _build_robust(self, n_samples: int) -> dict:
         """Eqn. 3 for `n_samples` parameter samples: shared T and controls, one state
         trajectory per sample, every constraint per sample, the cost averaged.
@@ -204,15 +219,18 @@ class AirplaneOracle:
         """
         t0 = time.perf_counter()
         d, N, S = self.domain, self.n_intervals, int(n_samples)
-        p = ca.SX.sym("p", 2 * S)  # [speed_1, gain_1, ..., speed_S, gain_S]
+        dp = len(d.param_names)
+        p = ca.SX.sym("p", dp * S)  # [params_1, ..., params_S], each [speed, gain(, wind_x, wind_y, drag)]
         T = ca.SX.sym("T")
         us = [ca.SX.sym(f"u{k}") for k in range(N)]
         xs = [[ca.SX.sym(f"x{i}_{k}", 4) for k in range(N + 1)] for i in range(S)]
         g, lbg, ubg, cost = [], [], [], 0
         tau = self.robust_goal_softness
         for i in range(S):
-            v, gain = p[2 * i], p[2 * i + 1]
-            gi, lbgi, ubgi, clear_terms, effort, points = self._sample_block(xs[i], us, T, v, gain)
+            pi = p[dp * i:dp * (i + 1)]
+            v = pi[0]
+            gi, lbgi, ubgi, clear_terms, effort, points = self._sample_block(xs[i], us, T, v, pi[1],
+                                                                             *self._wind_drag(pi))
             g += gi
             lbg += lbgi
             ubg += ubgi
@@ -255,13 +273,21 @@ class AirplaneOracle:
         return T, X, body[:, 4]
 
     # -- bounds and initial guesses -----------------------------------------------------
-    def _time_range(self, x0, v):
+    @staticmethod
+    def wind_speed(params) -> float:
+        """|wind| (m/s) of a params vector ([speed, gain]: no wind)."""
+        params = np.asarray(params, dtype=float)
+        return float(np.hypot(params[2], params[3])) if len(params) > 2 else 0.0
+
+    def _time_range(self, x0, v, wind: float = 0.0):
+        """Bounds on the free final time; `wind` (m/s, below v) widens them to the slowest and
+        fastest ground speeds it allows."""
         d = self.domain
         dist = float(np.linalg.norm(d.goal - x0[:2]))
         heading = math.atan2(-(d.goal[0] - x0[0]), d.goal[1] - x0[1])
         turn = abs((heading - x0[2] + math.pi) % (2 * math.pi) - math.pi)
-        lo = max(self.time_bounds[0] * (dist - d.goal_radius) / v, 1e-2)
-        hi = self.time_bounds[1] * dist / v + 2.0 * turn / d.thetadot_max + abs(x0[3]) / d.u_max
+        lo = max(self.time_bounds[0] * (dist - d.goal_radius) / (v + wind), 1e-2)
+        hi = self.time_bounds[1] * dist / (v - wind) + 2.0 * turn / d.thetadot_max + abs(x0[3]) / d.u_max
         return lo, hi
 
     def _bounds(self, x0, T_range):
@@ -321,7 +347,7 @@ class AirplaneOracle:
             return self.solve_robust(x0, task)
         params = np.asarray(task.params, dtype=float)
         v = float(params[0])
-        T_range = self._time_range(x0, v)
+        T_range = self._time_range(x0, v, self.wind_speed(params))
         lbx, ubx = self._bounds(x0, T_range)
         attempts, t_start = [], time.perf_counter()
         for bulge in self._bulges():
@@ -416,9 +442,9 @@ class AirplaneOracle:
         all_samples = np.asarray(task.posterior_samples, dtype=float)
         params = np.asarray(task.params, dtype=float)
         nominal = all_samples.mean(axis=0)
-        nominal_T = self._time_range(x0, float(nominal[0]))
+        nominal_T = self._time_range(x0, float(nominal[0]), self.wind_speed(nominal))
         lbx_nom, ubx_nom = self._bounds(x0, nominal_T)
-        ranges = [self._time_range(x0, float(v)) for v in all_samples[:, 0]]
+        ranges = [self._time_range(x0, float(s[0]), self.wind_speed(s)) for s in all_samples]
         T_range = (max(r[0] for r in ranges), max(r[1] for r in ranges))
         attempts, t_start = [], time.perf_counter()
         u_bound = self.robust_u_margin * self.domain.u_max
