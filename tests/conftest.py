@@ -1,3 +1,5 @@
+import importlib.util
+import subprocess
 import sys
 from pathlib import Path
 
@@ -8,6 +10,30 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 DEFAULT_OBSTACLES = [[1.5, 20.0, 4.0], [-4.0, 42.0, 4.0], [3.5, 62.0, 4.0], [-2.0, 82.0, 3.0]]
+
+# Plain helpers shared by test files (`from conftest import ...`): marks and subprocess launchers
+# cannot be fixtures.
+HAS_HAND = all(importlib.util.find_spec(m) is not None for m in ("mujoco", "cma"))
+needs_hand = pytest.mark.skipif(not HAS_HAND, reason="the hand needs the manip extra (mujoco, cma)")
+
+CHECKER = ROOT / "scripts" / "check_rollouts.py"
+# runs the checker in a Python whose import system refuses the project's packages
+NO_PROJECT = """
+import runpy, sys
+class Refuse:
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] in ('toil', 'domains'):
+            raise ImportError('the outside checker imported ' + name)
+sys.meta_path.insert(0, Refuse())
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name='__main__')
+"""
+
+
+def check(run_dir) -> subprocess.CompletedProcess:
+    """scripts/check_rollouts.py on run_dir, unable to import toil or domains."""
+    return subprocess.run([sys.executable, "-c", NO_PROJECT, str(CHECKER), str(run_dir)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
 
 
 @pytest.fixture(scope="session")

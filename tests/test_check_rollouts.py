@@ -19,35 +19,15 @@ import numpy as np
 import pytest
 import yaml
 
-HAS_HAND = all(importlib.util.find_spec(m) is not None for m in ("mujoco", "cma"))
-needs_hand = pytest.mark.skipif(not HAS_HAND, reason="the hand needs the manip extra (mujoco, cma)")
+from conftest import CHECKER, HAS_HAND, ROOT, check, needs_hand
+
 if HAS_HAND:
     from domains.manip.domain import ManipDomain
     from domains.manip.model import CTRL, OBJ_POS, model_xml
 
-ROOT = Path(__file__).resolve().parent.parent
-SCRIPT = ROOT / "scripts" / "check_rollouts.py"
-
-# runs the checker in a Python whose import system refuses the project's packages
-NO_PROJECT = """
-import runpy, sys
-class Refuse:
-    def find_spec(self, name, path=None, target=None):
-        if name.split('.')[0] in ('toil', 'domains'):
-            raise ImportError('the outside checker imported ' + name)
-sys.meta_path.insert(0, Refuse())
-sys.argv = sys.argv[1:]
-runpy.run_path(sys.argv[0], run_name='__main__')
-"""
-
-
-def check(run_dir) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", NO_PROJECT, str(SCRIPT), str(run_dir)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=300)
-
 
 def checker_module():
-    spec = importlib.util.spec_from_file_location("check_rollouts_under_test", SCRIPT)
+    spec = importlib.util.spec_from_file_location("check_rollouts_under_test", CHECKER)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

@@ -7,7 +7,6 @@ disturbed step and the checker's replay of a short disturbed rollout.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -17,33 +16,13 @@ import numpy as np
 import pytest
 import yaml
 
+from conftest import ROOT, check, needs_hand
 from toil.controllers import ControllerSpec
 from toil.domain import Disturbance, RunTimeDisturbances
 from toil.errors import ConfigError
 from toil.evaluation import save_rollouts
 from toil.generator import FeatureScaler, TrajectoryGenerator, build_local_controller
 from toil.rollout import DISTURBANCE_STREAM, disturb_tasks, generator_policy, plan_policy, rollout, rollout_batch
-
-ROOT = Path(__file__).resolve().parent.parent
-HAS_HAND = all(importlib.util.find_spec(m) is not None for m in ("mujoco", "cma"))
-needs_hand = pytest.mark.skipif(not HAS_HAND, reason="the hand needs the manip extra (mujoco, cma)")
-# runs the checker in a Python whose import system refuses the project's packages
-NO_PROJECT = """
-import runpy, sys
-class Refuse:
-    def find_spec(self, name, path=None, target=None):
-        if name.split('.')[0] in ('toil', 'domains'):
-            raise ImportError('the outside checker imported ' + name)
-sys.meta_path.insert(0, Refuse())
-sys.argv = sys.argv[1:]
-runpy.run_path(sys.argv[0], run_name='__main__')
-"""
-
-
-def check(run_dir) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", NO_PROJECT, str(ROOT / "scripts" / "check_rollouts.py"),
-                           str(run_dir)], cwd=ROOT, capture_output=True, text=True, timeout=300)
-
 
 def tvlqr_generator(domain, trajectories):
     spec = ControllerSpec("tvlqr", None, True)
