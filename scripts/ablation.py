@@ -44,7 +44,7 @@ import numpy as np  # noqa: E402
 from hydra.core.hydra_config import HydraConfig  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
-from toil.benchmarking import Variant  # noqa: E402
+from toil.benchmarking import Variant, wilson_yerr  # noqa: E402
 from toil.cli import CONF_DIR, fail  # noqa: E402
 
 ALGO_OVERRIDES: list[str] = []
@@ -139,7 +139,7 @@ def plot_ablation(rows: list[dict], path: Path, instances: str):
     rates = np.array([r["success_rate"] for r in rows])
     ci = np.array([r["success_ci"] for r in rows])
     fig, ax = plt.subplots(figsize=(max(6.0, 0.8 * len(rows) + 2), 3.8))
-    ax.bar(names, rates, yerr=np.maximum([rates - ci[:, 0], ci[:, 1] - rates], 0), capsize=4,
+    ax.bar(names, rates, yerr=wilson_yerr(rates, ci), capsize=4,
            color=["#1f77b4" if n == "toil" else "#444" if r["algo"] != "toil" else "#999"
                   for n, r in zip(names, rows)])
     for i, v in enumerate(rates):

@@ -93,11 +93,13 @@ def plot_success(results: list[dict], path: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from toil.benchmarking import wilson_yerr
+
     fig, ax = plt.subplots(figsize=(6, 3.5))
     names = [r["algo"] for r in results]
     rates = np.array([r["success_rate"] for r in results])
     ci = np.array([r["success_ci"] for r in results])
-    ax.bar(names, rates, yerr=np.maximum([rates - ci[:, 0], ci[:, 1] - rates], 0), capsize=4,
+    ax.bar(names, rates, yerr=wilson_yerr(rates, ci), capsize=4,
            color=["#444" if n == "trajopt" else "#1f77b4" if n == "toil" else "#999" for n in names])
     for i, v in enumerate(rates):
         ax.text(i, min(ci[i, 1] + 0.02, 1.04), f"{v:.2f}", ha="center")

@@ -35,7 +35,7 @@ import numpy as np  # noqa: E402
 from hydra.core.hydra_config import HydraConfig  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
-from toil.benchmarking import Variant  # noqa: E402
+from toil.benchmarking import Variant, wilson_yerr  # noqa: E402
 from toil.cli import CONF_DIR, fail  # noqa: E402
 
 ALGO_OVERRIDES: list[str] = []
@@ -126,7 +126,7 @@ def plot_budget(rows: list[dict], path: Path, instances: str):
         ci = np.array([r["success_ci"] for r in mine])
         # a variant (toil_no_coverage) dashed, drawn on top of its algorithm's line
         variant = mine[0].get("algorithm", name) != name
-        ax.errorbar(x, y, yerr=np.maximum([y - ci[:, 0], ci[:, 1] - y], 0), marker="o", ms=4, capsize=3,
+        ax.errorbar(x, y, yerr=wilson_yerr(y, ci), marker="o", ms=4, capsize=3,
                     lw=2.5 if name == "toil" else 1.2, ls="--" if variant else "-",
                     zorder=4 if variant else 3 if name == "toil" else 2, label=name)
     ax.set_xscale("log")

@@ -298,6 +298,8 @@ def plot(rows: list[dict], path: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from toil.benchmarking import wilson_yerr
+
     fig, ax = plt.subplots(figsize=(6, 3.8))
     colors = {"toil": "#1f77b4", "nearest": "#999999", "trajopt": "#444444", "mpc": "#d62728"}
     for method in [m for m in METHODS if any(r["method"] == m for r in rows)]:
@@ -306,7 +308,7 @@ def plot(rows: list[dict], path: Path):
         y = np.array([r["success_rate"] for r in mine])
         ci = np.array([r["success_ci"] for r in mine])
         label = f"{method} (n={mine[0]['n_test']})"
-        ax.errorbar(x, y, yerr=np.maximum([y - ci[:, 0], ci[:, 1] - y], 0), marker="o", capsize=3,
+        ax.errorbar(x, y, yerr=wilson_yerr(y, ci), marker="o", capsize=3,
                     label=label, color=colors[method])
     ax.set_xlabel("disturbance level")
     ax.set_ylabel("success rate")

@@ -99,6 +99,12 @@ def add_paired_statistics(rows: list[dict], reference: str = "toil") -> list[dic
     return rows
 
 
+def wilson_yerr(rates, ci):
+    """Matplotlib's `yerr` (2 x n: below, above) for success rates and their Wilson intervals."""
+    rates, ci = np.asarray(rates, float), np.asarray(ci, float).reshape(-1, 2)
+    return np.maximum([rates - ci[:, 0], ci[:, 1] - rates], 0)
+
+
 def speedup(row: dict, online: dict | None, stat: str) -> str:
     """Generation time of the online oracle over this row's (`stat`: mean or median), as text."""
     key = "generation_time_s" if stat == "mean" else "generation_time_median_s"
