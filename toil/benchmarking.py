@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
+from toil.errors import ConfigError
 from toil.stats import format_p, format_rate, mcnemar_exact, wilson_interval
 
 
@@ -145,6 +146,27 @@ def script_argv(argv: list[str], default_run_dir: str) -> tuple[list[str], list[
     if not any(a.startswith("hydra.run.dir=") for a in hydra_args):
         hydra_args.append(f"hydra.run.dir={default_run_dir}")
     return hydra_args, algo_overrides, command_args
+
+
+def script_options(argv: list[str], prefix: str, defaults: dict) -> tuple[dict, list[str]]:
+    """A script's own `PREFIX.KEY=VALUE` arguments (YAML values), taken out of argv before Hydra
+    composes (the config has no such group): (the options, the defaults filled in; the other
+    arguments). An unknown key or a value that is not YAML: ConfigError naming the valid keys."""
+    import yaml
+
+    options, rest = dict(defaults), []
+    for arg in argv:
+        if not arg.startswith(prefix + "."):
+            rest.append(arg)
+            continue
+        key, _, text = arg[len(prefix) + 1:].partition("=")
+        if key not in defaults:
+            raise ConfigError(f"{prefix}.{key}", text, f"unknown key; valid keys are {', '.join(defaults)}")
+        try:
+            options[key] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ConfigError(f"{prefix}.{key}", text, "expected a YAML value") from None
+    return options, rest
 
 
 def progress_line(done: int, total: int, row: dict, started: float, label: str | None = None) -> str:

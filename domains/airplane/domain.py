@@ -80,7 +80,8 @@ class AirplaneDomain(AirplaneDisturbances):
                  lqr_q=(1.0, 1.0, 10.0, 1.0), lqr_r=(1.0, 10.0), lqr_qf=(100.0, 100.0, 10.0, 1.0),
                  mass_range=(0.5, 2.0), partial_speed=15.0, gain_scale=1.0, gain_log_std=0.25,
                  disturbance=None, uncertain=DEFAULT_UNCERTAIN, gain_range=(0.8, 1.2),
-                 wind_range=(-1.0, 1.0), drag_range=(0.0, 0.2)):
+                 wind_range=(-1.0, 1.0), drag_range=(0.0, 0.2), uncertain_weight=0.1,
+                 uncertain_fallback="nearest_knot"):
         start = _vector("domain.start", start, (2, 3, 4))
         self.x0 = np.concatenate([start, np.zeros(4 - len(start))])
         self.goal = _vector("domain.goal", goal, (2,))
@@ -115,6 +116,11 @@ class AirplaneDomain(AirplaneDisturbances):
         if not (0 <= lo < hi):
             raise ConfigError("domain.drag_range", drag_range, "expected [lo, hi] with 0 <= lo < hi (1/s)")
         self.drag_range = (float(lo), float(hi))
+        self.uncertain_weight = _positive("domain.uncertain_weight", uncertain_weight)
+        if uncertain_fallback not in ("least_score", "nearest_knot"):
+            raise ConfigError("domain.uncertain_fallback", uncertain_fallback,
+                              "valid fallbacks are least_score, nearest_knot")
+        self.uncertain_fallback = str(uncertain_fallback)
         if self.uncertain != DEFAULT_UNCERTAIN:
             self.param_names = UNCERTAIN_NAMES
             self.observed_param_indices = tuple(UNCERTAIN_NAMES.index(n) for n in self.uncertain)
@@ -211,8 +217,12 @@ class AirplaneDomain(AirplaneDisturbances):
         ranges = {"speed": self.speed_range, "gain": self.gain_range, "wind_x": self.wind_range,
                   "wind_y": self.wind_range, "drag": self.drag_range}
         params = np.tile([self.partial_speed, self.gain, 0.0, 0.0, 0.0], (n, 1))
-        for name in self.uncertain:  # one column at a time, in the order listed
-            params[:, UNCERTAIN_NAMES.index(name)] = rng.uniform(*ranges[name], size=n)
+        # one task (row) at a time, its parameters in the order listed: the first m tasks are the
+        # same whatever n (a larger training set extends a smaller one, so their answers are shared)
+        unit = rng.uniform(size=(n, len(self.uncertain)))
+        for j, name in enumerate(self.uncertain):
+            lo, hi = ranges[name]
+            params[:, UNCERTAIN_NAMES.index(name)] = lo + (hi - lo) * unit[:, j]
         idx = list(self.observed_param_indices)
         return [Task(params=p, condition=p[idx].copy()) for p in params]
 
@@ -236,6 +246,17 @@ class AirplaneDomain(AirplaneDisturbances):
             raise ValueError(f"mass must be positive, got {mass}")
         gains = self.gain_scale / mass * np.exp(self.gain_log_std * rng.standard_normal(n))
         return np.column_stack([np.full(n, self.partial_speed), gains])
+
+    def selection_defaults(self) -> dict:
+        """The selection variant (the `SelectionDefaults` capability): the paper's for the default
+        [speed]; with more uncertain parameters, each condition column other than the speed weighs
+        `uncertain_weight` (the TVLQR feedback on gain, wind and drag covers a wide band of them,
+        so the speed and the state pick the plan) and an uncovered state falls back to
+        `uncertain_fallback` (least_score would pick the most spread-out plan, whatever its speed)."""
+        if self.uncertain == DEFAULT_UNCERTAIN:
+            return {}
+        weights = [1.0 if name == "speed" else self.uncertain_weight for name in self.uncertain]
+        return {"condition_weight": weights, "fallback": self.uncertain_fallback}
 
     def features(self, states: np.ndarray, condition: np.ndarray) -> np.ndarray:
         states = np.atleast_2d(states)
