@@ -7,7 +7,7 @@ JSON files under `results/` that the measuring scripts wrote.
     python scripts/report.py --check                          # exit 1 if either does not match results/
 
 `collect` copies a run directory's `benchmark.json`, `budget.json`, `ablation.json`,
-`bench_generation.json` or `robustness.json` byte for byte to `results/<kind>-<domain>-<setting>.json`, and refuses
+`bench_generation.json`, `robustness.json` or `scaling.json` byte for byte to `results/<kind>-<domain>-<setting>.json`, and refuses
 results measured on development instances (docs/protocol.md): only final instances are reported.
 A benchmark whose TOIL row ran the adaptive coverage loop (it carries `certified_success_lcb`)
 is published as kind `adaptive`, beside the paper loop's benchmark rather than over it.
@@ -32,7 +32,7 @@ RESULTS = ROOT / "results"
 DOCS = ROOT / "docs" / "results.md"
 README = ROOT / "README.md"
 BEGIN, END = "<!-- results:begin (scripts/report.py writes this block) -->", "<!-- results:end -->"
-KINDS = ("benchmark", "budget", "ablation", "bench_generation", "robustness")
+KINDS = ("benchmark", "budget", "ablation", "bench_generation", "robustness", "scaling")
 FINAL_TEST_SEED = 1000  # conf/instances/final.yaml
 SETTINGS_ORDER = [("airplane", "observable"), ("airplane", "partial"), ("manip", "observable"), ("manip", "partial"),
                   ("quadrotor", "observable"), ("quadrotor", "partial")]
@@ -67,7 +67,7 @@ def collect(run_dirs: list[Path], results: Path = RESULTS) -> list[Path]:
             dst = results / f"{published}-{domain}-{setting}.json"
             shutil.copyfile(src, dst)
             for png in {"budget": ["budget.png"], "ablation": ["ablation.png"], "benchmark": ["success.png"],
-                        "robustness": ["robustness.png"]}.get(kind, []):
+                        "robustness": ["robustness.png"], "scaling": ["scaling.png"]}.get(kind, []):
                 if (run / png).is_file():
                     shutil.copyfile(run / png, results / f"{published}-{domain}-{setting}.png")
             written.append(dst)
@@ -167,6 +167,50 @@ def adaptive_headline(domain: str, setting: str, rows: list[dict]) -> str:
     return text + "."
 
 
+def scaling_headline(domain: str, setting: str, rows: list[dict]) -> str:
+    """TOIL at the largest k: its success, its calls against its own at the smallest k, the table at that budget."""
+    toil = sorted((r for r in rows if r["name"] == "toil"), key=lambda r: r["k"])
+    if not toil:
+        return ""
+    low, high = toil[0], toil[-1]
+    text = (f"- **Uncertain parameters, {TITLES[domain]} {setting}**: with k = {high['k']} "
+            f"({', '.join(high['uncertain'])}) TOIL {rate(high)} with {high['oracle_calls']} oracle calls, "
+            f"{high['calls_vs_k1']:.1f}x its {low['oracle_calls']} at k = {low['k']} ({rate(low)})")
+    table = next((r for r in rows if r["name"] == "nearest" and r["k"] == high["k"]), None)
+    if table is not None:
+        text += (f"; look-up table with the same {table['oracle_calls']} calls {rate(table)}: TOIL is "
+                 f"{verdict(high, table, 'the table')}")
+    return text + " (every k and DAgger: docs/results.md)."
+
+
+def scaling_section(domain: str, setting: str, rows: list[dict]) -> list[str]:
+    first = rows[0]
+    names = list(dict.fromkeys(r["name"] for r in rows))
+    cell = {(r["name"], r["k"]): r for r in rows}
+    lines = [f"### {TITLES[domain]}, {setting}: cost against the number of uncertain parameters", "",
+             f"`{first.get('command', '?')}`", "",
+             f"{first['n_test']} final instances (test_seed={first['test_seed']}) per k; row k makes the first k of "
+             f"{', '.join(first['scaling_params'])} uncertain. TOIL: adaptive coverage loop (its certified bound in "
+             "brackets); the look-up table holds as many plans as TOIL's oracle calls at that k. Each cell: success "
+             "[Wilson 95%] (count), oracle calls, training time, McNemar p against TOIL at the same k.", "",
+             "| k | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for k in sorted({r["k"] for r in rows}):
+        cells = []
+        for n in names:
+            r = cell.get((n, k))
+            if r is None:
+                cells.append("-")
+                continue
+            text = f"{rate(r)}, {r['oracle_calls']} calls, {r['training_time_s']:.0f} s"
+            if n == "toil" and r.get("certified_success_lcb") is not None:
+                text += f" (bound {r['certified_success_lcb']:.3f})"
+            elif n != "toil":
+                text += f", p {format_p(r.get('p_vs_toil'))}"
+            cells.append(text)
+        lines.append(f"| {k} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def headline_block(results: Path) -> str:
     lines = [BEGIN, "", "Final instances only (docs/protocol.md); success with its Wilson 95% interval, "
              "paired exact McNemar tests. Generated by `python scripts/report.py` from `results/*.json`.", ""]
@@ -177,6 +221,10 @@ def headline_block(results: Path) -> str:
         lines.append(adaptive_headline(*key, rows))
     for key, rows in load(results, "robustness").items():
         text = robustness_headline(*key, rows)
+        if text:
+            lines.append(text)
+    for key, rows in load(results, "scaling").items():
+        text = scaling_headline(*key, rows)
         if text:
             lines.append(text)
     for key, rows in load(results, "budget").items():
@@ -338,7 +386,8 @@ def results_markdown(results: Path) -> str:
                 ("Budget curves", "budget", budget_section),
                 ("Ablations", "ablation", ablation_section),
                 ("Generation time", "bench_generation", generation_section),
-                ("Disturbances at run time", "robustness", robustness_section))
+                ("Disturbances at run time", "robustness", robustness_section),
+                ("More uncertain parameters", "scaling", scaling_section))
     for title, kind, render in sections:
         found = load(results, kind)
         lines += [f"## {title}", ""]

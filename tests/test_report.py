@@ -113,3 +113,32 @@ def test_a_robustness_sweep_is_published_and_names_the_level_where_the_table_fal
     assert "| 1 | 0.75" in doc and "(TOIL 2/2 on these)" in doc and "every 5 steps" in doc
     block = report.headline_block(tmp_path / "results")
     assert "at level 1 (the lowest above 0 where the table is at most 0.6) TOIL 0.75" in block
+
+
+def scaling_rows():
+    def row(k, name, outcome, calls, lcb=None):
+        n = sum(outcome)
+        r = {"domain": "airplane", "setting": "observable", "test_seed": 1000, "k": k, "name": name, "algo": name,
+             "uncertain": ["speed", "gain", "wind_x"][:k], "scaling_params": ["speed", "gain", "wind_x"],
+             "n_test": len(outcome), "n_success": n, "success_rate": n / len(outcome), "oracle_calls": calls,
+             "training_time_s": 12.0, "p_vs_toil": None if name == "toil" else 0.03,
+             "command": "python scripts/scaling.py instances=final"}
+        if name == "toil":
+            r.update(certified_success_lcb=lcb, calls_vs_k1=calls / 5)
+        return r
+    return [row(1, "toil", (1, 1, 1, 1), 5, 0.97), row(1, "nearest", (1, 1, 0, 0), 5),
+            row(3, "toil", (1, 1, 1, 0), 20, 0.9), row(3, "nearest", (1, 0, 0, 0), 20), row(3, "dagger", (0,) * 4, 300)]
+
+
+def test_a_scaling_sweep_is_published_with_the_largest_k_in_the_headline(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "scaling.json").write_text(json.dumps(scaling_rows()))
+    (dst,) = report.collect([run], tmp_path / "results")
+    assert dst.name == "scaling-airplane-observable.json"
+    doc = report.results_markdown(tmp_path / "results")
+    assert "## More uncertain parameters" in doc and "| 3 | 0.75" in doc and "(bound 0.900)" in doc
+    assert "300 calls" in doc and "speed, gain, wind_x" in doc
+    block = report.headline_block(tmp_path / "results")
+    assert "with k = 3 (speed, gain, wind_x) TOIL 0.75" in block and "4.0x its 5 at k = 1" in block
+    assert "look-up table with the same 20 calls 0.25" in block
