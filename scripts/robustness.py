@@ -39,7 +39,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import hydra  # noqa: E402
 import numpy as np  # noqa: E402
-import yaml  # noqa: E402
 from hydra.core.hydra_config import HydraConfig  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
@@ -57,18 +56,9 @@ COMMAND_ARGS: list[str] = []
 
 def parse_options(argv: list[str]) -> tuple[dict, list[str]]:
     """`robustness.KEY=VALUE` arguments (YAML values), checked: (options, the other arguments)."""
-    options, rest = dict(DEFAULTS), []
-    for arg in argv:
-        if not arg.startswith("robustness."):
-            rest.append(arg)
-            continue
-        key, _, text = arg[len("robustness."):].partition("=")
-        if key not in DEFAULTS:
-            raise ConfigError(f"robustness.{key}", text, f"unknown key; valid keys are {', '.join(DEFAULTS)}")
-        try:
-            options[key] = yaml.safe_load(text)
-        except yaml.YAMLError:
-            raise ConfigError(f"robustness.{key}", text, "expected a YAML value") from None
+    from toil.benchmarking import script_options
+
+    options, rest = script_options(argv, "robustness", DEFAULTS)
     check_options(options)
     return options, rest
 
