@@ -2,6 +2,7 @@
 oracle is built with a domain it serves, and refused (one ConfigError, naming the valid
 oracles) for a domain it does not, before it is built."""
 
+import math
 from pathlib import Path
 
 import pytest
@@ -10,7 +11,7 @@ from omegaconf import OmegaConf
 
 from toil.cli import CONF_DIR, build_domain, instantiate_checked, validate_config
 from toil.domain import Oracle
-from toil.errors import ConfigError
+from toil.errors import ConfigError, check_number
 from toil.generator import ControllerSpec
 from toil.parallel import check_oracle_serves, oracle_class, serves
 
@@ -91,3 +92,28 @@ def test_defaults_are_the_documented_ones():
     assert (cfg.domain._target_.endswith("AirplaneDomain") and cfg.setting.name == "observable"
             and cfg.algo.name == "toil" and cfg.n_train == 30 and cfg.n_test == 50 and cfg.seed == 0)
     assert cfg.learner.name == "tvlqr"
+
+
+@pytest.mark.parametrize("value, low, high, options, message", [
+    (0.0, 0.0, math.inf, {"low_open": True}, "expected a positive number"),
+    (-1, 0.0, math.inf, {}, "expected a non-negative number"),
+    (1.0, 0.0, 1.0, {"high_open": True}, "expected a number in [0, 1)"),
+    (0.0, 0.0, 1.0, {"low_open": True}, "expected a number in (0, 1]"),
+    (0.1, 0.0, 0.05, {"unit": "m"}, "expected a number in [0, 0.05] m"),
+    (3, 5.0, math.inf, {}, "expected a number >= 5"),
+    (float("nan"), -math.inf, math.inf, {}, "expected a finite number"),
+    (float("inf"), 0.0, math.inf, {}, "expected a non-negative number"),
+    (True, 0.0, math.inf, {"low_open": True, "parse": True}, "expected a positive number"),  # a bool is no number
+    ("0.5", 0.0, math.inf, {}, "expected a non-negative number"),  # a string only with parse
+    ("x", 0.0, math.inf, {"parse": True}, "expected a non-negative number"),
+])
+def test_check_number_names_the_key_the_value_and_the_range(value, low, high, options, message):
+    with pytest.raises(ConfigError) as info:
+        check_number("domain.k", value, low, high, **options)
+    assert str(info.value) == f"invalid domain.k={value!r}: {message}"
+
+
+def test_check_number_returns_a_float_for_a_number_in_range():
+    assert check_number("k", 1, 0.0, 1.0) == 1.0 and isinstance(check_number("k", 1, 0.0, 1.0), float)
+    assert check_number("k", 0.0, 0.0, 1.0, high_open=True) == 0.0
+    assert check_number("k", "0.25", 0.0, low_open=True, parse=True) == 0.25

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 
 
@@ -11,6 +12,37 @@ class ConfigError(ValueError):
     def __init__(self, key: str, value, valid: str):
         self.key, self.value, self.valid = key, value, valid
         super().__init__(f"invalid {key}={value!r}: {valid}")
+
+
+def check_number(key: str, value, low: float = -math.inf, high: float = math.inf, *, low_open: bool = False,
+                 high_open: bool = False, parse: bool = False, unit: str = "") -> float:
+    """`value` as a float when it is a finite number from `low` to `high` (an end left out where
+    `low_open` / `high_open`), else ConfigError(key, value, the range in words, then `unit`). A bool
+    is never a number; `parse` also takes what float() reads (a numeric string), else int and float only."""
+    number = math.nan
+    if not isinstance(value, bool) and (parse or isinstance(value, (int, float))):
+        try:
+            number = float(value)
+        except (TypeError, ValueError, OverflowError):
+            pass
+    above = number > low if low_open else number >= low
+    below = number < high if high_open else number <= high
+    if not (math.isfinite(number) and above and below):
+        raise ConfigError(key, value, f"expected {_number_range(low, high, low_open, high_open)}"
+                                      + (f" {unit}" if unit else ""))
+    return number
+
+
+def _number_range(low: float, high: float, low_open: bool, high_open: bool) -> str:
+    if math.isinf(low) and math.isinf(high):
+        return "a finite number"
+    if math.isinf(high):
+        if low == 0:
+            return "a positive number" if low_open else "a non-negative number"
+        return f"a number {'>' if low_open else '>='} {low:g}"
+    if math.isinf(low):
+        return f"a number {'<' if high_open else '<='} {high:g}"
+    return f"a number in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
 
 
 class GeneratorFileError(ValueError):

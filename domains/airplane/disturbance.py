@@ -26,7 +26,7 @@ import numpy as np
 
 from domains.airplane import dynamics
 from toil.domain import Disturbance, StepResult
-from toil.errors import ConfigError
+from toil.errors import ConfigError, check_number
 
 SHOCK_COLUMNS = ("wind_x", "wind_y", "actuator")  # m/s, m/s, units of u
 
@@ -43,13 +43,10 @@ class AirplaneDisturbanceConfig:
 
     def __post_init__(self):
         for f in fields(self):
-            value = getattr(self, f.name)
-            hi = 1.0 if f.name == "gust_correlation" else 1e3
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-            if not ok or value < 0 or value > hi or (f.name == "gust_correlation" and value >= 1):
-                valid = "a number in [0, 1)" if f.name == "gust_correlation" else f"a number in [0, {hi:g}]"
-                raise ConfigError(f"domain.disturbance.{f.name}", value, f"expected {valid}")
-            object.__setattr__(self, f.name, float(value))
+            correlation = f.name == "gust_correlation"  # in [0, 1): an AR(1) coefficient
+            value = check_number(f"domain.disturbance.{f.name}", getattr(self, f.name), 0.0,
+                                 1.0 if correlation else 1e3, high_open=correlation)
+            object.__setattr__(self, f.name, value)
 
     @classmethod
     def from_config(cls, node) -> "AirplaneDisturbanceConfig":

@@ -37,7 +37,7 @@ import numpy as np
 from domains.airplane import dynamics
 from domains.airplane.disturbance import AirplaneDisturbanceConfig, AirplaneDisturbances
 from toil.domain import StepResult, Task
-from toil.errors import ConfigError
+from toil.errors import ConfigError, check_number
 
 UNCERTAIN_NAMES = ("speed", "gain", "wind_x", "wind_y", "drag")  # the full params vector's order
 DEFAULT_UNCERTAIN = ("speed",)  # params [speed, gain], the paper's setting
@@ -54,13 +54,7 @@ def _vector(key: str, value, lengths: Sequence[int]) -> np.ndarray:
 
 
 def _positive(key: str, value) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(key, value, "expected a positive number")
-    if not (math.isfinite(number) and number > 0):
-        raise ConfigError(key, value, "expected a positive number")
-    return number
+    return check_number(key, value, 0.0, low_open=True, parse=True)
 
 
 class AirplaneDomain(AirplaneDisturbances):

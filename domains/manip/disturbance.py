@@ -29,7 +29,7 @@ import numpy as np
 
 from domains.manip.model import N_HAND, OBJ_POS, OBJ_QUAT
 from toil.domain import Disturbance, StepResult
-from toil.errors import ConfigError
+from toil.errors import ConfigError, check_number
 
 N_SLIDES = 3  # palm_x, palm_y, palm_z: metres; the other hand joints are hinges (radians)
 SHOCK_DIM = N_HAND + 2
@@ -52,13 +52,9 @@ class HandDisturbanceConfig:
 
     def __post_init__(self):
         for f in fields(self):
-            value = getattr(self, f.name)
             hi, unit = LIMITS[f.name]
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-            if not ok or not 0 <= value <= hi:
-                raise ConfigError(f"domain.disturbance.{f.name}", value,
-                                  f"expected a number in [0, {hi:g}]{' ' + unit if unit else ''}")
-            object.__setattr__(self, f.name, float(value))
+            value = check_number(f"domain.disturbance.{f.name}", getattr(self, f.name), 0.0, hi, unit=unit)
+            object.__setattr__(self, f.name, value)
 
     @classmethod
     def from_config(cls, node) -> "HandDisturbanceConfig":

@@ -27,22 +27,13 @@ from domains.manip.model import (CTRL, N_HAND, NV, OBJ_LINVEL, OBJ_POS, OBJ_QUAT
                                  STATE_NAMES, TIP_SITES, HandGeometry, ModelCache, Simulator, model_xml, ramp_controls)
 from domains.manip.plans import Scene
 from toil.domain import StepResult, Task, bandwidth_candidate
-from toil.errors import ConfigError
+from toil.errors import ConfigError, check_number
 
 HOME = np.array([-0.15, 0.0, 0.35, 0.0, 0.0, 0.0] + [0.0] * 8)
 
 
-def _number(key, value, lo=None, hi=None, strict_lo=True) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(key, value, "expected a number")
-    bad = not math.isfinite(x) or (lo is not None and (x <= lo if strict_lo else x < lo)) or (hi is not None and x > hi)
-    if bad:
-        where = f"{'>' if strict_lo else '>='} {lo}" if lo is not None else ""
-        where += f"{' and ' if where and hi is not None else ''}{f'<= {hi}' if hi is not None else ''}"
-        raise ConfigError(key, value, f"expected a finite number {where}".strip())
-    return x
+def _number(key, value, lo=-math.inf, hi=math.inf, strict_lo=True) -> float:
+    return check_number(key, value, lo, hi, low_open=strict_lo, parse=True)
 
 
 def _pair(key, value, lo=0.0) -> tuple[float, float]:

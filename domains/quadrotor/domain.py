@@ -25,7 +25,7 @@ import numpy as np
 
 from domains.quadrotor import dynamics
 from toil.domain import StepResult, Task
-from toil.errors import ConfigError
+from toil.errors import ConfigError, check_number
 from toil.types import HotPathSpec
 
 
@@ -40,24 +40,12 @@ def _vector(key: str, value, lengths: Sequence[int]) -> np.ndarray:
     return arr
 
 
-def _number(key: str, value, strict: bool) -> float:
-    """A finite number, > 0 (`strict`) or >= 0; a bool is not a number here."""
-    want = "a positive number" if strict else "a non-negative number"
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(key, value, f"expected {want}")
-    if isinstance(value, bool) or not (math.isfinite(number) and (number > 0 if strict else number >= 0)):
-        raise ConfigError(key, value, f"expected {want}")
-    return number
-
-
 def _positive(key: str, value) -> float:
-    return _number(key, value, strict=True)
+    return check_number(key, value, 0.0, low_open=True, parse=True)
 
 
 def _non_negative(key: str, value) -> float:
-    return _number(key, value, strict=False)
+    return check_number(key, value, 0.0, parse=True)
 
 
 def _range(key: str, value, positive: bool = True) -> tuple[float, float]:

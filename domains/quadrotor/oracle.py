@@ -29,21 +29,13 @@ import numpy as np
 
 from domains.quadrotor.domain import QuadrotorDomain
 from toil.domain import Task
-from toil.errors import ConfigError
+from toil.errors import ConfigError, check_number
 from toil.types import OracleFailure, Trajectory
 
 
 def _check_int(key, value, lo):
     if isinstance(value, bool) or not isinstance(value, int) or value < lo:
         raise ConfigError(f"oracle.{key}", value, f"expected an integer >= {lo}")
-
-
-def _check_number(key, value, lo, hi=math.inf, lo_open=False):
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and (value > lo if lo_open else value >= lo) and value <= hi
-    if not ok:
-        bound = f"> {lo:g}" if lo_open else f">= {lo:g}"
-        raise ConfigError(f"oracle.{key}", value, f"expected a number {bound}" + (f" and <= {hi:g}" if hi < math.inf else ""))
 
 
 class QuadrotorOracle:
@@ -65,14 +57,14 @@ class QuadrotorOracle:
             _check_int(key, value, lo)
         for key, value in (("obstacle_margin", obstacle_margin), ("ground_margin", ground_margin),
                            ("w_rate", w_rate), ("w_clear", w_clear), ("retry_bulge", retry_bulge)):
-            _check_number(key, value, 0.0)
+            check_number(f"oracle.{key}", value, 0.0)
         for key, value in (("theta_max", theta_max), ("thetadot_max", thetadot_max),
                            ("clear_saturation", clear_saturation), ("cruise_speed", cruise_speed),
                            ("max_cpu_time", max_cpu_time), ("robust_mu_init", robust_mu_init)):
-            _check_number(key, value, 0.0, lo_open=True)
-        _check_number("goal_fraction", goal_fraction, 0.0, 1.0, lo_open=True)
-        _check_number("robust_goal_fraction", robust_goal_fraction, 0.0, 1.0, lo_open=True)
-        _check_number("thrust_margin", thrust_margin, 0.0, 0.45)
+            check_number(f"oracle.{key}", value, 0.0, low_open=True)
+        check_number("oracle.goal_fraction", goal_fraction, 0.0, 1.0, low_open=True)
+        check_number("oracle.robust_goal_fraction", robust_goal_fraction, 0.0, 1.0, low_open=True)
+        check_number("oracle.thrust_margin", thrust_margin, 0.0, 0.45)
         try:
             t_lo, t_hi = (float(t) for t in time_bounds)
         except (TypeError, ValueError):
