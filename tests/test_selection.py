@@ -103,7 +103,7 @@ def test_default_rule_is_the_papers_and_keeps_the_compiled_path(airplane, small_
     gen = airplane_generator(airplane, small_trajectories, spec)
     assert not gen.rule.stateful and gen.compiled_policy is not None
     assert selection_config({}, airplane) == {"condition_weight": 1.0, "sticky": False, "progress": False,
-                                              "knot_query": False, "fallback": "least_score"}
+                                              "knot_query": False, "fallback": "least_score", "identify": "none"}
     task = airplane.sample_tasks(1, np.random.default_rng(3))[0]
     a = rollout(airplane, generator_policy(gen), task, 40)
     b = rollout(airplane, generator_policy(gen.with_compiled(False)), task, 40)
@@ -178,7 +178,7 @@ def test_bandwidth_candidates_as_multiples_of_the_median_and_config_precedence(a
 
     got = selection_config({"sticky": False, "progress": None}, WithDefaults())
     assert got == {"condition_weight": 5.0, "sticky": False, "progress": False, "knot_query": False,
-                   "fallback": "least_score"}
+                   "fallback": "least_score", "identify": "none"}
     with pytest.raises(ConfigError):
         SelectionRule.from_config({"sticky": "yes"})
 

@@ -100,7 +100,7 @@ def save_controller_set(cset: ControllerSet, rule: SelectionRule, path):
             "bandwidth": cset.bandwidth, "feedback_params": list(cset.feedback_params),
             "detector": {"kind": detector_kind(cset.detector), "params": cset.detector.get_params()},
             "selection": {"sticky": rule.sticky, "progress": rule.progress,
-                          "knot_query": rule.knot_query, "fallback": rule.fallback},
+                          "knot_query": rule.knot_query, "fallback": rule.fallback, "identify": rule.identify},
             "spec": {**{f: getattr(spec, f) for f in _SPEC_FIELDS},
                      "regressor": None if spec.regressor is None else
                      {"kind": _regressor_kind(spec.regressor), "params": spec.regressor.get_params()}},
@@ -163,8 +163,11 @@ def _rebuild(meta, arrays, domain) -> tuple[ControllerSet, SelectionRule]:
     fallback = str(selection.get("fallback", "least_score"))
     if fallback not in SelectionRule.FALLBACKS:
         raise ValueError(f"unknown selection fallback {fallback!r}")
+    identify = str(selection.get("identify", "none"))  # absent (older files): none
+    if identify not in SelectionRule.IDENTIFY:
+        raise ValueError(f"unknown selection identify {identify!r}")
     rule = SelectionRule(**{k: bool(v) for k, v in selection.items() if k in ("sticky", "progress", "knot_query")},
-                         fallback=fallback)
+                         fallback=fallback, identify=identify)
     cset = ControllerSet(domain, scaler, spec, tuple(meta["feedback_params"]), detector=detector)
     for k, cm in enumerate(meta["controllers"]):
         traj = Trajectory(**{n: arrays[f"c{k}_{n}"] for n in

@@ -60,12 +60,18 @@ class ReferencePath:
             n_c = len(np.atleast_1d(condition))
             query[len(query) - n_c:] = row[len(row) - n_c:]
         w = kernels.predict(query, selection.index) if kernels is not None and controller.regressor is not None else None
-        return controller.control(self.cset.domain, np.asarray(state, float), condition, selection.knot, query, w)
+        u, dt = controller.control(self.cset.domain, np.asarray(state, float), condition, selection.knot, query, w)
+        if self._identifies(memory):  # a caller that selects and controls apart (the coverage loops)
+            self.selection.observe(memory, state)
+            self.selection.remember(memory, selection, state, u, dt)
+        return u, dt
 
     def act(self, state, condition, with_scores: bool = False, memory=None):
         return self._act_rows(state, condition, with_scores, memory, None)
 
     def _act_rows(self, state, condition, with_scores, memory, kernels):
+        if self._identifies(memory):  # the last transition scored before this step's pick
+            self.selection.observe(memory, state)
         fast_row = None if kernels is None else kernels.feature_row
         row = self.cset.feature_row(state, condition) if fast_row is None else fast_row(state, condition)
         if kernels is not None and self._stateful(memory) and not with_scores:
@@ -88,6 +94,9 @@ class ReferencePath:
         if memory is not None:
             memory.commit(selection)
         return u, dt, selection
+
+    def _identifies(self, memory) -> bool:
+        return self._stateful(memory) and self.rule.identify != "none"
 
     def act_batch(self, X, C, memories=None):
         stateful = memories is not None and self.rule.stateful
@@ -158,6 +167,8 @@ def choose_policy_path(controller_set, rule, compiled: bool = True) -> Reference
         return ReferencePath(controller_set, rule, "compiled=False")
     if not controller_set.controllers:
         return ReferencePath(controller_set, rule, "no controllers")
+    if rule.identify != "none":  # simulates each plan member's prediction: no compiled form
+        return ReferencePath(controller_set, rule, f"identify={rule.identify} runs on the reference path")
     reasons = []
     spec = find_hot_path_spec(controller_set.domain)
     if spec is None:

@@ -35,24 +35,36 @@ class SelectionRule:
     feedback gains only. `fallback`: what is used when no controller covers the state (and
     none is kept): `least_score` (the paper: the least MMD, which for a state far from every
     plan favours the most spread-out plan, whatever its place) or `nearest_knot` (the
-    controller with the knot nearest the state in feature space). All need the per-rollout
-    `SelectionMemory` (reset at step 0); without one the rule is the paper's.
+    controller with the knot nearest the state in feature space). `identify`: `none` (all of the
+    above) or `plan`: the first step's pick commits the rollout to its plan (the controllers that
+    share its control sequence: a robust plan's one local trajectory per posterior sample), and
+    every later step uses the member whose parameters best explain the transitions seen so far
+    (each one predicted by the domain's own simulator under that member's parameters from the
+    previous state and control; squared error over the plan's state spread, summed), so the
+    feedback pulls toward the path of the sample the state shows, not of whichever plan the
+    MMD ranks first. All need the per-rollout `SelectionMemory` (reset at step 0); without one
+    the rule is the paper's.
     """
 
     sticky: bool = False
     progress: bool = False
     knot_query: bool = False
     fallback: str = "least_score"
+    identify: str = "none"
 
     FALLBACKS = ("least_score", "nearest_knot")
+    IDENTIFY = ("none", "plan")
 
     def __post_init__(self):
         if self.fallback not in self.FALLBACKS:
             raise ConfigError("detector.fallback", self.fallback, f"expected one of {', '.join(self.FALLBACKS)}")
+        if self.identify not in self.IDENTIFY:
+            raise ConfigError("detector.identify", self.identify, f"expected one of {', '.join(self.IDENTIFY)}")
 
     @property
     def stateful(self) -> bool:
-        return bool(self.sticky or self.progress or self.knot_query or self.fallback != "least_score")
+        return bool(self.sticky or self.progress or self.knot_query or self.fallback != "least_score"
+                    or self.identify != "none")
 
     @staticmethod
     def from_config(cfg) -> "SelectionRule":
@@ -64,19 +76,24 @@ class SelectionRule:
                 raise ConfigError(f"detector.{key}", value, "expected true or false")
             out[key] = value
         fallback = cfg.get("fallback", None) if cfg is not None else None
-        return SelectionRule(**out, fallback="least_score" if fallback is None else fallback)
+        identify = cfg.get("identify", None) if cfg is not None else None
+        return SelectionRule(**out, fallback="least_score" if fallback is None else fallback,
+                             identify="none" if identify is None else identify)
 
 
 class SelectionMemory:
-    """One rollout's selection state: the controller used at the last step and its knot."""
+    """One rollout's selection state: the controller used at the last step and its knot; for
+    `identify: plan` also the committed plan's members, their summed prediction errors and the
+    last (state, control, duration) not yet scored against the state it led to."""
 
-    __slots__ = ("index", "knot")
+    __slots__ = ("index", "knot", "plan", "errors", "scale", "pending")
 
     def __init__(self):
         self.reset()
 
     def reset(self):
         self.index, self.knot = -1, -1
+        self.plan, self.errors, self.scale, self.pending = None, None, None, None
 
     def commit(self, selection):
         self.index, self.knot = int(selection.index), int(selection.knot)
@@ -102,6 +119,7 @@ class ReferenceSelection:
     def __init__(self, controller_set, rule: SelectionRule):
         self.cset, self.rule = controller_set, rule
         self._pad, self._pad_for = None, None
+        self._plan_index, self._plans_for = [], -1  # identify: each controller's plan members
 
     def select(self, row, with_scores: bool = False, memory=None) -> Selection:
         """The rule's pick for one feature row; `memory` is read, never updated."""
@@ -110,7 +128,9 @@ class ReferenceSelection:
         return self.select_paper(row, with_scores)
 
     def select_with_rule(self, row, with_scores, memory) -> Selection:
-        """The stateful rule (compiled: `toil.compiled.RowKernels.rule_step`)."""
+        """The stateful rule (compiled: `toil.compiled.RowKernels.rule_step`; `identify` only here)."""
+        if self.rule.identify == "plan" and memory.plan is not None:
+            return self._select_in_plan(row, with_scores, memory)
         controllers = self.cset.controllers
         thresholds, prev = self.cset.selector.thresholds, memory.index
         keep = self.rule.sticky and 0 <= prev < len(controllers)
@@ -177,3 +197,60 @@ class ReferenceSelection:
             k = int(torch.argmin(masked))
             knot = int(torch.argmin(d2[k] + self._pad[k]))
         return Selection(k, covered, knot, scores.numpy().copy() if with_scores else None)
+
+    # -- identify: plan (commit to a plan, pick its member the observed transitions favour) -------
+    def plan_of(self, k) -> np.ndarray:
+        """Indices of the controllers sharing controller k's plan (its controls, durations and
+        condition: the local trajectories of one robust solve), k among them."""
+        if self._plans_for != self.cset.version or len(self._plan_index) != len(self.cset.controllers):
+            groups, self._plan_index = {}, []
+            for i, c in enumerate(self.cset.controllers):
+                t = c.trajectory
+                key = (t.controls.tobytes(), t.durations.tobytes(), np.asarray(t.condition, float).tobytes())
+                self._plan_index.append(groups.setdefault(key, []))
+                groups[key].append(i)
+            self._plan_index = [np.array(g, np.int64) for g in self._plan_index]
+            self._plans_for = self.cset.version
+        return self._plan_index[k]
+
+    def _select_in_plan(self, row, with_scores, memory) -> Selection:
+        members, errors = memory.plan, memory.errors
+        best = float(errors.min())
+        current = np.flatnonzero(members == memory.index)
+        # ties (no informative transition yet) keep the current member
+        pos = int(current[0]) if len(current) and errors[current[0]] <= best else int(np.argmin(errors))
+        k = int(members[pos])
+        feats = self.cset.controllers[k].features
+        if self.rule.progress and memory.knot >= 0:
+            knot = min(memory.knot + 1, len(feats) - 1)  # members share the plan's knot times
+        else:
+            knot = int(np.argmin(((feats - row) ** 2).sum(-1)))
+        scores = self.select_paper(row, True).scores if with_scores else None
+        return Selection(k, self.covers(k, row), knot, scores)
+
+    def observe(self, memory, state):
+        """Score the pending transition (previous state and control -> `state`) under every
+        member of the committed plan; a no-op when nothing is pending."""
+        if memory.pending is None or memory.plan is None:
+            return
+        x, u, dt = memory.pending
+        memory.pending = None
+        domain, controllers = self.cset.domain, self.cset.controllers
+        params = np.stack([np.asarray(controllers[k].trajectory.params, float) for k in memory.plan])
+        n = len(params)
+        predicted = domain.step_batch(np.repeat(np.asarray(x, float)[None], n, 0),
+                                      np.repeat(np.asarray(u, float).reshape(1, -1), n, 0),
+                                      np.full(n, float(dt)), params, domain.n_substeps(float(dt)))
+        diff = domain.state_difference(np.asarray(predicted, float), np.asarray(state, float)[None])
+        memory.errors = memory.errors + np.sum((diff / memory.scale) ** 2, axis=-1)
+
+    def remember(self, memory, selection, state, control, duration):
+        """After acting: commit to the first step's plan, and keep (state, control, duration)
+        to be scored against the next state."""
+        if memory.plan is None:
+            members = self.plan_of(int(selection.index))
+            states = np.concatenate([self.cset.controllers[k].trajectory.states for k in members])
+            spread = states.std(axis=0)
+            memory.plan, memory.errors = members, np.zeros(len(members))
+            memory.scale = np.where(spread > 1e-9, spread, 1.0)
+        memory.pending = (np.array(state, float), np.array(control, float), float(duration))

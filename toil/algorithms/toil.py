@@ -108,7 +108,7 @@ def choose_bandwidth(generator: TrajectoryGenerator, detector_cfg, val_tasks, ma
 
 
 SELECTION_KEYS = {"condition_weight": 1.0, "sticky": False, "progress": False, "knot_query": False,
-                  "fallback": "least_score"}
+                  "fallback": "least_score", "identify": "none"}
 
 
 def selection_config(detector_cfg, domain) -> dict:

@@ -1,0 +1,132 @@
+"""`detector.identify=plan`: commit to the first pick's plan, then use the member whose parameters
+the observed transitions favour. Checked on hand-made plans against the airplane's own simulator
+(no oracle), and in a tiny partial run end to end."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from domains.airplane import dynamics
+from domains.airplane.domain import AirplaneDomain
+from toil.domain import Task
+from toil.errors import ConfigError
+from toil.generator import ControllerSpec, FeatureScaler, SelectionRule, TrajectoryGenerator, build_local_controller
+from toil.rollout import generator_policy, rollout, rollout_batch
+from toil.types import Trajectory
+
+ROOT = Path(__file__).resolve().parent.parent
+GAINS = (0.6, 1.0, 1.4)
+IDENTIFY = SelectionRule(sticky=True, progress=True, identify="plan")
+
+
+@pytest.fixture(scope="module")
+def open_sky():
+    return AirplaneDomain(obstacles=(), goal=(0.0, 400.0))  # no obstacle, far goal: rollouts run their steps
+
+
+def plan(domain, controls, mass):
+    """One shared control sequence simulated under each gain: a robust plan's local trajectories."""
+    controls = np.asarray(controls, float)[:, None]
+    durations = np.full(len(controls), 0.4)
+    out = []
+    for g in GAINS:
+        _, knots = dynamics.simulate_path(domain.x0, controls, durations, 15.0, g, domain.max_substep)
+        out.append(Trajectory(states=knots, controls=controls, durations=durations, params=np.array([15.0, g]),
+                              condition=np.array([mass])))
+    return out
+
+
+def generator(domain, rule):
+    trajs = plan(domain, [0.8, 0.4, -0.6, -0.5, 0.3, 0.2, 0.0, -0.1], 1.0) + \
+        plan(domain, [-0.7, -0.2, 0.5, 0.4, -0.2, 0.0, 0.1, 0.0], 1.6)
+    scaler = FeatureScaler(4.0, 1).fit(np.vstack([domain.features(t.states, t.condition) for t in trajs]))
+    spec = ControllerSpec("tvlqr", None, True)
+    gen = TrajectoryGenerator(domain, scaler, 2.0, spec, (), rule=rule)
+    for t in trajs:
+        gen.add(build_local_controller(domain, t, scaler, spec, ()))
+    return gen
+
+
+def test_plans_are_the_controllers_sharing_a_control_sequence(open_sky):
+    ref = generator(open_sky, IDENTIFY)._reference().selection
+    assert [ref.plan_of(k).tolist() for k in range(6)] == [[0, 1, 2]] * 3 + [[3, 4, 5]] * 3
+
+
+@pytest.mark.parametrize("true_member", [0, 1, 2])
+def test_the_member_whose_gain_the_state_shows_is_used_after_the_first_step(open_sky, true_member):
+    gen = generator(open_sky, IDENTIFY)
+    task = Task(params=np.array([15.0, GAINS[true_member]]), condition=np.array([1.0]))
+    r = rollout(open_sky, generator_policy(gen), task, 8)
+    assert gen.policy_path == "reference"
+    first = int(r.selected[0])
+    assert first in (0, 1, 2)  # the observation's plan
+    # step 1 has seen one transition under a nonzero control: the true gain's member from then on
+    assert np.all(r.selected[1:r.n_steps] == true_member), r.selected[:r.n_steps]
+    # it predicts every transition exactly, so its path is followed with no correction: the knots
+    np.testing.assert_allclose(r.states[r.n_steps], gen.controllers[true_member].trajectory.states[r.n_steps],
+                               atol=1e-9)
+
+
+def test_prediction_errors_rank_the_members_by_their_gain(open_sky):
+    gen = generator(open_sky, IDENTIFY)
+    ref = gen._reference()
+    memory = gen.new_memory()
+    task_gain = 1.3  # between two members, nearer the largest
+    x = open_sky.x0.copy()
+    for step in range(3):
+        u, dt, sel = ref.act(x, np.array([1.0]), memory=memory)
+        x = open_sky.step(x, u, dt, np.array([15.0, task_gain])).next_state
+    ref.selection.observe(memory, x)
+    assert memory.plan.tolist() == [0, 1, 2]
+    assert np.argsort(memory.errors).tolist() == [2, 1, 0] and memory.errors.min() > 0
+
+
+def test_without_a_memory_the_rule_is_the_papers_and_batches_equal_one_by_one(open_sky):
+    gen = generator(open_sky, IDENTIFY)
+    paper = generator(open_sky, SelectionRule())
+    row = gen.feature_row(open_sky.x0, np.array([1.6]))
+    assert gen.select(row)[:3] == paper.select(row)[:3]
+    tasks = [Task(params=np.array([15.0, g]), condition=np.array([m])) for g, m in ((0.7, 1.0), (1.3, 1.6), (1.0, 1.2))]
+    one = [rollout(open_sky, generator_policy(gen), t, 8) for t in tasks]
+    many = rollout_batch(open_sky, gen, tasks, 8)
+    for a, b in zip(one, many):
+        np.testing.assert_array_equal(a.selected, b.selected)
+        np.testing.assert_allclose(a.states, b.states, atol=1e-12)
+
+
+def test_bad_identify_is_a_config_error_and_save_load_keeps_it(open_sky, tmp_path):
+    with pytest.raises(ConfigError, match="detector.identify"):
+        SelectionRule.from_config({"identify": "bogus"})
+    gen = generator(open_sky, IDENTIFY)
+    gen.save(tmp_path / "g.npz")
+    back = TrajectoryGenerator.load(tmp_path / "g.npz", open_sky)
+    assert back.rule == IDENTIFY and back.policy_path == "reference"
+
+
+def run(script, *args):
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=900)
+
+
+@pytest.mark.slow
+def test_tiny_partial_run_with_identify_is_checked_from_outside_and_reloads(tmp_path):
+    out = tmp_path / "run"
+    res = run("train.py", f"hydra.run.dir={out}", "setting=partial", "n_train=3", "n_test=3", "n_val=3",
+              "oracle.n_retries=0", "algo.max_passes=0", "detector.sticky=true", "detector.progress=true",
+              "detector.identify=plan")
+    assert res.returncode == 0, res.stderr[-3000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["policy_path"] == "reference" and m["n_test"] == 3
+    check = run("check_rollouts.py", str(out))
+    assert check.returncode == 0 and "3/3 verdicts agree" in check.stdout, check.stdout + check.stderr
+    again = run("evaluate.py", f"run_dir={out}", f"out_dir={tmp_path / 'eval'}")
+    assert again.returncode == 0, again.stderr[-2000:]
+    a, b = np.load(out / "rollouts.npz"), np.load(tmp_path / "eval" / "rollouts.npz")
+    for key in ("selected", "states", "success"):
+        np.testing.assert_array_equal(a[key], b[key])
+    bad = run("train.py", f"hydra.run.dir={tmp_path / 'bad'}", "setting=partial", "detector.identify=sample")
+    assert bad.returncode == 2 and "detector.identify" in bad.stderr and "plan" in bad.stderr
