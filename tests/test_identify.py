@@ -28,21 +28,22 @@ def open_sky():
     return AirplaneDomain(obstacles=(), goal=(0.0, 400.0))  # no obstacle, far goal: rollouts run their steps
 
 
-def plan(domain, controls, mass):
+def plan(domain, controls, mass, gains=GAINS):
     """One shared control sequence simulated under each gain: a robust plan's local trajectories."""
     controls = np.asarray(controls, float)[:, None]
     durations = np.full(len(controls), 0.4)
     out = []
-    for g in GAINS:
+    for g in gains:
         _, knots = dynamics.simulate_path(domain.x0, controls, durations, 15.0, g, domain.max_substep)
         out.append(Trajectory(states=knots, controls=controls, durations=durations, params=np.array([15.0, g]),
                               condition=np.array([mass])))
     return out
 
 
-def generator(domain, rule):
+def generator(domain, rule, sluggish=GAINS):
+    """Two plans: one for mass 1.0 (gains GAINS), one for mass 1.6 (gains `sluggish`)."""
     trajs = plan(domain, [0.8, 0.4, -0.6, -0.5, 0.3, 0.2, 0.0, -0.1], 1.0) + \
-        plan(domain, [-0.7, -0.2, 0.5, 0.4, -0.2, 0.0, 0.1, 0.0], 1.6)
+        plan(domain, [-0.7, -0.2, 0.5, 0.4, -0.2, 0.0, 0.1, 0.0], 1.6, sluggish)
     scaler = FeatureScaler(4.0, 1).fit(np.vstack([domain.features(t.states, t.condition) for t in trajs]))
     spec = ControllerSpec("tvlqr", None, True)
     gen = TrajectoryGenerator(domain, scaler, 2.0, spec, (), rule=rule)
@@ -83,6 +84,22 @@ def test_prediction_errors_rank_the_members_by_their_gain(open_sky):
     ref.selection.observe(memory, x)
     assert memory.plan.tolist() == [0, 1, 2]
     assert np.argsort(memory.errors).tolist() == [2, 1, 0] and memory.errors.min() > 0
+
+
+@pytest.mark.parametrize("identify, plan_used", [("plan", (0, 1, 2)), ("library", (3, 4, 5))])
+def test_a_gain_outside_the_first_plan_moves_library_identification_to_the_plan_that_has_it(
+        open_sky, identify, plan_used):
+    rule = SelectionRule(sticky=True, progress=True, identify=identify)
+    gen = generator(open_sky, rule, sluggish=(0.25, 0.3, 0.35))
+    task = Task(params=np.array([15.0, 0.3]), condition=np.array([1.0]))  # the mass-1.0 plan's prior, a sluggish gain
+    r = rollout(open_sky, generator_policy(gen), task, 8)
+    assert int(r.selected[0]) in (0, 1, 2)  # the observation's plan first
+    used = set(r.selected[1:r.n_steps].tolist())
+    assert used <= set(plan_used), r.selected[:r.n_steps]
+    if identify == "plan":
+        assert used == {0}  # the member nearest the true gain, within the committed plan
+    else:
+        assert int(r.selected[r.n_steps - 1]) == 4  # then the member with the true gain, in that plan
 
 
 def test_without_a_memory_the_rule_is_the_papers_and_batches_equal_one_by_one(open_sky):

@@ -42,8 +42,11 @@ class SelectionRule:
     (each one predicted by the domain's own simulator under that member's parameters from the
     previous state and control; squared error over the plan's state spread, summed), so the
     feedback pulls toward the path of the sample the state shows, not of whichever plan the
-    MMD ranks first. All need the per-rollout `SelectionMemory` (reset at step 0); without one
-    the rule is the paper's.
+    MMD ranks first. `library`: the same, but every controller's prediction error is kept, and
+    when none of the current plan's members is among the best-predicting controllers (as many as
+    the plan has members), the rollout moves to the plan of the best-predicting controller with
+    the knot nearest the state (a hidden parameter outside the first plan's samples). All need
+    the per-rollout `SelectionMemory` (reset at step 0); without one the rule is the paper's.
     """
 
     sticky: bool = False
@@ -53,7 +56,7 @@ class SelectionRule:
     identify: str = "none"
 
     FALLBACKS = ("least_score", "nearest_knot")
-    IDENTIFY = ("none", "plan")
+    IDENTIFY = ("none", "plan", "library")
 
     def __post_init__(self):
         if self.fallback not in self.FALLBACKS:
@@ -131,6 +134,8 @@ class ReferenceSelection:
         """The stateful rule (compiled: `toil.compiled.RowKernels.rule_step`; `identify` only here)."""
         if self.rule.identify == "plan" and memory.plan is not None:
             return self._select_in_plan(row, with_scores, memory)
+        if self.rule.identify == "library" and memory.plan is not None:
+            return self._select_in_library(row, with_scores, memory)
         controllers = self.cset.controllers
         thresholds, prev = self.cset.selector.thresholds, memory.index
         keep = self.rule.sticky and 0 <= prev < len(controllers)
@@ -228,6 +233,31 @@ class ReferenceSelection:
         scores = self.select_paper(row, True).scores if with_scores else None
         return Selection(k, self.covers(k, row), knot, scores)
 
+    def _select_in_library(self, row, with_scores, memory) -> Selection:
+        """identify=library: the candidates are the controllers whose parameters best predict the
+        transitions seen (as many as the current plan has members). While some of the current
+        plan's members are among them, its best-predicting member (as `plan`); else the candidate
+        with the knot nearest the state, whose plan is then the current one."""
+        controllers, errors, prev = self.cset.controllers, memory.errors, memory.index
+        if np.ptp(errors) <= 1e-12:  # nothing learned yet (no informative transition): keep it
+            k = prev
+        else:
+            members = self.plan_of(prev)
+            candidates = np.argsort(errors, kind="stable")[:len(members)]
+            own = candidates[np.isin(candidates, members)]
+            if len(own):
+                k = int(own[0]) if errors[own[0]] < errors[prev] else prev  # ties keep the current one
+            else:
+                d2 = [float(((controllers[c].features - row) ** 2).sum(-1).min()) for c in candidates]
+                k = int(candidates[int(np.argmin(d2))])
+        feats = controllers[k].features
+        if self.rule.progress and k == prev:
+            knot = min(memory.knot + 1, len(feats) - 1)
+        else:
+            knot = int(np.argmin(((feats - row) ** 2).sum(-1)))
+        scores = self.select_paper(row, True).scores if with_scores else None
+        return Selection(k, self.covers(k, row), knot, scores)
+
     def observe(self, memory, state):
         """Score the pending transition (previous state and control -> `state`) under every
         member of the committed plan; a no-op when nothing is pending."""
@@ -248,7 +278,8 @@ class ReferenceSelection:
         """After acting: commit to the first step's plan, and keep (state, control, duration)
         to be scored against the next state."""
         if memory.plan is None:
-            members = self.plan_of(int(selection.index))
+            members = self.plan_of(int(selection.index)) if self.rule.identify == "plan" else \
+                np.arange(len(self.cset.controllers))
             states = np.concatenate([self.cset.controllers[k].trajectory.states for k in members])
             spread = states.std(axis=0)
             memory.plan, memory.errors = members, np.zeros(len(members))

@@ -18,4 +18,4 @@ sticky: null
 progress: null
 knot_query: null
 fallback: null       # least_score (the paper) | nearest_knot: used when no controller covers
-identify: null       # none (the rule above at every step) | plan: commit to the first pick's plan, then use its member whose parameters best explain the observed transitions (toil/selection.py)
+identify: null       # none (the rule above at every step) | plan: commit to the first pick's plan, then use its member whose parameters best explain the observed transitions | library: the same, moving to another plan when its controllers explain them better (toil/selection.py)
