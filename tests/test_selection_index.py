@@ -103,6 +103,56 @@ def test_exact_ties_resolve_to_the_lowest_index():
     assert compiled.nearest_controller(plan[3], sel, idx) == (1, 3)
 
 
+@pytest.mark.parametrize("detector", ["mmd", "knn3"])
+def test_from_any_start_the_search_makes_the_brute_force_choice(detector):
+    """The search starts at the leaf of the last choice (`SelectionIndex.state`): from none, one
+    past the end or any controller's position, the choice is the brute force's, ties included,
+    and its position is what the next search starts from."""
+    rng = np.random.default_rng(11)
+    plans = random_library(rng, 150, 3, duplicates=30)
+    sel, idx = tables_and_index(plans, detector)
+    state, order, K = idx[-1], idx[1], len(plans)
+    n_uncovered = 0
+    for q in queries(rng, plans, 60):
+        ref = compiled.select_row(q, sel, ())
+        n_uncovered += not ref[1]
+        for start in [-1, K, *rng.integers(0, K, 8)]:
+            state[0] = start
+            assert compiled.select_row(q, sel, idx) == ref
+            assert order[state[0]] == ref[0]
+    assert 0 < n_uncovered < 60
+
+
+def test_consecutive_steps_started_at_the_last_choice_match_the_brute_force():
+    """Queries that walk along the plans (as a rollout's do), each search starting where the
+    last ended, including on exact copies (ties) and off the plans (nothing covers)."""
+    rng = np.random.default_rng(12)
+    plans = random_library(rng, 300, 4, duplicates=60)
+    sel, idx = tables_and_index(plans, "mmd")
+    for walk in range(12):
+        plan = plans[rng.integers(len(plans))]
+        noise = (0.0, 0.02, 0.2, 2.0)[walk % 4]
+        for t in np.linspace(0.0, len(plan) - 1.0, 25):
+            i = int(t)
+            q = plan[i] + (t - i) * (plan[min(i + 1, len(plan) - 1)] - plan[i]) + rng.normal(0.0, noise, plan.shape[1])
+            assert compiled.select_row(q, sel, idx) == compiled.select_row(q, sel, ())
+
+
+def test_the_float32_boxes_hold_every_knot_of_their_nodes():
+    """Box corners are kept in float32, rounded outward: every knot of a node's controllers lies
+    in its node's box at its position, also for values float32 cannot represent exactly."""
+    rng = np.random.default_rng(13)
+    plans = [1e3 + p * 1e-3 for p in random_library(rng, 120, 3, n_range=(1, 7))]
+    sel, idx = tables_and_index(plans, "mmd", leaf_size=3)
+    index = SelectionIndex(*idx)
+    assert index.boxes.dtype == np.float32
+    for node, (start, end) in enumerate(index.nodes[:, :2]):
+        for k in index.order[start:end]:
+            n = len(plans[k])
+            lo, hi = index.boxes[node, :, 0, :n].T.astype(float), index.boxes[node, :, 1, :n].T.astype(float)
+            assert np.all(lo <= plans[k]) and np.all(plans[k] <= hi)
+
+
 def test_a_wrong_index_is_caught_on_probes_and_the_brute_force_kept(airplane, small_trajectories, monkeypatch, caplog):
     gen = airplane_library(airplane, small_trajectories, copies=3)
     monkeypatch.setattr(compiled, "INDEX_MIN_CONTROLLERS", 1)
@@ -111,8 +161,8 @@ def test_a_wrong_index_is_caught_on_probes_and_the_brute_force_kept(airplane, sm
     brute = policy.with_index(False)
     assert check_selection_index(policy, brute, SelectionRule()) is None
     broken = policy.with_index(True)  # boxes shrunk to their centres: the bound is no longer a bound
-    broken.index = SelectionIndex(*[a if name != "half" else np.full_like(a, -1.0)
-                                    for name, a in zip(SelectionIndex._fields, policy.index)])
+    centres = policy.index.boxes.mean(axis=2, keepdims=True).repeat(2, axis=2)
+    broken.index = policy.index._replace(boxes=np.ascontiguousarray(centres, dtype=np.float32))
     broken._idx = tuple(broken.index)
     assert check_selection_index(broken, brute, SelectionRule()) is not None
     from toil.policy_paths import _checked_index

@@ -224,91 +224,95 @@ def _nearest_knot(row, k, sel):
 
 # -- the indexed selection (toil/selection_index.py builds the tree) --------------------------
 @njit(cache=True)
-def _heap_push(heap, n, key, item, upper, cover):
-    """Push onto the binary min-heap `heap` (4, capacity): rows key, node, upper bound, may
-    cover; a full heap is doubled. (heap, new size)."""
-    if n == heap.shape[1]:
-        grown = np.empty((4, 2 * n))
-        grown[:, :n] = heap
-        heap = grown
+def _heap_push(keys, items, n, key, node, upper, cover):
+    """Push onto the binary min-heap of `keys` (capacity,) and `items` (capacity, 3): node,
+    upper bound, may cover; a full heap is doubled. (keys, items, new size)."""
+    if n == keys.shape[0]:
+        grown_keys, grown_items = np.empty(2 * n), np.empty((2 * n, 3))
+        grown_keys[:n], grown_items[:n] = keys, items
+        keys, items = grown_keys, grown_items
     i = n
-    heap[0, i], heap[1, i], heap[2, i], heap[3, i] = key, item, upper, cover
-    while i > 0:
-        parent = (i - 1) // 2
-        if heap[0, parent] <= heap[0, i]:
+    while i > 0:  # sift up: move parents down into the hole, then fill it once
+        parent = (i - 1) >> 1
+        if keys[parent] <= key:
             break
-        for r in range(4):
-            heap[r, parent], heap[r, i] = heap[r, i], heap[r, parent]
+        keys[i] = keys[parent]
+        items[i, 0], items[i, 1], items[i, 2] = items[parent, 0], items[parent, 1], items[parent, 2]
         i = parent
-    return heap, n + 1
+    keys[i] = key
+    items[i, 0], items[i, 1], items[i, 2] = node, upper, cover
+    return keys, items, n + 1
 
 
 @njit(cache=True)
-def _heap_pop(heap, n):
+def _heap_pop(keys, items, n):
     """(key, node, upper bound, may cover, new size) of the least key."""
-    key, item, upper, cover = heap[0, 0], int(heap[1, 0]), heap[2, 0], heap[3, 0] > 0.5
+    key, node, upper, cover = keys[0], int(items[0, 0]), items[0, 1], items[0, 2] > 0.5
     n -= 1
-    for r in range(4):
-        heap[r, 0] = heap[r, n]
+    last, l0, l1, l2 = keys[n], items[n, 0], items[n, 1], items[n, 2]
     i = 0
-    while True:
-        a, b, m = 2 * i + 1, 2 * i + 2, i
-        if a < n and heap[0, a] < heap[0, m]:
-            m = a
-        if b < n and heap[0, b] < heap[0, m]:
-            m = b
-        if m == i:
+    while True:  # sift the last entry down from the root
+        a = 2 * i + 1
+        if a >= n:
             break
-        for r in range(4):
-            heap[r, m], heap[r, i] = heap[r, i], heap[r, m]
-        i = m
-    return key, item, upper, cover, n
+        if a + 1 < n and keys[a + 1] < keys[a]:
+            a += 1
+        if keys[a] >= last:
+            break
+        keys[i] = keys[a]
+        items[i, 0], items[i, 1], items[i, 2] = items[a, 0], items[a, 1], items[a, 2]
+        i = a
+    keys[i] = last
+    items[i, 0], items[i, 1], items[i, 2] = l0, l1, l2
+    return key, node, upper, cover, n
 
 
 @njit(cache=True)
-def _env_d2(row, node, n_max, idx, out):
-    """out[i] = squared distance from the row to the box of knot position i of a node."""
-    center, half = idx[2], idx[3]
-    for i in range(n_max):
+def _box_d2(row, node, n, boxes, out):
+    """out[i] = squared distance from the row to the box of knot position i < n of a node
+    (float32 corners rounded outward when the index was built: never farther than the knots)."""
+    for i in range(n):
         out[i] = 0.0
     for j in range(row.shape[0]):  # positions innermost: contiguous, so the loop vectorizes
-        q, c, h = row[j], center[node, j], half[node, j]
-        for i in range(n_max):
-            g = max(abs(q - c[i]) - h[i], 0.0)
+        q = row[j]
+        lo, hi = boxes[node, j, 0], boxes[node, j, 1]
+        for i in range(n):
+            g = max(lo[i] - q, q - hi[i], 0.0)
             out[i] += g * g
 
 
 @njit(cache=True)
-def _node_bound(row, node, sel, idx, buf):
-    """(lower bound on a score in the node, the node's kernel-mean upper bound (MMD) or 0)."""
-    nodes = idx[0]
+def _node_bound(row, node, nodes, boxes, terms, kind, gamma, n_neighbors, buf):
+    """(lower bound on a score in the node, its kernel-mean upper bound (MMD; 0 for k-NN),
+    whether some controller of the node may cover the row)."""
     n_min, n_max = nodes[node, 4], nodes[node, 5]
-    _env_d2(row, node, n_max, idx, buf)
-    if sel[KIND] == 0:
-        gamma = sel[GAMMA]
-        for i in range(n_max):  # most positions are far: their kernel bound is a constant above it
-            x = gamma * buf[i]
-            buf[i] = math.exp(-x) if x < _FAR else _EXP_FAR
+    _box_d2(row, node, n_max, boxes, buf)
+    if kind == 0:
         total = 0.0
         if n_min == n_max:
-            for i in range(n_max):
-                total += buf[i]
+            for i in range(n_max):  # most positions are far: their kernel bound is a constant above it
+                x = gamma * buf[i]
+                total += math.exp(-x) if x < _FAR else _EXP_FAR
             upper = total / n_max
         else:
             upper = 0.0
             for i in range(n_max):
-                total += buf[i]
+                x = gamma * buf[i]
+                total += math.exp(-x) if x < _FAR else _EXP_FAR
                 if i + 1 >= n_min:  # a controller with i + 1 knots: its mean is at most this
                     upper = max(upper, total / (i + 1))
-        return _mmd_lower(upper, idx[4][node, 0]), upper
-    kk = min(sel[N_NEIGHBORS], n_min)  # k-NN: the kk-th smallest box distance
+        # 1 - 2 U + G_k <= t_k^2 for some k: the node keeps min(G_k - t_k^2)
+        cover = 1.0 - 2.0 * upper + terms[node, 1] - _SQUARED_SLACK <= 0.0
+        return _mmd_lower(upper, terms[node, 0]), upper, cover
+    kk = min(n_neighbors, n_min)  # k-NN: the kk-th smallest box distance
     for r in range(kk):
         best = r
         for i in range(r + 1, n_max):
             if buf[i] < buf[best]:
                 best = i
         buf[r], buf[best] = buf[best], buf[r]
-    return math.sqrt(buf[kk - 1]) * (1.0 - 1e-9), 0.0
+    lb = math.sqrt(buf[kk - 1]) * (1.0 - 1e-9)
+    return lb, 0.0, lb <= terms[node, 2]
 
 
 @njit(cache=True)
@@ -318,11 +322,28 @@ def _mmd_lower(upper, gram):
 
 
 @njit(cache=True)
-def _may_cover(lb, upper, node, sel, idx):
-    """Whether some controller of the node may cover the row, given the node's bound."""
-    if sel[KIND] == 0:  # 1 - 2 U + G_k <= t_k^2 for some k: the node keeps min(G_k - t_k^2)
-        return 1.0 - 2.0 * upper + idx[4][node, 1] - _SQUARED_SLACK <= 0.0
-    return lb <= idx[4][node, 2]
+def _score_leaf(row, node, key, upper, sel, nodes, order, buf, found):
+    """Score the leaf's controllers that its bound does not rule out; `found` (5,) holds the
+    search's least covering score, its position in `order`, the least score, its position, and
+    whether one covers; updated in place (ties: the lowest controller index)."""
+    thr, gram = sel[THRESHOLDS], sel[GRAM]
+    kind = sel[KIND]
+    best_cov, best = found[0], found[2]
+    k_cov = order[int(found[1])] if found[4] > 0.5 else -1
+    k_best = order[int(found[3])] if found[3] >= 0.0 else -1
+    for p in range(nodes[node, 0], nodes[node, 1]):
+        k = order[p]
+        lb_k = _mmd_lower(upper, gram[k]) if kind == 0 else key
+        cov = lb_k <= thr[k] + _COVER_TOL
+        if not ((cov and lb_k <= best_cov) or (k_cov < 0 and lb_k <= best)):
+            continue
+        s = _score(row, k, sel, buf)
+        if s < best or (s == best and k < k_best):
+            best, k_best = s, k
+            found[2], found[3] = s, p
+        if s <= thr[k] + _COVER_TOL and (s < best_cov or (s == best_cov and k < k_cov)):
+            best_cov, k_cov = s, k
+            found[0], found[1], found[4] = s, p, 1.0
 
 
 @njit(cache=True)
@@ -331,59 +352,71 @@ def _select_indexed(row, sel, idx):
 
     One search serves both of Algorithm 2's cases: until a covering controller is found, a
     node is opened if it may cover the row or may hold a score not above the least found;
-    after, only if it may cover with a score not above the least covering one."""
-    nodes, order = idx[0], idx[1]
-    thr, gram = sel[THRESHOLDS], sel[GRAM]
-    heap = np.empty((4, 64))
-    buf = np.empty(max(sel[DATA].shape[1], idx[2].shape[2]))
-    best_cov, k_cov, best, k_best = np.inf, -1, np.inf, -1
-    lb, upper = _node_bound(row, 0, sel, idx, buf)
-    heap, n = _heap_push(heap, 0, lb, 0, upper, _may_cover(lb, upper, 0, sel, idx))
+    after, only if it may cover with a score not above the least covering one.
+
+    It starts at the leaf of the last choice (`SelectionIndex.state`): consecutive steps
+    mostly choose the same controller or a neighbour, and the leaf's siblings on the way up
+    to the root (one bound per level, where starting at the root costs two) hold every other
+    controller, so the heap holds the whole library from the start and the search stays
+    exact whatever the start; the start only changes how soon the best is found."""
+    nodes, order, boxes, terms, state = idx[0], idx[1], idx[2], idx[3], idx[4]
+    kind, gamma, n_neighbors = sel[KIND], sel[GAMMA], sel[N_NEIGHBORS]
+    K = order.shape[0]
+    keys, items = np.empty(64), np.empty((64, 3))
+    buf = np.empty(max(sel[DATA].shape[1], boxes.shape[3]))
+    path = np.empty(64, np.int64)  # a balanced tree: depth <= log2(K) + 1
+    start, depth = 0, 0
+    last = state[0]
+    if 0 <= last < K:  # descend to the leaf holding that position, remembering the way
+        while nodes[start, 2] >= 0:
+            path[depth] = start
+            depth += 1
+            left = nodes[start, 2]
+            start = left if last < nodes[left, 1] else nodes[start, 3]
+    lb, upper, cov = _node_bound(row, start, nodes, boxes, terms, kind, gamma, n_neighbors, buf)
+    keys, items, n = _heap_push(keys, items, 0, lb, start, upper, cov)
+    child = start
+    for a in range(depth - 1, -1, -1):
+        parent = path[a]
+        sibling = nodes[parent, 2] if nodes[parent, 3] == child else nodes[parent, 3]
+        lb, upper, cov = _node_bound(row, sibling, nodes, boxes, terms, kind, gamma, n_neighbors, buf)
+        keys, items, n = _heap_push(keys, items, n, lb, sibling, upper, cov)
+        child = parent
+    found = np.array([np.inf, -1.0, np.inf, -1.0, 0.0])  # see `_score_leaf`
     while n > 0:
-        key, node, upper, node_covers, n = _heap_pop(heap, n)
-        if k_cov >= 0:
-            if key > best_cov:
+        key, node, upper, node_covers, n = _heap_pop(keys, items, n)
+        if found[4] > 0.5:
+            if key > found[0]:
                 break  # every node left is bounded above the least covering score
             if not node_covers:
                 continue
-        elif key > best and not node_covers:
+        elif key > found[2] and not node_covers:
             continue
         left = nodes[node, 2]
-        if left >= 0:
-            for child in (left, nodes[node, 3]):
-                lb, child_upper = _node_bound(row, child, sel, idx, buf)
-                cov = _may_cover(lb, child_upper, child, sel, idx)
-                if (cov and lb <= best_cov) or (k_cov < 0 and lb <= best):
-                    heap, n = _heap_push(heap, n, lb, child, child_upper, cov)
+        if left < 0:
+            _score_leaf(row, node, key, upper, sel, nodes, order, buf, found)
             continue
-        # a leaf: bound each controller by the leaf's envelope, score the rest
-        for p in range(nodes[node, 0], nodes[node, 1]):
-            k = order[p]
-            lb_k = _mmd_lower(upper, gram[k]) if sel[KIND] == 0 else key
-            cov = lb_k <= thr[k] + _COVER_TOL
-            if not ((cov and lb_k <= best_cov) or (k_cov < 0 and lb_k <= best)):
-                continue
-            s = _score(row, k, sel, buf)
-            if s < best or (s == best and k < k_best):
-                best, k_best = s, k
-            if s <= thr[k] + _COVER_TOL and (s < best_cov or (s == best_cov and k < k_cov)):
-                best_cov, k_cov = s, k
-    if k_cov >= 0:
-        return k_cov, True
-    return k_best, False
+        for child in (left, nodes[node, 3]):
+            lb, upper, cov = _node_bound(row, child, nodes, boxes, terms, kind, gamma, n_neighbors, buf)
+            if (cov and lb <= found[0]) or (found[4] < 0.5 and lb <= found[2]):
+                keys, items, n = _heap_push(keys, items, n, lb, child, upper, cov)
+    covered = found[4] > 0.5
+    p = int(found[1]) if covered else int(found[3])
+    state[0] = p
+    return order[p], covered
 
 
 @njit(cache=True)
 def _nearest_controller_indexed(row, sel, idx):
     """`nearest_controller` by best-first search on the envelopes' box distances."""
-    nodes, order = idx[0], idx[1]
+    nodes, order, boxes = idx[0], idx[1], idx[2]
     data = sel[DATA]
-    heap = np.empty((4, 64))
-    buf = np.empty(idx[2].shape[2])
+    keys, items = np.empty(64), np.empty((64, 3))
+    buf = np.empty(boxes.shape[3])
     best, kb, jb = np.inf, 0, 0
-    heap, n = _heap_push(heap, 0, 0.0, 0, 0.0, False)
+    keys, items, n = _heap_push(keys, items, 0, 0.0, 0, 0.0, 0.0)
     while n > 0:
-        key, node, _, _, n = _heap_pop(heap, n)
+        key, node, _, _, n = _heap_pop(keys, items, n)
         if key > best:
             break
         left = nodes[node, 2]
@@ -396,13 +429,13 @@ def _nearest_controller_indexed(row, sel, idx):
                         best, kb, jb = s, k, i
             continue
         for child in (left, nodes[node, 3]):
-            _env_d2(row, child, nodes[child, 5], idx, buf)
+            _box_d2(row, child, nodes[child, 5], boxes, buf)
             lb = np.inf
             for i in range(nodes[child, 5]):
                 lb = min(lb, buf[i])
             lb *= 1.0 - 1e-12
             if lb <= best:
-                heap, n = _heap_push(heap, n, lb, child, 0.0, False)
+                keys, items, n = _heap_push(keys, items, n, lb, child, 0.0, 0.0)
     return kb, jb
 
 

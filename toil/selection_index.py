@@ -16,12 +16,17 @@ scores that is cheaper than the scores shows it. The bound here uses every featu
 - The search is best-first on the node bounds: only controllers whose bound admits both
   coverage and a score not above the best found so far are scored, with the same score kernel
   as the brute-force selection (so bit-identical scores and the same ties: lowest index).
-  When nothing covers, a second best-first pass finds the least score overall; the
-  nearest-knot fallback is a third one on the envelope's box distances.
+  One search serves both of Algorithm 2's cases (some controller covers, or the least score
+  overall); the nearest-knot fallback is a second one on the boxes' distances.
+- The search starts at the leaf of the previous choice (`SelectionIndex.state`), whose
+  siblings on the way up hold the rest of the library: consecutive steps mostly choose the
+  same controller or a neighbour, so the best is found at once, at one bound per tree level
+  where a start at the root computes two. Any start gives the same choice.
 
-The bounds are computed so that floating-point rounding can only loosen them (see
-`toil.compiled`: the squared score is lowered by 1e-12, the score by 1e-9 relative), so the
-indexed choice is exactly the brute-force one (tests/test_selection_index.py). It pays only
+The bounds are computed so that floating-point rounding can only loosen them: the box corners
+are float32 (half the memory a search touches), each rounded outward; in `toil.compiled` the
+squared score is lowered by 1e-12 and the score by 1e-9 relative; so the indexed choice is
+exactly the brute-force one (tests/test_selection_index.py). It pays only
 for large libraries: `INDEX_MIN_CONTROLLERS` below which the brute force is kept.
 The search kernels live in `toil.compiled` beside the score kernel they must share; this
 module builds the tables (numpy) and says when to use them.
@@ -42,9 +47,10 @@ LEAF_SIZE = 4  # controllers per leaf: a leaf's bound is shared, then each membe
 
 # a node row of `SelectionIndex.nodes`
 N_START, N_END, N_LEFT, N_RIGHT, N_MIN_KNOTS, N_MAX_KNOTS = range(6)
-I_NODES, I_ORDER, I_CENTER, I_HALF, I_TERMS = range(5)  # fields of `SelectionIndex`
+I_NODES, I_ORDER, I_BOXES, I_TERMS, I_STATE = range(5)  # fields of `SelectionIndex`
 # a node row of `SelectionIndex.terms`
 T_GRAM_MIN, T_COVER_MIN, T_THRESHOLD_MAX = range(3)
+LO, HI = 0, 1  # the box corners in `SelectionIndex.boxes`
 
 
 class SelectionIndex(NamedTuple):
@@ -52,15 +58,33 @@ class SelectionIndex(NamedTuple):
 
     nodes: np.ndarray  # (n_nodes, 6) int64: start, end (into `order`), left, right (-1: leaf), min and max knots
     order: np.ndarray  # (K,) int64: controller indices, each node's controllers contiguous
-    center: np.ndarray  # (n_nodes, d, n_max): per knot position, the centre of the box of the node's knots
-    half: np.ndarray  # (n_nodes, d, n_max): its half-widths (-inf where no controller of the node has the knot)
+    boxes: np.ndarray  # (n_nodes, d, 2, n_max) float32: per feature column, the [lo; hi] of the node's knots per position
     terms: np.ndarray  # (n_nodes, 3): least Gram term, least (Gram term - inflated threshold^2), largest threshold
+    # (1,) int64, written by every search: the position in `order` of its choice (-1: none yet),
+    # where the next search starts; any value gives the same choice (only the time differs)
+    state: np.ndarray
 
 
 def inflated_threshold(thresholds: np.ndarray, cover_tol: float) -> np.ndarray:
     """The coverage test's bound `threshold + tol`, raised a little so a rounded bound never
     excludes a controller that covers."""
     return (np.asarray(thresholds, float) + cover_tol) * (1.0 + 1e-9) + 1e-12
+
+
+def outward_float32(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """float32 corners of boxes that contain the float64 boxes [lo, hi] (each corner rounded
+    outward), so a distance to the float32 box is never larger than to the exact one."""
+    lo32, hi32 = lo.astype(np.float32), hi.astype(np.float32)
+    lo32 = np.where(lo32.astype(float) > lo, np.nextafter(lo32, np.float32(-np.inf)), lo32)
+    hi32 = np.where(hi32.astype(float) < hi, np.nextafter(hi32, np.float32(np.inf)), hi32)
+    return lo32, hi32
+
+
+def signature_split(signature: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """`ids` sorted along the signature column of widest spread (the split is at the middle)."""
+    spread = signature[ids].max(axis=0) - signature[ids].min(axis=0)
+    col = int(np.argmax(spread))
+    return ids[np.argsort(signature[ids, col], kind="stable")]
 
 
 def build_selection_index(data: np.ndarray, sizes: np.ndarray, gram: np.ndarray, thresholds: np.ndarray,
@@ -72,6 +96,8 @@ def build_selection_index(data: np.ndarray, sizes: np.ndarray, gram: np.ndarray,
     K, n_max, d = data.shape
     if K == 0 or np.any(sizes < 1) or np.any(sizes > n_max):
         raise ValueError(f"a selection index needs K >= 1 controllers with 1..{n_max} knots each")
+    if leaf_size < 1:
+        raise ValueError(f"leaf_size must be >= 1, got {leaf_size}")
     signature = data.copy()
     for k in range(K):  # pad with the last knot, so short plans sort beside their prefixes
         signature[k, sizes[k]:] = data[k, sizes[k] - 1]
@@ -88,9 +114,7 @@ def build_selection_index(data: np.ndarray, sizes: np.ndarray, gram: np.ndarray,
         if len(ids) <= leaf_size:
             order[start:start + len(ids)] = ids
             return node
-        spread = signature[ids].max(axis=0) - signature[ids].min(axis=0)
-        col = int(np.argmax(spread))
-        ids = ids[np.argsort(signature[ids, col], kind="stable")]
+        ids = signature_split(signature, ids)
         half = len(ids) // 2
         nodes[node][2] = build(ids[:half], start)
         nodes[node][3] = build(ids[half:], start + half)
@@ -100,7 +124,6 @@ def build_selection_index(data: np.ndarray, sizes: np.ndarray, gram: np.ndarray,
     nodes = np.array(nodes, dtype=np.int64)
     n_nodes = len(nodes)
     env = np.empty((n_nodes, 2, n_max, d))
-    env[:, 0], env[:, 1] = np.inf, -np.inf
     terms = np.empty((n_nodes, 3))
     valid = np.arange(n_max)[None, :] < sizes[:, None]  # (K, n_max)
     lo_all = np.where(valid[:, :, None], data, np.inf)
@@ -116,14 +139,10 @@ def build_selection_index(data: np.ndarray, sizes: np.ndarray, gram: np.ndarray,
         ids = order[start:end]
         nodes[node, N_MIN_KNOTS], nodes[node, N_MAX_KNOTS] = sizes[ids].min(), sizes[ids].max()
         terms[node] = gram[ids].min(), cover[ids].min(), t[ids].max()
-    with np.errstate(invalid="ignore"):  # positions no controller of a node has: never read
-        center = np.where(np.isfinite(env[:, 0]), 0.5 * (env[:, 0] + env[:, 1]), 0.0)
-        half = np.where(np.isfinite(env[:, 0]), 0.5 * (env[:, 1] - env[:, 0]), -np.inf)
-    # the centre and half-width are rounded: widen each box by a few ulps of its corners, so
-    # every knot stays inside it (a bound may only be looser than the exact one)
-    with np.errstate(invalid="ignore"):
-        corner = np.where(np.isfinite(env[:, 0]), np.maximum(np.abs(env[:, 0]), np.abs(env[:, 1])), 0.0)
-    half = half + 8.0 * np.finfo(float).eps * corner + 1e-300
-    # knot position last, so the kernel's inner loop runs over contiguous positions
-    return SelectionIndex(nodes=nodes, order=order, center=np.ascontiguousarray(center.transpose(0, 2, 1)),
-                          half=np.ascontiguousarray(half.transpose(0, 2, 1)), terms=terms)
+    # positions no controller of a node has (from its largest size on) are never read: zeros
+    finite = np.isfinite(env[:, 0])
+    lo, hi = outward_float32(np.where(finite, env[:, 0], 0.0), np.where(finite, env[:, 1], 0.0))
+    # (n_nodes, d, 2, n_max): per column the corners over contiguous positions, so the
+    # kernel's inner loop over positions vectorizes and a node's box is one block of memory
+    boxes = np.ascontiguousarray(np.stack([lo, hi], axis=1).transpose(0, 3, 1, 2))
+    return SelectionIndex(nodes=nodes, order=order, boxes=boxes, terms=terms, state=np.full(1, -1, np.int64))
