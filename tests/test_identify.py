@@ -134,7 +134,7 @@ def test_tiny_partial_run_with_identify_is_checked_from_outside_and_reloads(tmp_
     out = tmp_path / "run"
     res = run("train.py", f"hydra.run.dir={out}", "setting=partial", "n_train=3", "n_test=3", "n_val=3",
               "oracle.n_retries=0", "algo.max_passes=0", "detector.sticky=true", "detector.progress=true",
-              "detector.identify=plan")
+              "detector.identify=library")
     assert res.returncode == 0, res.stderr[-3000:]
     m = json.loads((out / "metrics.json").read_text())
     assert m["policy_path"] == "reference" and m["n_test"] == 3
