@@ -151,6 +151,8 @@ def test_a_disturbance_gust_adds_to_the_steady_wind():
     ({"wind_range": [1.0, 1.0]}, "domain.wind_range", "lo < hi"),
     ({"drag_range": [-0.1, 0.2]}, "domain.drag_range", "0 <= lo"),
     ({"uncertain": ["speed", "wind_x"], "wind_range": [-4.0, 4.0]}, "domain.wind_range", "slower"),
+    ({"uncertain_weight": 0.0}, "domain.uncertain_weight", "positive"),
+    ({"uncertain_fallback": "sideways"}, "domain.uncertain_fallback", "nearest_knot"),
 ])
 def test_bad_uncertain_input_is_a_config_error_naming_it(kwargs, key, needle):
     with pytest.raises(ConfigError) as exc:
@@ -228,3 +230,75 @@ def test_conformance_holds_with_every_parameter_uncertain():
         check = vars(conf)[f"check_{capability.__name__}"]
         if isinstance(domain, capability) and capability.__name__ != "PartiallyObservableDomain":
             check(domain)  # partial is refused with more uncertain parameters (test above)
+
+
+# -- selection and plans with more uncertain parameters ---------------------------------------------
+def test_selection_defaults_let_the_speed_pick_the_plan_only_beyond_the_default():
+    from toil.algorithms.toil import selection_config
+    from toil.domain import SelectionDefaults
+
+    default = AirplaneDomain(obstacles=OBSTACLES)
+    assert isinstance(default, SelectionDefaults) and default.selection_defaults() == {}  # the paper's rule
+    assert selection_config({}, default) == selection_config({}, object())
+    k5 = AirplaneDomain(obstacles=OBSTACLES, uncertain=ALL, uncertain_weight=0.2)
+    assert k5.selection_defaults() == {"condition_weight": [1.0, 0.2, 0.2, 0.2, 0.2], "fallback": "nearest_knot"}
+    reordered = AirplaneDomain(obstacles=OBSTACLES, uncertain=["drag", "speed"], uncertain_fallback="least_score")
+    assert reordered.selection_defaults() == {"condition_weight": [0.1, 1.0], "fallback": "least_score"}
+    assert selection_config({"fallback": "least_score"}, k5)["fallback"] == "least_score"  # the command line wins
+
+
+def test_a_weight_per_condition_column_scales_each_one():
+    from toil.controllers import FeatureScaler
+
+    X = np.random.default_rng(0).normal(size=(50, 6)) * [1, 2, 3, 4, 5, 6]
+    plain = FeatureScaler(1.0, 3).fit(X)
+    weighted = FeatureScaler([1.0, 0.5, 0.1], 3).fit(X)
+    np.testing.assert_array_equal(weighted.scale_[:4], plain.scale_[:4])
+    np.testing.assert_allclose(weighted.scale_[3:], plain.scale_[3:] / [1.0, 0.5, 0.1])
+    np.testing.assert_array_equal(FeatureScaler(0.5, 3).fit(X).scale_, FeatureScaler([0.5] * 3, 3).fit(X).scale_)
+    for bad in ([1.0, 0.5], [1.0, -1.0, 1.0], [], "heavy"):
+        with pytest.raises(ConfigError, match="detector.condition_weight"):
+            FeatureScaler(bad, 3)
+
+
+def test_plans_keep_the_uncertain_margins_and_the_default_keeps_its_own():
+    from domains.airplane.oracle import AirplaneOracle
+
+    k1 = AirplaneOracle(AirplaneDomain(obstacles=OBSTACLES), uncertain_obstacle_margin=1.0, uncertain_u_margin=0.8)
+    assert k1.obstacle_margin == 0.5 and k1.u_margin == 1.0  # [speed]: the paper's plans
+    lbx, ubx = k1._bounds(k1.domain.x0, (1.0, 2.0))
+    assert ubx[5] == k1.domain.u_max
+    d = AirplaneDomain(obstacles=OBSTACLES, uncertain=ALL)
+    o = AirplaneOracle(d, uncertain_obstacle_margin=1.0, uncertain_u_margin=0.8)
+    assert o.obstacle_margin == 1.0 and o.u_margin == 0.8
+    params = np.array([20.0, 1.1, 0.5, -0.5, 0.1])
+    traj = o.solve(d.x0, Task(params=params, condition=params))
+    assert traj, traj
+    assert np.max(np.abs(traj.controls)) <= 0.8 * d.u_max + 1e-9
+    fine, _ = dynamics.simulate_path(d.x0, traj.controls, traj.durations, *params[:2], d.max_substep,
+                                     params[2:4], params[4])
+    clearance = np.linalg.norm(fine[:, None, :2] - d.obstacles[None, :, :2], axis=2) - d.obstacles[None, :, 2]
+    assert clearance.min() > 0.9  # the wider berth (the NLP enforces it at its substeps)
+    assert AirplaneOracle(d).obstacle_margin == 0.5  # null: obstacle_margin
+
+
+@pytest.mark.parametrize("kwargs, key", [
+    ({"uncertain_obstacle_margin": -1.0}, "oracle.uncertain_obstacle_margin"),
+    ({"uncertain_u_margin": 0.0}, "oracle.uncertain_u_margin"),
+    ({"uncertain_u_margin": 1.5}, "oracle.uncertain_u_margin"),
+])
+def test_bad_uncertain_oracle_margin_is_a_config_error(kwargs, key):
+    from domains.airplane.oracle import AirplaneOracle
+
+    with pytest.raises(ConfigError) as exc:
+        AirplaneOracle(AirplaneDomain(obstacles=OBSTACLES, uncertain=ALL), **kwargs)
+    assert exc.value.key == key and "\n" not in str(exc.value)
+
+
+def test_a_condition_weight_list_of_the_wrong_length_stops_before_any_oracle_call(tmp_path):
+    res = run("train.py", f"hydra.run.dir={tmp_path}", "domain.uncertain=[speed,gain,wind_x]",
+              "detector.condition_weight=[1,0.1]")
+    assert res.returncode == 2, res.stderr[-2000:]
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "detector.condition_weight" in lines[0] and "(3 here)" in lines[0]
+    assert "Traceback" not in res.stderr and not list((tmp_path / "oracle").glob("*.npz"))

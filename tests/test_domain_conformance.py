@@ -246,7 +246,10 @@ def check_SelectionDefaults(domain):
         assert isinstance(own.get(key, False), bool)
     assert own.get("fallback", "least_score") in ("least_score", "nearest_knot")
     weight = own.get("condition_weight", 1.0)
-    assert isinstance(weight, (int, float)) and not isinstance(weight, bool) and weight > 0
+    weights = list(weight) if isinstance(weight, (list, tuple)) else [weight]
+    assert weights and all(isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 for w in weights)
+    if isinstance(weight, (list, tuple)):  # one per condition column (observable setting: the observed params)
+        assert len(weight) == len(domain.observed_param_indices)
 
 
 def check_BandwidthCandidates(domain):

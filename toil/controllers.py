@@ -64,17 +64,22 @@ class FeatureScaler:
     observation) by w, i.e. their scale is divided by w. In a Gaussian kernel that is a separate
     bandwidth h / w for the condition group; with 55-D states and a 3-D condition, w > 1 lets the
     condition decide which plan is nearest. It lives in `scale_`, so the compiled path and saved
-    generators need nothing else.
+    generators need nothing else. A list gives one weight per condition column (a domain whose
+    feedback covers some parameters well can let the others decide, `SelectionDefaults`).
     """
 
     def __init__(self, condition_weight: float = 1.0, n_condition: int = 0):
+        expected = "expected a positive number or a list of positive numbers, one per condition column"
         try:
-            w = float(condition_weight)
+            w = np.asarray(list(condition_weight) if np.ndim(condition_weight) else condition_weight, dtype=float)
         except (TypeError, ValueError):
-            w = float("nan")
-        if not (np.isfinite(w) and w > 0):
-            raise ConfigError("detector.condition_weight", condition_weight, "expected a positive number")
-        self.condition_weight, self.n_condition = w, int(n_condition)
+            w = np.array(float("nan"))
+        if w.ndim > 1 or w.size == 0 or not (np.all(np.isfinite(w)) and np.all(w > 0)):
+            raise ConfigError("detector.condition_weight", condition_weight, expected)
+        if w.ndim == 1 and n_condition and len(w) != int(n_condition):
+            raise ConfigError("detector.condition_weight", [float(v) for v in w], f"{expected} ({int(n_condition)} here)")
+        self.condition_weight = float(w) if w.ndim == 0 else tuple(float(v) for v in w)
+        self.n_condition = int(n_condition)
 
     def fit(self, X):
         X = np.asarray(X, dtype=float)
@@ -82,7 +87,7 @@ class FeatureScaler:
         scale = X.std(axis=0)
         self.scale_ = np.where(scale > 1e-12, scale, 1.0)  # a constant column stays as it is
         if self.n_condition and self.condition_weight != 1.0:
-            self.scale_[-self.n_condition:] /= self.condition_weight
+            self.scale_[-self.n_condition:] /= np.asarray(self.condition_weight, dtype=float)
         return self
 
     def transform(self, X):

@@ -217,9 +217,10 @@ class FeedbackLaw(Protocol):
 class SelectionDefaults(Protocol):
     """The domain's default selection variant (`toil.algorithms.toil.selection_config`).
 
-    `selection_defaults()` -> a dict over some of condition_weight (a number > 0), sticky,
-    progress, knot_query (booleans) and fallback ("least_score" or "nearest_knot"); a key the
-    command line sets wins over it, a key it leaves out is the paper's.
+    `selection_defaults()` -> a dict over some of condition_weight (a number > 0, or a list of
+    one per condition column), sticky, progress, knot_query (booleans) and fallback
+    ("least_score" or "nearest_knot"); a key the command line sets wins over it, a key it
+    leaves out is the paper's.
     """
 
     def selection_defaults(self) -> dict:

@@ -16,6 +16,11 @@ gain_range: [0.8, 1.2]          # gain ~ U(gain_range) when uncertain lists gain
 wind_range: [-1.0, 1.0]         # m/s, each of wind_x, wind_y ~ U(wind_range): a steady wind added to the ground velocity
 drag_range: [0.0, 0.2]          # 1/s, drag ~ U(drag_range): thetadot' = gain * u - drag * thetadot
 # ranges chosen on development instances (test_seed=1): wide enough to matter, narrow enough that the oracle still plans every draw
+# selection with more uncertain parameters than [speed] (the default [speed] keeps the paper's rule): the TVLQR
+# feedback covers gain, wind and drag, so their condition columns weigh this much beside the speed's 1, and
+# an uncovered state takes the plan with the nearest knot (chosen on development instances, test_seed=1)
+uncertain_weight: 0.1
+uncertain_fallback: nearest_knot   # least_score | nearest_knot
 gain: 1.0                       # d(thetadot)/dt = gain * u
 u_max: 3.0                      # |u| bound, part of success
 thetadot_max: 1.5               # the oracle's turn-rate bound

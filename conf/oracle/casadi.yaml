@@ -3,6 +3,8 @@ _target_: domains.airplane.oracle.AirplaneOracle
 n_knots: 21
 substeps: 4             # RK4 substeps per interval inside the NLP
 obstacle_margin: 0.5    # metres of clearance required at every NLP substep
+uncertain_obstacle_margin: 1.0   # instead, with more uncertain parameters than [speed] (domain.uncertain): feedback flies each plan under other wind, gain and drag (chosen on development instances, test_seed=1); null: obstacle_margin
+uncertain_u_margin: 0.85        # and plans keep |u| <= this fraction of u_max: headroom for the feedback, since gain varies (chosen on development instances, test_seed=1)
 goal_fraction: 0.5      # final knot within this fraction of the goal radius
 w_clear: 0.1            # weight of the (saturated, knot-averaged) clearance reward
 clear_saturation: 5.0

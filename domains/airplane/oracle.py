@@ -33,7 +33,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from domains.airplane.domain import AirplaneDomain
+from domains.airplane.domain import DEFAULT_UNCERTAIN, AirplaneDomain
 from toil.domain import Task
 from toil.errors import ConfigError
 from toil.types import OracleFailure, Trajectory
@@ -49,13 +49,16 @@ class AirplaneOracle:
                  retry_bulge: float = 8.0, max_iter: int = 1000, max_cpu_time: float = 10.0,
                  robust_samples: int | None = None, robust_goal_softness: float = 0.1,
                  robust_goal_window: int = 8, robust_max_iter: int = 400, robust_max_dropped: int = 0,
-                 robust_u_margin: float = 1.0):
+                 robust_u_margin: float = 1.0, uncertain_obstacle_margin: float | None = None,
+                 uncertain_u_margin: float = 1.0):
         for key, value, lo in (("n_knots", n_knots, 3), ("substeps", substeps, 1), ("n_retries", n_retries, 0),
                                ("max_iter", max_iter, 1), ("robust_goal_window", robust_goal_window, 1),
                                ("robust_max_iter", robust_max_iter, 1), ("robust_max_dropped", robust_max_dropped, 0)):
             if isinstance(value, bool) or not isinstance(value, int) or value < lo:
                 raise ConfigError(f"oracle.{key}", value, f"expected an integer >= {lo}")
-        for key, value in (("obstacle_margin", obstacle_margin), ("w_clear", w_clear)):
+        for key, value in (("obstacle_margin", obstacle_margin), ("w_clear", w_clear),
+                           ("uncertain_obstacle_margin", 0.0 if uncertain_obstacle_margin is None
+                            else uncertain_obstacle_margin)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ConfigError(f"oracle.{key}", value, "expected a non-negative number")
         for key, value in (("v_ref", v_ref), ("max_cpu_time", max_cpu_time), ("clear_saturation", clear_saturation)):
@@ -69,8 +72,9 @@ class AirplaneOracle:
         if not (isinstance(robust_goal_softness, (int, float)) and math.isfinite(robust_goal_softness)
                 and robust_goal_softness > 0):
             raise ConfigError("oracle.robust_goal_softness", robust_goal_softness, "expected a positive number")
-        if not (isinstance(robust_u_margin, (int, float)) and 0 < robust_u_margin <= 1):
-            raise ConfigError("oracle.robust_u_margin", robust_u_margin, "expected a number in (0, 1]")
+        for key, value in (("robust_u_margin", robust_u_margin), ("uncertain_u_margin", uncertain_u_margin)):
+            if not (isinstance(value, (int, float)) and 0 < value <= 1):
+                raise ConfigError(f"oracle.{key}", value, "expected a number in (0, 1]")
         if len(time_bounds) != 2 or not 0 < time_bounds[0] < time_bounds[1]:
             raise ConfigError("oracle.time_bounds", list(time_bounds), "expected [lo, hi] with 0 < lo < hi")
         if robust_samples is not None:  # setting=partial: refused before any build with more uncertain parameters
@@ -83,10 +87,18 @@ class AirplaneOracle:
                          "max_iter": max_iter, "max_cpu_time": max_cpu_time, "robust_samples": robust_samples,
                          "robust_goal_softness": robust_goal_softness, "robust_goal_window": robust_goal_window,
                          "robust_max_iter": robust_max_iter,
-                         "robust_max_dropped": robust_max_dropped, "robust_u_margin": robust_u_margin}
+                         "robust_max_dropped": robust_max_dropped, "robust_u_margin": robust_u_margin,
+                         "uncertain_obstacle_margin": uncertain_obstacle_margin,
+                         "uncertain_u_margin": uncertain_u_margin}
         self.n_intervals = int(n_knots) - 1
         self.substeps = int(substeps)
-        self.obstacle_margin = float(obstacle_margin)
+        # more uncertain parameters than the speed (domain.uncertain): a plan is flown by feedback
+        # under other wind, gain and drag than its own, so it may keep a wider berth
+        wide = uncertain_obstacle_margin is not None and domain.uncertain != DEFAULT_UNCERTAIN
+        self.obstacle_margin = float(uncertain_obstacle_margin if wide else obstacle_margin)
+        # and keeps |u| <= this fraction of u_max: authority left for the feedback (a lower gain
+        # than the plan's needs a larger control for the same turn)
+        self.u_margin = float(uncertain_u_margin) if domain.uncertain != DEFAULT_UNCERTAIN else 1.0
         self.goal_fraction = float(goal_fraction)
         self.w_clear = float(w_clear)
         self.clear_saturation = float(clear_saturation)
@@ -301,8 +313,8 @@ class AirplaneOracle:
                 lbx.append(np.array([-np.inf, -np.inf, -np.inf, -d.thetadot_max]))
                 ubx.append(np.array([np.inf, np.inf, np.inf, d.thetadot_max]))
             if k < N:
-                lbx.append(np.array([-d.u_max]))
-                ubx.append(np.array([d.u_max]))
+                lbx.append(np.array([-self.u_margin * d.u_max]))
+                ubx.append(np.array([self.u_margin * d.u_max]))
         return np.concatenate(lbx), np.concatenate(ubx)
 
     def initial_guess(self, x0, v, T_range, bulge: float = 0.0) -> np.ndarray:

@@ -53,6 +53,8 @@ class ToilReport:
 def initial_controllers(domain, ledger: OracleLedger, spec: ControllerSpec, tasks, feedback_params,
                         report: ToilReport, condition_weight: float = 1.0):
     """Phase 1: one oracle trajectory from x0 per training task, and the feature scaler."""
+    if tasks:  # a weight list of the wrong length stops here, before any oracle call
+        FeatureScaler(condition_weight, len(tasks[0].condition))
     results = ledger.solve_many([CallSpec(start_state(domain, task), task, "initial", {"task_index": i})
                                  for i, task in enumerate(tasks)])  # independent: solved concurrently
     trajectories = []
