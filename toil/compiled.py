@@ -439,31 +439,24 @@ def _nearest_controller_indexed(row, sel, idx):
     return kb, jb
 
 
-def _select_any(row, sel, idx):
-    """(k, covered): the brute-force `_select` without an index (`idx` empty), else the tree's."""
-    raise NotImplementedError("a numba overload: called from compiled code only")
+def _by_index(brute, indexed):
+    """A function of (row, sel, idx) for compiled code: `brute(row, sel)` when `idx` is `()`, else
+    `indexed(row, sel, idx)`; chosen by idx's type when compiling, one specialization each."""
+    def any_kind(row, sel, idx):
+        raise NotImplementedError("a numba overload: called from compiled code only")
+
+    @overload(any_kind)
+    def choose(row, sel, idx):
+        if not isinstance(idx, types.BaseTuple):
+            return None
+        if len(idx) == 0:
+            return lambda row, sel, idx: brute(row, sel)
+        return lambda row, sel, idx: indexed(row, sel, idx)
+
+    return any_kind
 
 
-@overload(_select_any)
-def _select_any_kind(row, sel, idx):
-    if not isinstance(idx, types.BaseTuple):
-        return None
-    if len(idx) == 0:
-        return lambda row, sel, idx: _select(row, sel)
-    return lambda row, sel, idx: _select_indexed(row, sel, idx)
-
-
-def _nearest_controller_any(row, sel, idx):
-    raise NotImplementedError("a numba overload: called from compiled code only")
-
-
-@overload(_nearest_controller_any)
-def _nearest_controller_any_kind(row, sel, idx):
-    if not isinstance(idx, types.BaseTuple):
-        return None
-    if len(idx) == 0:
-        return lambda row, sel, idx: _nearest_controller(row, sel)
-    return lambda row, sel, idx: _nearest_controller_indexed(row, sel, idx)
+_select_any = _by_index(_select, _select_indexed)  # (k, covered)
 
 
 @njit(cache=True)
@@ -707,6 +700,9 @@ def _nearest_controller(row, sel):
             if s < best:
                 best, kb, jb = s, k, i
     return kb, jb
+
+
+_nearest_controller_any = _by_index(_nearest_controller, _nearest_controller_indexed)  # (k, knot)
 
 
 @njit(cache=True)
