@@ -15,8 +15,10 @@ On the airplane (observable, default layout and seeds) it prints:
      latency per step (B = 1) and per batch, its parity with `act` (skipped without onnxruntime);
   5. selection at scale: the compiled step with brute-force vs indexed selection
      (toil/selection_index.py) for K in --scale-ks, on the states visited by the test rollouts
-     of that K's generator; wall-clock median, mean and p99 per step and CPU time per step
-     (thread_time over each pass), `--rounds` passes of each alternating, and the controls,
+     of that K's generator; wall-clock median, mean and p99 per step, the p99 over steps of each
+     step's fastest pass (the machine is shared: this leaves out most preemptions), CPU time per
+     step (thread_time over each pass) and the load average, `--rounds` passes of each
+     alternating, and the controls,
      controller, coverage and knot of the two checked equal on every measured step
      (DIR/bench_policy_scale.json; --only-scale runs this section alone).
      The large libraries are real plans: 10,000 tasks (`default_rng([seed, 7])`, speeds uniform
@@ -33,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -134,8 +137,9 @@ def scale_section(args, cfg, domain, test_tasks) -> list:
     print(f"\n## Selection at scale: compiled step, brute-force vs indexed selection (µs per step, one thread), "
           f"states visited on the {len(test_tasks)} test rollouts (test_seed={cfg.test_seed}), "
           f"{args.rounds} alternating passes each")
-    print("| K | selection | median | mean | p99 | CPU mean | steps | uncovered | same controls |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| K | selection | median | mean | p99 | p99 of each step's fastest pass | CPU mean | steps | uncovered "
+          "| same controls | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     rows = []
     for K in ks:
         gen = library_generator(args.out / "cache" / f"gen_tvlqr_warm{K}_seed{cfg.seed}.npz", domain, library[:K],
@@ -167,16 +171,23 @@ def scale_section(args, cfg, domain, test_tasks) -> list:
         uncovered = int(sum(not o[2].covered for o in outputs["brute_force"]))
         for m in paths:
             v = np.concatenate(wall[m])
+            # each step's fastest pass: what the step costs without the other processes of a
+            # shared machine (a preemption seldom hits the same step in every pass)
+            fastest = np.min(np.vstack(wall[m]), axis=0)
             row = {"domain": domain.name, "setting": cfg.setting.name,
                    "test_seed": int(cfg.test_seed), "K": len(gen), "path": f"compiled/{m}",
                    "p50_us": pct(v, 50), "mean_us": float(v.mean()), "p99_us": pct(v, 99),
+                   "p50_fastest_pass_us": pct(fastest, 50), "p99_fastest_pass_us": pct(fastest, 99),
                    "cpu_mean_us": float(np.mean(cpu[m])), "cpu_mean_us_per_pass": [float(c) for c in cpu[m]],
                    "p99_us_per_pass": [pct(w, 99) for w in wall[m]], "n_steps": int(len(X)),
                    "passes": args.rounds, "uncovered_steps": uncovered, "same_controls_as_brute_force": bool(same),
-                   "default_selection": policy.selection_method}
+                   "default_selection": policy.selection_method,
+                   # the machine is shared: the 1-minute load average beside the times
+                   "load_average_1min": float(os.getloadavg()[0])}
             rows.append(row)
             print(f"| {row['K']} | {m} | {row['p50_us']:.1f} | {row['mean_us']:.1f} | {row['p99_us']:.1f} "
-                  f"| {row['cpu_mean_us']:.1f} | {len(X)} | {uncovered} | {'yes' if same else 'NO'} |", flush=True)
+                  f"| {row['p99_fastest_pass_us']:.1f} | {row['cpu_mean_us']:.1f} | {len(X)} | {uncovered} | {'yes' if same else 'NO'} "
+                  f"| {row['load_average_1min']:.1f} |", flush=True)
         if not same:
             raise SystemExit(f"K = {K}: the indexed selection's controls differ from the brute force's")
     return rows
