@@ -279,7 +279,16 @@ def test_plans_keep_the_uncertain_margins_and_the_default_keeps_its_own():
                                      params[2:4], params[4])
     clearance = np.linalg.norm(fine[:, None, :2] - d.obstacles[None, :, :2], axis=2) - d.obstacles[None, :, 2]
     assert clearance.min() > 0.9  # the wider berth (the NLP enforces it at its substeps)
+    assert traj.info["margins"] == "uncertain"
     assert AirplaneOracle(d).obstacle_margin == 0.5  # null: obstacle_margin
+    # a fast, sluggish airframe has no plan within the margins: the paper's bounds, not a failure
+    sluggish = np.array([28.66, 0.87, 0.55, -0.9, 0.13])
+    fallback = o.solve(d.x0, Task(params=sluggish, condition=sluggish))
+    assert fallback and fallback.info["margins"] == "paper"
+    assert [a["margins"] for a in fallback.info["attempts"]][:3] == ["uncertain"] * 3
+    assert o.u_margin == 0.8 and o.obstacle_margin == 1.0  # restored after the fallback
+    assert "margins" not in k1.solve(k1.domain.x0, Task(params=np.array([20.0, 1.0]),
+                                                        condition=np.array([20.0]))).info
 
 
 @pytest.mark.parametrize("kwargs, key", [

@@ -23,12 +23,20 @@ sluggish first, the sample that usually makes the shared controls infeasible), a
 are named in `info["dropped_samples"]`, and local trajectories exist only for the kept ones.
 `robust_u_margin` < 1 bounds the robust plan's controls to that fraction of `u_max`, so a
 feedback law around it keeps authority to correct for the hidden gain.
+
+With more uncertain parameters than the speed (`domain.uncertain`), plans keep
+`uncertain_obstacle_margin` from the obstacles and `|u| <= uncertain_u_margin * u_max`, room for
+the feedback that flies them under other wind, gain and drag; where no plan within those margins
+passes re-simulation (a fast, sluggish airframe), the same attempts are made with the paper's
+margins (`obstacle_margin`, the full `u_max`), so the oracle still plans every task it planned
+before; `info["margins"]` says which ("uncertain" or "paper").
 """
 
 from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 
 import casadi as ca
 import numpy as np
@@ -95,6 +103,7 @@ class AirplaneOracle:
         # more uncertain parameters than the speed (domain.uncertain): a plan is flown by feedback
         # under other wind, gain and drag than its own, so it may keep a wider berth
         wide = uncertain_obstacle_margin is not None and domain.uncertain != DEFAULT_UNCERTAIN
+        self.paper_obstacle_margin = float(obstacle_margin)
         self.obstacle_margin = float(uncertain_obstacle_margin if wide else obstacle_margin)
         # and keeps |u| <= this fraction of u_max: authority left for the feedback (a lower gain
         # than the plan's needs a larger control for the same turn)
@@ -134,10 +143,11 @@ class AirplaneOracle:
         return type(self)(self.domain, n_knots=int(n_knots), **self._options)
 
     # -- NLP construction (once) --------------------------------------------------------
-    def _sample_block(self, xs, us, T, v, gain, wind=None, drag=None):
+    def _sample_block(self, xs, us, T, v, gain, wind=None, drag=None, margin=None):
         """One state trajectory under one parameter sample: shooting constraints and cost terms.
         `wind` (2 symbols, m/s) and `drag` (1/s): the uncertain wind and turn-rate damping of
         params [speed, gain, wind_x, wind_y, drag] (domains/airplane/dynamics.py), when present.
+        `margin`: the obstacle clearance (m) in the bounds; None: `obstacle_margin` as configured.
 
         Returns (g, lbg, ubg, clearance rewards per knot, effort, substep positions).
         """
@@ -151,6 +161,7 @@ class AirplaneOracle:
                               gain * u - drag * x[3])
 
         obstacles = d.obstacles
+        margin = self.obstacle_margin if margin is None else margin
         g, lbg, ubg = [], [], []
         clear_terms, effort, points = [], 0, []
         for k in range(N):
@@ -164,7 +175,7 @@ class AirplaneOracle:
                 points.append(x[:2])
                 for ox, oy, r in obstacles:  # clearance at every substep, not only knots
                     g.append((x[0] - ox) ** 2 + (x[1] - oy) ** 2)
-                    lbg.append((r + self.obstacle_margin) ** 2)
+                    lbg.append((r + margin) ** 2)
                     ubg.append(ca.inf)
             g.append(xs[k + 1] - x)  # continuity (multiple shooting)
             lbg += [0.0] * 4
@@ -211,6 +222,22 @@ class AirplaneOracle:
         self._solver = ca.nlpsol("airplane", "ipopt", nlp, self._ipopt_options())
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         self._n_w = 1 + 5 * N + 4
+        self._levels = [("uncertain", self._lbg, self.u_margin)]
+        if self.obstacle_margin != self.paper_obstacle_margin or self.u_margin != 1.0:
+            # the fallback: the same NLP with the paper's bounds (only the bounds differ)
+            _, lbg_paper, _, _, _, _ = self._sample_block(xs, us, T, v, gain, *self._wind_drag(p),
+                                                          margin=self.paper_obstacle_margin)
+            self._levels.append(("paper", np.array(lbg_paper + [0.0]), 1.0))
+
+    @contextmanager
+    def _margins(self, lbg, u_margin):
+        """Solve within these bounds (the constraint bounds and the control fraction) meanwhile."""
+        saved = self._lbg, self.u_margin
+        self._lbg, self.u_margin = lbg, u_margin
+        try:
+            yield
+        finally:
+            self._lbg, self.u_margin = saved
 
     @staticmethod
     def _wind_drag(p):
@@ -360,24 +387,30 @@ class AirplaneOracle:
         params = np.asarray(task.params, dtype=float)
         v = float(params[0])
         T_range = self._time_range(x0, v, self.wind_speed(params))
-        lbx, ubx = self._bounds(x0, T_range)
         attempts, t_start = [], time.perf_counter()
-        for bulge in self._bulges():
-            attempt, sol = self._solve_nominal_nlp(x0, params, T_range, lbx, ubx, bulge)
-            attempts.append(attempt)
-            if sol is None:
-                continue
-            T, X, U = self._unpack(np.asarray(sol["x"]).ravel())
-            U = np.clip(U, -self.domain.u_max, self.domain.u_max)
-            durations = np.full(self.n_intervals, T / self.n_intervals)
-            verdict, _, knots = self.domain.judge_plan(x0, U[:, None], durations, params)
-            attempt["verdict"] = verdict
-            if verdict != "goal":
-                continue
-            info = {"status": attempt["status"], "cost": float(sol["f"]), "attempts": attempts,
-                    "solve_time_s": time.perf_counter() - t_start}
-            return Trajectory(states=knots, controls=U[:, None], durations=durations,
-                              params=params, condition=np.asarray(task.condition, float), info=info)
+        for level, lbg, u_margin in self._levels:  # one level (the paper's) unless uncertain margins apply
+            with self._margins(lbg, u_margin):
+                lbx, ubx = self._bounds(x0, T_range)
+                for bulge in self._bulges():
+                    attempt, sol = self._solve_nominal_nlp(x0, params, T_range, lbx, ubx, bulge)
+                    if len(self._levels) > 1:
+                        attempt["margins"] = level
+                    attempts.append(attempt)
+                    if sol is None:
+                        continue
+                    T, X, U = self._unpack(np.asarray(sol["x"]).ravel())
+                    U = np.clip(U, -self.domain.u_max, self.domain.u_max)
+                    durations = np.full(self.n_intervals, T / self.n_intervals)
+                    verdict, _, knots = self.domain.judge_plan(x0, U[:, None], durations, params)
+                    attempt["verdict"] = verdict
+                    if verdict != "goal":
+                        continue
+                    info = {"status": attempt["status"], "cost": float(sol["f"]), "attempts": attempts,
+                            "solve_time_s": time.perf_counter() - t_start}
+                    if len(self._levels) > 1:
+                        info["margins"] = level
+                    return Trajectory(states=knots, controls=U[:, None], durations=durations,
+                                      params=params, condition=np.asarray(task.condition, float), info=info)
         reason = attempts[-1].get("verdict") or attempts[-1]["status"]
         return OracleFailure(reason=f"no verified plan after {len(attempts)} attempts (last: {reason})",
                              info={"attempts": attempts, "solve_time_s": time.perf_counter() - t_start})
