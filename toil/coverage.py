@@ -236,10 +236,16 @@ def repair(generator: TrajectoryGenerator, ledger: OracleLedger, spec: Controlle
         state.failed_calls += 1
         state.given_up.append(generator.feature_row(target.state, target.task.condition))
         return
+    add_plan(generator, spec, traj, {"reason": f"adaptive-{target.reason}", "source": target.source,
+                                     "task": target.task_index, "step": target.step})
+
+
+def add_plan(generator: TrajectoryGenerator, spec: ControllerSpec, traj, origin: dict):
+    """A plan's controllers added to the generator, one per local trajectory (a robust plan has
+    one per sample), each with `origin` (why it was made)."""
     for part in local_trajectories(traj):
         generator.add(build_local_controller(generator.domain, part, generator.scaler, spec, generator.feedback_params,
-                                             origin={"reason": f"adaptive-{target.reason}", "source": target.source,
-                                                     "task": target.task_index, "step": target.step}))
+                                             origin=origin))
 
 
 def explore_and_repair(generator, ledger, spec, tasks, source, options, state, pass_index, max_steps,

@@ -25,7 +25,7 @@ import numpy as np
 from toil.detectors import detector_from_config
 from toil.detectors.mmd import median_heuristic
 from toil.domain import BandwidthCandidates, SelectionDefaults, bandwidth_candidate  # noqa: F401 (re-exported)
-from toil.coverage import adaptive_coverage_loop
+from toil.coverage import adaptive_coverage_loop, add_plan
 from toil.errors import ConfigError
 from toil.generator import (ControllerSpec, FeatureScaler, SelectionRule, TrajectoryGenerator,
                             build_local_controller)
@@ -129,7 +129,8 @@ def coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: Co
     """Phase 3: call the oracle from every state no controller covers, until none is left."""
     domain = generator.domain
     given_up: list[np.ndarray] = []
-    for pass_index in range(max_passes):
+
+    def one_pass(pass_index: int) -> bool:
         calls_before = ledger.calls
         for i, task in enumerate(Progress(f"coverage pass {pass_index + 1}", total=len(tasks)).iterate(tasks)):
             memory = generator.new_memory()  # the selection rule's state, for this rollout
@@ -141,10 +142,7 @@ def coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: Co
                     traj = ledger.solve(state, task, "uncovered", task_index=i, step=step,
                                         pass_index=pass_index)
                     if traj:
-                        for part in local_trajectories(traj):
-                            generator.add(build_local_controller(
-                                domain, part, generator.scaler, spec, generator.feedback_params,
-                                origin={"reason": "uncovered", "task": i, "step": step}))
+                        add_plan(generator, spec, traj, {"reason": "uncovered", "task": i, "step": step})
                         sel = generator.select(row, memory=memory)
                     else:
                         given_up.append(row)
@@ -152,15 +150,9 @@ def coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: Co
                 memory.commit(sel)
                 return u, dt, sel
             rollout(domain, policy, task, max_steps)
-        report.passes = pass_index + 1
-        if ledger.calls == calls_before:
-            break
-    else:
-        if max_passes:  # max_passes=0 turns the loop off: nothing was cut short
-            report.hit_max_passes = True
-            log.warning("coverage loop stopped at max_passes=%d with uncovered states left", max_passes)
-    report.coverage_calls = sum(1 for e in ledger.events if e["reason"] == "uncovered")
-    report.given_up_states = len(given_up)
+        return ledger.calls != calls_before
+
+    _run_passes(one_pass, max_passes, ledger, given_up, report)
 
 
 def batched_coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, spec: ControllerSpec,
@@ -174,7 +166,8 @@ def batched_coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, 
     """
     domain = generator.domain
     given_up: list[np.ndarray] = []
-    for pass_index in range(max_passes):
+
+    def one_pass(pass_index: int) -> bool:
         found = []
         for i, task in enumerate(Progress(f"coverage pass {pass_index + 1}", total=len(tasks)).iterate(tasks)):
             memory = generator.new_memory()
@@ -189,20 +182,29 @@ def batched_coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger, 
                 memory.commit(sel)
                 return u, dt, sel
             rollout(domain, policy, task, max_steps)
-        report.passes = pass_index + 1
         if not found:
-            break
+            return False
         results = ledger.solve_many([CallSpec(state, task, "uncovered", {"task_index": i, "step": step,
                                                                           "pass_index": pass_index})
                                      for i, task, state, _, step in found])
         for (i, _, _, row, step), traj in zip(found, results):
             if traj:
-                for part in local_trajectories(traj):
-                    generator.add(build_local_controller(domain, part, generator.scaler, spec,
-                                                         generator.feedback_params,
-                                                         origin={"reason": "uncovered", "task": i, "step": step}))
+                add_plan(generator, spec, traj, {"reason": "uncovered", "task": i, "step": step})
             else:
                 given_up.append(row)
+        return True
+
+    _run_passes(one_pass, max_passes, ledger, given_up, report)
+
+
+def _run_passes(one_pass, max_passes: int, ledger: OracleLedger, given_up: list, report: ToilReport):
+    """The paper's loop around `one_pass(pass_index) -> whether it called the oracle`: until a
+    pass makes no call, at most `max_passes`; the counts in `report`."""
+    for pass_index in range(max_passes):
+        made_calls = one_pass(pass_index)
+        report.passes = pass_index + 1
+        if not made_calls:
+            break
     else:
         if max_passes:  # max_passes=0 turns the loop off: nothing was cut short
             report.hit_max_passes = True
