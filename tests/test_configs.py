@@ -11,7 +11,7 @@ from omegaconf import OmegaConf
 
 from toil.cli import CONF_DIR, build_domain, instantiate_checked, validate_config
 from toil.domain import Oracle
-from toil.errors import ConfigError, check_number
+from toil.errors import ConfigError, check_keys, check_number
 from toil.generator import ControllerSpec
 from toil.parallel import check_oracle_serves, oracle_class, serves
 
@@ -117,3 +117,12 @@ def test_check_number_returns_a_float_for_a_number_in_range():
     assert check_number("k", 1, 0.0, 1.0) == 1.0 and isinstance(check_number("k", 1, 0.0, 1.0), float)
     assert check_number("k", 0.0, 0.0, 1.0, high_open=True) == 0.0
     assert check_number("k", "0.25", 0.0, low_open=True, parse=True) == 0.25
+
+
+def test_check_keys_names_the_unknown_key_or_the_mapping_and_the_valid_keys():
+    assert check_keys("domain.disturbance", {"level": 1}, ["level", "wind_std"]) == {"level": 1}
+    with pytest.raises(ConfigError, match=r"^invalid domain.disturbance.gust=2: unknown key; valid keys are level, "
+                                          r"wind_std$"):
+        check_keys("domain.disturbance", {"level": 1, "gust": 2}, ["level", "wind_std"])
+    with pytest.raises(ConfigError, match=r"^invalid domain.disturbance=3: expected a mapping of level, wind_std$"):
+        check_keys("domain.disturbance", 3, ["level", "wind_std"])

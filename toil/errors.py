@@ -33,6 +33,18 @@ def check_number(key: str, value, low: float = -math.inf, high: float = math.inf
     return number
 
 
+def check_keys(key: str, node, valid) -> dict:
+    """`node` when it is a mapping whose keys are all in `valid`, else ConfigError naming the
+    mapping or the unknown key, with the valid keys."""
+    valid = list(valid)
+    if not isinstance(node, dict):
+        raise ConfigError(key, node, f"expected a mapping of {', '.join(valid)}")
+    for name in node:
+        if name not in valid:
+            raise ConfigError(f"{key}.{name}", node[name], f"unknown key; valid keys are {', '.join(valid)}")
+    return node
+
+
 def _number_range(low: float, high: float, low_open: bool, high_open: bool) -> str:
     if math.isinf(low) and math.isinf(high):
         return "a finite number"

@@ -26,7 +26,7 @@ import numpy as np
 
 from domains.airplane import dynamics
 from toil.domain import Disturbance, StepResult
-from toil.errors import ConfigError, check_number
+from toil.errors import check_keys, check_number
 
 SHOCK_COLUMNS = ("wind_x", "wind_y", "actuator")  # m/s, m/s, units of u
 
@@ -52,13 +52,7 @@ class AirplaneDisturbanceConfig:
     def from_config(cls, node) -> "AirplaneDisturbanceConfig":
         if node is None:
             return cls()
-        if not isinstance(node, dict):
-            raise ConfigError("domain.disturbance", node, f"expected a mapping of {', '.join(f.name for f in fields(cls))}")
-        known = {f.name for f in fields(cls)}
-        for key in node:
-            if key not in known:
-                raise ConfigError(f"domain.disturbance.{key}", node[key], f"unknown key; valid keys are {', '.join(sorted(known))}")
-        return cls(**node)
+        return cls(**check_keys("domain.disturbance", node, [f.name for f in fields(cls)]))
 
 
 class AirplaneDisturbances:

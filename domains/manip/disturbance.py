@@ -29,7 +29,7 @@ import numpy as np
 
 from domains.manip.model import N_HAND, OBJ_POS, OBJ_QUAT
 from toil.domain import Disturbance, StepResult
-from toil.errors import ConfigError, check_number
+from toil.errors import check_keys, check_number
 
 N_SLIDES = 3  # palm_x, palm_y, palm_z: metres; the other hand joints are hinges (radians)
 SHOCK_DIM = N_HAND + 2
@@ -60,12 +60,7 @@ class HandDisturbanceConfig:
     def from_config(cls, node) -> "HandDisturbanceConfig":
         if node is None:
             return cls()
-        if not isinstance(node, dict):
-            raise ConfigError("domain.disturbance", node, f"expected a mapping of {', '.join(LIMITS)}")
-        for key in node:
-            if key not in LIMITS:
-                raise ConfigError(f"domain.disturbance.{key}", node[key], f"unknown key; valid keys are {', '.join(LIMITS)}")
-        return cls(**node)
+        return cls(**check_keys("domain.disturbance", node, LIMITS))
 
 
 class HandDisturbances:
