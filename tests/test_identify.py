@@ -2,6 +2,7 @@
 the observed transitions favour. Checked on hand-made plans against the airplane's own simulator
 (no oracle), and in a tiny partial run end to end."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -113,6 +114,25 @@ def test_without_a_memory_the_rule_is_the_papers_and_batches_equal_one_by_one(op
     for a, b in zip(one, many):
         np.testing.assert_array_equal(a.selected, b.selected)
         np.testing.assert_allclose(a.states, b.states, atol=1e-12)
+
+
+@pytest.mark.parametrize("rule", [SelectionRule(sticky=True, progress=True), IDENTIFY,
+                                  SelectionRule(sticky=True, progress=True, identify="library")])
+def test_a_recording_replays_a_stateful_rule_with_its_memory(open_sky, rule):
+    """log=rerun replays every rollout's choices (toil/recording.py); a stateful rule's depend on
+    its memory, so the paper's stateless rule would differ from step 1 or 2 on."""
+    from toil.recording import replay_decisions
+
+    gen = generator(open_sky, rule)
+    r = rollout(open_sky, generator_policy(gen), Task(params=np.array([15.0, 1.4]), condition=np.array([1.0])), 8)
+    paper = [gen.select(gen.feature_row(r.states[t], r.condition)).index for t in range(r.n_steps)]
+    assert paper != r.selected[:r.n_steps].tolist()  # the memory matters on this rollout
+    d = replay_decisions(gen, r)
+    np.testing.assert_array_equal(d.selected, r.selected[:r.n_steps])
+    assert d.scores.shape == (r.n_steps, len(gen))
+    tampered = dataclasses.replace(r, selected=np.concatenate([[(r.selected[0] + 1) % 6], r.selected[1:]]))
+    with pytest.raises(RuntimeError, match="differs from the rollout at step 0"):
+        replay_decisions(gen, tampered)
 
 
 def test_bad_identify_is_a_config_error_and_save_load_keeps_it(open_sky, tmp_path):

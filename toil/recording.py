@@ -111,10 +111,17 @@ class StepDecisions:
 
 
 def replay_decisions(generator, rollout) -> StepDecisions:
-    """Algorithm 2 re-run on the states the rollout visited; it must make the same choices."""
+    """Algorithm 2 re-run on the states the rollout visited; it must make the same choices. A
+    stateful rule (sticky, progress, fallback, identify) is re-run step by step with a fresh
+    `SelectionMemory`, as the rollout's policy ran it (`act`: the memory needs each step's control)."""
     n = rollout.n_steps
-    picks = [generator.select(generator.feature_row(rollout.states[t], rollout.condition), with_scores=True)
-             for t in range(n)]
+    if generator.rule.stateful:
+        memory = generator.new_memory()
+        picks = [generator.act(rollout.states[t], rollout.condition, with_scores=True, memory=memory)[2]
+                 for t in range(n)]
+    else:
+        picks = [generator.select(generator.feature_row(rollout.states[t], rollout.condition), with_scores=True)
+                 for t in range(n)]
     selected = np.array([p.index for p in picks], dtype=np.int64)
     covered = np.array([p.covered for p in picks], dtype=bool)
     mismatch = (selected != rollout.selected[:n]) | (covered != rollout.covered[:n])
