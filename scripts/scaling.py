@@ -95,16 +95,24 @@ def row_variants(k: int, params: list[str], algos: list[str], toil_calls: int | 
 
 
 def check_every_k(overrides: list[str], params: list[str], ks: list[int]):
-    """Build every k's domain before any oracle call: a bad name or a setting that refuses it fails now."""
+    """Build every k's domain before any oracle call: a bad name, a setting that refuses it or a
+    `detector.condition_weight` list of another length than its condition fails now."""
     from toil.benchmarking import Variant, compose_variant
     from toil.cli import build_domain, check_setting, validate_config
+    from toil.controllers import FeatureScaler
+    from toil.settings import sample_tasks
 
     for k in ks:
         cfg = compose_variant(Variant("toil", "toil", (uncertain_override(params, k), "algo.coverage=adaptive")),
                               overrides, ALGO_OVERRIDES)
         try:
             validate_config(cfg)
-            check_setting(build_domain(cfg), cfg.setting)
+            domain = build_domain(cfg)
+            check_setting(domain, cfg.setting)
+            weight = OmegaConf.select(cfg, "detector.condition_weight")
+            if weight is not None:  # null: the domain's own weights, one per column at every k
+                task = sample_tasks(domain, cfg.setting, 1, np.random.default_rng(0))[0]
+                FeatureScaler(weight, len(task.condition))
         except ConfigError as exc:
             fail(str(exc))
 

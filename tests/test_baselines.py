@@ -94,3 +94,14 @@ def test_benchmark_writes_tables_json_and_figure(tmp_path):
 def test_benchmark_rejects_algo_override(tmp_path):
     res = run("benchmark.py", f"hydra.run.dir={tmp_path}", "algo=toil")
     assert res.returncode == 2 and "benchmark_algos" in res.stderr
+
+
+def test_a_rows_config_error_is_one_line_and_exit_2(tmp_path):
+    """A key an algorithm checks itself (a condition-weight list of the wrong length, refused by
+    TOIL before its first oracle call) stops a benchmark as train.py stops: no traceback."""
+    res = run("benchmark.py", f"hydra.run.dir={tmp_path}", "detector.condition_weight=[1,0.1]", "n_train=1",
+              "n_val=1", "n_test=1", "benchmark_algos=[toil,nearest]")
+    assert res.returncode == 2, res.stderr[-2000:]
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "detector.condition_weight" in lines[0] and "(1 here)" in lines[0]
+    assert not list((tmp_path / "toil" / "oracle").glob("*.npz"))

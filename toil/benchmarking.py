@@ -48,8 +48,9 @@ def compose_variant(variant: Variant, common: list[str], algo_overrides: list[st
 
 def run_variant(cfg, sub: Path, name: str, reuse_from=()) -> dict:
     """Train and evaluate one config in `sub`; its metrics row (not yet with paired statistics)."""
-    from toil.cli import charge_reused_calls, oracle_build_times, prepare, run_algorithm
+    from toil.cli import charge_reused_calls, fail, oracle_build_times, prepare, run_algorithm
     from toil.evaluation import rollout_metrics, save_json, save_rollouts
+    from toil.oracle_store import ResumeError
     from toil.progress import emit
 
     sub.mkdir(parents=True, exist_ok=True)
@@ -59,6 +60,8 @@ def run_variant(cfg, sub: Path, name: str, reuse_from=()) -> dict:
     t0 = time.perf_counter()
     try:
         rollouts, metrics, _ = run_algorithm(ctx)
+    except (ResumeError, ConfigError) as exc:  # as train.py: an algorithm's own keys, checked before its first call
+        fail(str(exc))
     finally:
         ctx.ledger.close()
     wall = time.perf_counter() - t0
