@@ -256,7 +256,7 @@ def test_a_weight_per_condition_column_scales_each_one():
     np.testing.assert_array_equal(weighted.scale_[:4], plain.scale_[:4])
     np.testing.assert_allclose(weighted.scale_[3:], plain.scale_[3:] / [1.0, 0.5, 0.1])
     np.testing.assert_array_equal(FeatureScaler(0.5, 3).fit(X).scale_, FeatureScaler([0.5] * 3, 3).fit(X).scale_)
-    for bad in ([1.0, 0.5], [1.0, -1.0, 1.0], [], "heavy"):
+    for bad in ([1.0, 0.5], [1.0, -1.0, 1.0], [], "heavy", True, [True, 1.0, 1.0]):  # a bool is no weight
         with pytest.raises(ConfigError, match="detector.condition_weight"):
             FeatureScaler(bad, 3)
 

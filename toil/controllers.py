@@ -74,6 +74,8 @@ class FeatureScaler:
             w = np.asarray(list(condition_weight) if np.ndim(condition_weight) else condition_weight, dtype=float)
         except (TypeError, ValueError):
             w = np.array(float("nan"))
+        if any(isinstance(v, (bool, np.bool_)) for v in np.ravel(np.asarray(condition_weight, dtype=object))):
+            w = np.array(float("nan"))  # a bool is never a weight (true would read as 1)
         if w.ndim > 1 or w.size == 0 or not (np.all(np.isfinite(w)) and np.all(w > 0)):
             raise ConfigError("detector.condition_weight", condition_weight, expected)
         if w.ndim == 1 and n_condition and len(w) != int(n_condition):
