@@ -128,7 +128,7 @@ class NoSpecAirplane:
 
 @pytest.mark.parametrize("case, reason", [
     ("stateful", "stateful"), ("forest", "RandomForest"), ("ensemble", "EnsembleDisagreement"),
-    ("no_spec", "HotPathSpec")])
+    ("no_spec", "HotPathSpec"), ("identify", "stateful.*identify=plan")])
 def test_what_the_graph_cannot_represent_is_refused_with_the_reason(airplane, small_trajectories, case, reason):
     spec = ControllerSpec("rf", RandomForest(3, bootstrap=False), True) if case == "forest" else SPECS["tvlqr"]
     detector = EnsembleDisagreement(n_members=2, hidden=4, depth=1, max_iter=20) if case == "ensemble" else None
@@ -136,6 +136,8 @@ def test_what_the_graph_cannot_represent_is_refused_with_the_reason(airplane, sm
     gen = make_generator(domain, small_trajectories, spec, detector)
     if case == "stateful":  # the hand's rule
         gen = gen.with_rule(SelectionRule(sticky=True, progress=True, knot_query=True, fallback="nearest_knot"))
+    if case == "identify":  # stateful by identify alone: the message names it
+        gen = gen.with_rule(SelectionRule(identify="plan"))
     with pytest.raises(ExportError, match=reason):
         build_model(gen)
 

@@ -24,7 +24,7 @@ Inputs `state` (B, state_dim) and `condition` (B, condition_dim), float64; outpu
 What it cannot represent is refused with an `ExportError` naming it (the CLI exits 2):
 a domain without a `HotPathSpec` (its features are not `[state, condition]`, or its clip is
 not a box), a stateful selection rule (sticky / progress / knot_query /
-fallback=nearest_knot), detectors other than mmd / knn, forest regressors.
+fallback=nearest_knot / identify), detectors other than mmd / knn, forest regressors.
 onnx is imported here only (`pip install -e ".[export]"`).
 """
 
@@ -60,7 +60,7 @@ def export_problems(generator) -> list[str]:
     if generator.rule.stateful:
         r = generator.rule
         problems.append(f"the selection rule is stateful (sticky={r.sticky}, progress={r.progress}, "
-                        f"knot_query={r.knot_query}, fallback={r.fallback}); only the paper's stateless "
+                        f"knot_query={r.knot_query}, fallback={r.fallback}, identify={r.identify}); only the paper's stateless "
                         "rule (Algorithm 2) is exported")
     kind = generator.selector.kind  # every stacked detector names its kind (toil/detectors contract)
     if kind not in ("mmd", "knn"):
