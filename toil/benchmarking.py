@@ -1,6 +1,6 @@
 """Several algorithms (or variants of one) on the same tasks, with the statistics that make the
-comparison readable: what `scripts/benchmark.py`, `scripts/budget.py` and `scripts/ablation.py`
-share.
+comparison readable: what `scripts/benchmark.py`, `scripts/budget.py`, `scripts/ablation.py`,
+`scripts/robustness.py` and `scripts/scaling.py` share.
 
 Every row carries the success rate with its Wilson 95% interval (`success_ci`), the per-instance
 outcomes (`instance_success`, so anyone can redo a paired test), and every row but the reference
