@@ -194,10 +194,12 @@ def plot(rows: list[dict], path: Path):
         mine = sorted((r for r in rows if r["name"] == name), key=lambda r: r["k"])
         k = np.array([r["k"] for r in mine])
         y = np.array([r["success_rate"] for r in mine])
-        axes[0].errorbar(k, y, yerr=wilson_yerr(y, np.array([r["success_ci"] for r in mine])), marker="o",
-                         capsize=3, color=colors[name], label=name, lw=2.5 if name == "toil" else 1.2)
-        axes[1].plot(k, [max(r["oracle_calls"], 1) for r in mine], marker="o", color=colors[name], label=name)
-        axes[2].plot(k, [r["training_time_s"] for r in mine], marker="o", color=colors[name], label=name)
+        # the table's calls equal TOIL's by construction: TOIL wide underneath, the table dashed on top
+        style = dict(marker="o", color=colors[name], label=name, lw=3 if name == "toil" else 1.2,
+                     ls="--" if name == "nearest" else "-", zorder=2 if name == "toil" else 3)
+        axes[0].errorbar(k, y, yerr=wilson_yerr(y, np.array([r["success_ci"] for r in mine])), capsize=3, **style)
+        axes[1].plot(k, [max(r["oracle_calls"], 1) for r in mine], **style)
+        axes[2].plot(k, [r["training_time_s"] for r in mine], **style)
     for ax, label in zip(axes, ("success rate", "oracle calls in training (log)", "training time (s, log)")):
         ax.set_xlabel("uncertain parameters k")
         ax.set_ylabel(label)
