@@ -84,10 +84,19 @@ class SelectionRule:
                              identify="none" if identify is None else identify)
 
 
+class Transition(NamedTuple):
+    """The last step of a rollout under `identify`, scored against the state it led to."""
+
+    state: np.ndarray
+    control: np.ndarray
+    duration: float
+
+
 class SelectionMemory:
     """One rollout's selection state: the controller used at the last step and its knot; for
-    `identify: plan` also the committed plan's members, their summed prediction errors and the
-    last (state, control, duration) not yet scored against the state it led to."""
+    `identify` (plan or library) also the committed plan's members (library: every controller),
+    their summed prediction errors and the last `Transition`, not yet scored against the state
+    it led to."""
 
     __slots__ = ("index", "knot", "plan", "errors", "scale", "pending")
 
@@ -263,7 +272,7 @@ class ReferenceSelection:
         member of the committed plan; a no-op when nothing is pending."""
         if memory.pending is None or memory.plan is None:
             return
-        x, u, dt = memory.pending
+        x, u, dt = memory.pending.state, memory.pending.control, memory.pending.duration
         memory.pending = None
         domain, controllers = self.cset.domain, self.cset.controllers
         params = np.stack([np.asarray(controllers[k].trajectory.params, float) for k in memory.plan])
@@ -284,4 +293,4 @@ class ReferenceSelection:
             spread = states.std(axis=0)
             memory.plan, memory.errors = members, np.zeros(len(members))
             memory.scale = np.where(spread > 1e-9, spread, 1.0)
-        memory.pending = (np.array(state, float), np.array(control, float), float(duration))
+        memory.pending = Transition(np.array(state, float), np.array(control, float), float(duration))

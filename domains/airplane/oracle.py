@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 import time
 from contextlib import contextmanager
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -45,6 +46,15 @@ from domains.airplane.domain import DEFAULT_UNCERTAIN, AirplaneDomain
 from toil.domain import Task
 from toil.errors import ConfigError
 from toil.types import OracleFailure, Trajectory
+
+
+class MarginLevel(NamedTuple):
+    """One set of bounds `solve` tries: its name in `info["margins"]`, the constraint lower
+    bounds (the obstacle clearance among them) and the fraction of u_max the controls keep."""
+
+    name: str  # "uncertain" (as configured) or "paper" (the fallback)
+    lbg: np.ndarray
+    u_margin: float
 
 
 class AirplaneOracle:
@@ -222,12 +232,12 @@ class AirplaneOracle:
         self._solver = ca.nlpsol("airplane", "ipopt", nlp, self._ipopt_options())
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         self._n_w = 1 + 5 * N + 4
-        self._levels = [("uncertain", self._lbg, self.u_margin)]
+        self._levels = [MarginLevel("uncertain", self._lbg, self.u_margin)]
         if self.obstacle_margin != self.paper_obstacle_margin or self.u_margin != 1.0:
             # the fallback: the same NLP with the paper's bounds (only the bounds differ)
             _, lbg_paper, _, _, _, _ = self._sample_block(xs, us, T, v, gain, *self._wind_drag(p),
                                                           margin=self.paper_obstacle_margin)
-            self._levels.append(("paper", np.array(lbg_paper + [0.0]), 1.0))
+            self._levels.append(MarginLevel("paper", np.array(lbg_paper + [0.0]), 1.0))
 
     @contextmanager
     def _margins(self, lbg, u_margin):
@@ -388,13 +398,13 @@ class AirplaneOracle:
         v = float(params[0])
         T_range = self._time_range(x0, v, self.wind_speed(params))
         attempts, t_start = [], time.perf_counter()
-        for level, lbg, u_margin in self._levels:  # one level (the paper's) unless uncertain margins apply
-            with self._margins(lbg, u_margin):
+        for level in self._levels:  # one level (as configured) unless uncertain margins apply
+            with self._margins(level.lbg, level.u_margin):
                 lbx, ubx = self._bounds(x0, T_range)
                 for bulge in self._bulges():
                     attempt, sol = self._solve_nominal_nlp(x0, params, T_range, lbx, ubx, bulge)
                     if len(self._levels) > 1:
-                        attempt["margins"] = level
+                        attempt["margins"] = level.name
                     attempts.append(attempt)
                     if sol is None:
                         continue
@@ -408,7 +418,7 @@ class AirplaneOracle:
                     info = {"status": attempt["status"], "cost": float(sol["f"]), "attempts": attempts,
                             "solve_time_s": time.perf_counter() - t_start}
                     if len(self._levels) > 1:
-                        info["margins"] = level
+                        info["margins"] = level.name
                     return Trajectory(states=knots, controls=U[:, None], durations=durations,
                                       params=params, condition=np.asarray(task.condition, float), info=info)
         reason = attempts[-1].get("verdict") or attempts[-1]["status"]
