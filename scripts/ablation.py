@@ -11,8 +11,9 @@ command line composes: `domain=manip experiment=manip` ablates the hand's defaul
   selected controller's nominal knot control only, re-selected every step);
 - `no_coverage`: `algo.max_passes=0`, the initial trajectories only (no coverage call);
 - `paper_selection`: the paper's selection rule (Algorithm 2: not sticky, no knot progress, no
-  knot query, least-score fallback, condition weight 1): differs only on a domain with
-  `selection_defaults` (the hand);
+  knot query, least-score fallback, condition weight 1, no identification): differs only on a
+  domain with `selection_defaults` (the hand) or a command that sets the selection
+  (`experiment=airplane_partial`);
 - `median_bandwidth`: `detector.bandwidth=median` (the paper's heuristic) instead of validation;
 - `learner_tvlqr`, `learner_rf`, `learner_mlp`: `learner=<that>` (the default learner's row is skipped);
 - `detector_knn`: `detector=knn`, the k-NN coverage test instead of MMD;
@@ -51,7 +52,7 @@ ALGO_OVERRIDES: list[str] = []
 COMMAND_ARGS: list[str] = []
 DEFAULT_RUN_DIR = "benchmarks/ablation-${domain._target_}-${setting.name}/${now:%Y-%m-%d_%H-%M-%S}"
 PAPER_SELECTION = ("detector.sticky=false", "detector.progress=false", "detector.knot_query=false",
-                   "detector.fallback=least_score", "detector.condition_weight=1")
+                   "detector.fallback=least_score", "detector.condition_weight=1", "detector.identify=none")
 ROWS = {v.name: v for v in (
     Variant("toil", "toil"),
     Variant("no_feedback", "toil", ("learner.feedback=false",)),

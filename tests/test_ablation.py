@@ -91,11 +91,13 @@ def test_paper_selection_differs_from_toil_only_where_the_domain_has_selection_d
 
     ablation = load_script()
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
-        for common, skipped in ((["domain=airplane"], True), (["experiment=manip"], False)):
+        for common, skipped in ((["domain=airplane"], True), (["experiment=manip"], False),
+                                (["experiment=airplane_partial"], False)):
             toil_cfg = compose_variant(ablation.ROWS["toil"], common, [])
             domain = build_domain(toil_cfg)
             paper = compose_variant(ablation.ROWS["paper_selection"], common, [])
             assert (ablation.skip_reason(ablation.ROWS["paper_selection"], paper, toil_cfg, domain) is not None) == skipped
+            assert ablation.effective_config(paper, domain)["detector"]["identify"] == "none"  # all of the paper's rule
             default_learner = ablation.ROWS[f"learner_{toil_cfg.learner.name}"]  # the default learner: the same config
             same = compose_variant(default_learner, common, [])
             assert ablation.skip_reason(default_learner, same, toil_cfg, domain) is not None
