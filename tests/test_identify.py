@@ -142,6 +142,10 @@ def test_bad_identify_is_a_config_error_and_save_load_keeps_it(open_sky, tmp_pat
     gen.save(tmp_path / "g.npz")
     back = TrajectoryGenerator.load(tmp_path / "g.npz", open_sky)
     assert back.rule == IDENTIFY and back.policy_path == "reference"
+    # a reader that predates identify refuses the file rather than fly it with the paper's rule
+    assert json.loads(str(np.load(tmp_path / "g.npz")["meta"]))["version"] == 3
+    generator(open_sky, SelectionRule()).save(tmp_path / "plain.npz")
+    assert json.loads(str(np.load(tmp_path / "plain.npz")["meta"]))["version"] == 2
 
 
 def run(script, *args):

@@ -33,7 +33,10 @@ from toil.types import Trajectory
 
 FORMAT = "toil-generator"
 FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
+# version 3: a file whose selection rule identifies the plan online (`identify`); a reader of
+# versions 1-2 would fly it with the rule it knows, so it must refuse the file instead
+IDENTIFY_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 _FOREST_KEYS = ("feature", "threshold", "left", "right", "value", "depth")
 REGRESSORS = {"random_forest": RandomForest, "mlp_ensemble": MLPEnsemble}
 _SPEC_FIELDS = ("name", "feedback", "fit_on", "tube_samples", "tube_scale", "tube_condition_scale")
@@ -96,7 +99,8 @@ def save_controller_set(cset: ControllerSet, rule: SelectionRule, path):
         controllers.append({"regressor": _regressor_meta(c.regressor), "has_gains": c.gains is not None,
                             "feedback_params": list(c.feedback_params), "origin": c.origin})
     spec = cset.spec
-    meta = {"format": FORMAT, "version": FORMAT_VERSION, "domain": cset.domain.name,
+    version = FORMAT_VERSION if rule.identify == "none" else IDENTIFY_VERSION
+    meta = {"format": FORMAT, "version": version, "domain": cset.domain.name,
             "bandwidth": cset.bandwidth, "feedback_params": list(cset.feedback_params),
             "detector": {"kind": detector_kind(cset.detector), "params": cset.detector.get_params()},
             "selection": {"sticky": rule.sticky, "progress": rule.progress,
