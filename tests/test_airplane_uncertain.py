@@ -311,3 +311,29 @@ def test_a_condition_weight_list_of_the_wrong_length_stops_before_any_oracle_cal
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and "detector.condition_weight" in lines[0] and "(3 here)" in lines[0]
     assert "Traceback" not in res.stderr and not list((tmp_path / "oracle").glob("*.npz"))
+
+
+def test_reuse_accepts_a_run_that_differs_only_in_keys_no_answer_depends_on(tmp_path):
+    """The airplane oracle declares the selection and feedback keys answer-neutral: a saved run
+    that differs there (or predates them) may answer, one that differs in the dynamics may not."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from toil.cli import CONF_DIR, check_same_oracle
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        mine = compose("config", overrides=["domain.uncertain=[speed,gain]"])
+        neutral = compose("config", overrides=["domain.uncertain=[speed,gain]", "domain.uncertain_weight=0.5",
+                                               "domain.lqr_r=[2.0,10.0]"])
+        dynamics = compose("config", overrides=["domain.uncertain=[speed,gain]", "domain.gain_range=[0.9,1.1]"])
+    for name, cfg in (("neutral", neutral), ("dynamics", dynamics)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+    older = OmegaConf.to_container(neutral, resolve=True)
+    del older["domain"]["uncertain_fallback"]  # a run made before the key existed
+    (tmp_path / "older").mkdir()
+    (tmp_path / "older" / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(older)))
+    check_same_oracle(mine, tmp_path / "neutral")
+    check_same_oracle(mine, tmp_path / "older")
+    with pytest.raises(ConfigError, match="domain.gain_range"):
+        check_same_oracle(mine, tmp_path / "dynamics")

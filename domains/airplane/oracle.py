@@ -59,6 +59,10 @@ class MarginLevel(NamedTuple):
 
 class AirplaneOracle:
     domain_type = AirplaneDomain  # ServesDomains: the oracle config is checked against the domain first
+    # AnswerNeutralKeys: the feedback weights and the selection variant never reach the NLP, so
+    # `reuse_oracle_from` accepts a run that differs (or predates them) only there
+    answer_neutral_keys = frozenset({"domain.lqr_q", "domain.lqr_r", "domain.lqr_qf", "domain.uncertain_weight",
+                                     "domain.uncertain_fallback"})
 
     def __init__(self, domain: AirplaneDomain, n_knots: int = 21, substeps: int = 4,
                  obstacle_margin: float = 0.5, goal_fraction: float = 0.5, w_clear: float = 0.1,
