@@ -171,3 +171,12 @@ def test_tiny_partial_run_with_identify_is_checked_from_outside_and_reloads(tmp_
         np.testing.assert_array_equal(a[key], b[key])
     bad = run("train.py", f"hydra.run.dir={tmp_path / 'bad'}", "setting=partial", "detector.identify=sample")
     assert bad.returncode == 2 and "detector.identify" in bad.stderr and "plan" in bad.stderr
+
+
+def test_identify_with_a_coverage_loop_is_refused_before_any_oracle_call(tmp_path):
+    """The loop (on by default: algo.max_passes=5) adds controllers mid-rollout, which a rollout's
+    identification never sees: a clear refusal rather than oracle calls that repair nothing."""
+    out = run("train.py", f"hydra.run.dir={tmp_path}", "setting=partial", "detector.identify=library")
+    assert out.returncode == 2 and "detector.identify" in out.stderr and "algo.max_passes=0" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert not list((tmp_path / "oracle").glob("*.npz"))

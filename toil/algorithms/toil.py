@@ -227,6 +227,13 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
     report = ToilReport()
     variant = selection_config(detector_cfg, domain)
     rule = SelectionRule.from_config(variant)
+    if rule.identify != "none" and (coverage == "adaptive" or max_passes > 0):
+        # a rollout identifies among the controllers it started with, so a plan the loop adds
+        # mid-rollout would never be flown there and the loop would call again and again
+        raise ConfigError("detector.identify", rule.identify,
+                          "identifies within a rollout among its first step's controllers, which the coverage "
+                          "loop changes mid-rollout: use it with algo.max_passes=0 (and not algo.coverage=adaptive), "
+                          "as experiment=airplane_partial does, or detector.identify=none")
     scaler, controllers = initial_controllers(domain, ledger, spec, train_tasks, feedback_params, report,
                                               condition_weight=variant["condition_weight"])
     generator = TrajectoryGenerator(domain, scaler, None, spec, feedback_params,
