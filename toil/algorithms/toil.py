@@ -233,7 +233,7 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
         raise ConfigError("detector.identify", rule.identify,
                           "identifies within a rollout among its first step's controllers, which the coverage "
                           "loop changes mid-rollout: use it with algo.max_passes=0 (and not algo.coverage=adaptive), "
-                          "as experiment=airplane_partial does, or detector.identify=none")
+                          "or detector.identify=none")
     scaler, controllers = initial_controllers(domain, ledger, spec, train_tasks, feedback_params, report,
                                               condition_weight=variant["condition_weight"])
     generator = TrajectoryGenerator(domain, scaler, None, spec, feedback_params,
