@@ -60,11 +60,7 @@ class ReferencePath:
             n_c = len(np.atleast_1d(condition))
             query[len(query) - n_c:] = row[len(row) - n_c:]
         w = kernels.predict(query, selection.index) if kernels is not None and controller.regressor is not None else None
-        u, dt = controller.control(self.cset.domain, np.asarray(state, float), condition, selection.knot, query, w)
-        if self._identifies(memory):  # a caller that selects and controls apart (the coverage loops)
-            self.selection.observe(memory, state)
-            self.selection.remember(memory, selection, state, u, dt)
-        return u, dt
+        return controller.control(self.cset.domain, np.asarray(state, float), condition, selection.knot, query, w)
 
     def act(self, state, condition, with_scores: bool = False, memory=None):
         return self._act_rows(state, condition, with_scores, memory, None)
@@ -91,6 +87,8 @@ class ReferencePath:
         else:
             selection = self.selection.select(row, with_scores, memory)
         u, dt = self.control(selection, state, condition, row, memory, kernels)
+        if self._identifies(memory):  # this step's transition, scored against the next state
+            self.selection.remember(memory, selection, state, u, dt)
         if memory is not None:
             memory.commit(selection)
         return u, dt, selection

@@ -98,14 +98,14 @@ class SelectionMemory:
     their summed prediction errors and the last `Transition`, not yet scored against the state
     it led to."""
 
-    __slots__ = ("index", "knot", "plan", "errors", "scale", "pending")
+    __slots__ = ("index", "knot", "plan", "params", "errors", "scale", "pending")
 
     def __init__(self):
         self.reset()
 
     def reset(self):
         self.index, self.knot = -1, -1
-        self.plan, self.errors, self.scale, self.pending = None, None, None, None
+        self.plan, self.params, self.errors, self.scale, self.pending = None, None, None, None, None
 
     def commit(self, selection):
         self.index, self.knot = int(selection.index), int(selection.knot)
@@ -274,8 +274,7 @@ class ReferenceSelection:
             return
         x, u, dt = memory.pending.state, memory.pending.control, memory.pending.duration
         memory.pending = None
-        domain, controllers = self.cset.domain, self.cset.controllers
-        params = np.stack([np.asarray(controllers[k].trajectory.params, float) for k in memory.plan])
+        domain, params = self.cset.domain, memory.params
         n = len(params)
         predicted = domain.step_batch(np.repeat(np.asarray(x, float)[None], n, 0),
                                       np.repeat(np.asarray(u, float).reshape(1, -1), n, 0),
@@ -292,5 +291,8 @@ class ReferenceSelection:
             states = np.concatenate([self.cset.controllers[k].trajectory.states for k in members])
             spread = states.std(axis=0)
             memory.plan, memory.errors = members, np.zeros(len(members))
+            # the members' parameters, stacked once per rollout rather than at every step
+            memory.params = np.stack([np.asarray(self.cset.controllers[k].trajectory.params, float)
+                                      for k in members])
             memory.scale = np.where(spread > 1e-9, spread, 1.0)
         memory.pending = Transition(np.array(state, float), np.array(control, float), float(duration))
