@@ -33,7 +33,6 @@ toil's), `instance_success`, oracle calls, generation times, `command`), `ablati
 and `ablation.png` (success per row with its interval).
 """
 
-import shlex
 import sys
 import time
 from pathlib import Path
@@ -45,7 +44,7 @@ import numpy as np  # noqa: E402
 from hydra.core.hydra_config import HydraConfig  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
-from toil.benchmarking import Variant, wilson_yerr  # noqa: E402
+from toil.benchmarking import Variant, comparison_main, recorded_command, refuse_algo_choice, wilson_yerr  # noqa: E402
 from toil.cli import CONF_DIR, fail  # noqa: E402
 
 ALGO_OVERRIDES: list[str] = []
@@ -168,11 +167,10 @@ def main(cfg: DictConfig):
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
     overrides = list(hydra_cfg.overrides.task)
-    if any(o.startswith("algo=") for o in overrides):
-        fail("invalid algo=...: the ablation varies TOIL; choose its rows with ablation_rows=[...]")
+    refuse_algo_choice(overrides, "the ablation varies TOIL; choose its rows with ablation_rows=[...]")
     variants = chosen_rows(cfg.ablation_rows)
     instances = hydra_cfg.runtime.choices.get("instances", "dev")
-    command = "python scripts/ablation.py " + " ".join(shlex.quote(a) for a in COMMAND_ARGS)
+    command = recorded_command("ablation.py", COMMAND_ARGS)
     # compose every row first: a bad override fails before any oracle call
     configs, skipped = [], []
     reference_cfg = compose_variant(ROWS["toil"], overrides, ALGO_OVERRIDES)
@@ -208,9 +206,4 @@ def main(cfg: DictConfig):
 
 
 if __name__ == "__main__":
-    from toil.benchmarking import script_argv
-
-    sys.argv[1:], algo_overrides, command_args = script_argv(sys.argv[1:], DEFAULT_RUN_DIR)
-    ALGO_OVERRIDES.extend(algo_overrides)
-    COMMAND_ARGS.extend(command_args)
-    main()
+    comparison_main(main, DEFAULT_RUN_DIR, ALGO_OVERRIDES, COMMAND_ARGS)

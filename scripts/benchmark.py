@@ -16,7 +16,6 @@ is answered from its saved result, still counted as this algorithm's call, and i
 time is added to this algorithm's training time (`oracle_calls_reused`).
 """
 
-import shlex
 import sys
 from pathlib import Path
 
@@ -25,12 +24,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import hydra  # noqa: E402
 import numpy as np  # noqa: E402
 from hydra.core.hydra_config import HydraConfig  # noqa: E402
-from omegaconf import DictConfig, OmegaConf  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
 
-from toil.cli import CONF_DIR, check_group_choices, check_overrides, claim_run_dir, fail  # noqa: E402
-from toil.interrupt import stop_cleanly  # noqa: E402
+from toil.benchmarking import comparison_main, recorded_command, refuse_algo_choice  # noqa: E402
+from toil.cli import CONF_DIR, fail  # noqa: E402
 
 # `algo.KEY=VALUE` arguments, taken out of argv so the top-level compose does not reject them
+DEFAULT_RUN_DIR = "benchmarks/${domain._target_}-${setting.name}/${now:%Y-%m-%d_%H-%M-%S}"
 ALGO_OVERRIDES: list[str] = []
 COMMAND_ARGS: list[str] = []
 
@@ -120,13 +120,12 @@ def main(cfg: DictConfig):
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     overrides = list(HydraConfig.get().overrides.task)
-    if any(o.startswith("algo=") for o in overrides):
-        fail("invalid algo=...: the benchmark runs every algorithm; choose them with benchmark_algos=[...]")
+    refuse_algo_choice(overrides, "the benchmark runs every algorithm; choose them with benchmark_algos=[...]")
     algos = list(cfg.benchmark_algos)
     unknown = [a for a in algos if a not in ALGORITHMS]
     if unknown:
         fail(f"invalid benchmark_algos={algos}: unknown {unknown}, valid are {', '.join(ALGORITHMS)}")
-    command = "python scripts/benchmark.py " + " ".join(shlex.quote(a) for a in COMMAND_ARGS)
+    command = recorded_command("benchmark.py", COMMAND_ARGS)
     print(f"benchmark -> {run_dir}")
     results = []
     for a in algos:  # later algorithms reuse earlier ones' answers to the same oracle question
@@ -141,12 +140,4 @@ def main(cfg: DictConfig):
 
 
 if __name__ == "__main__":
-    check_group_choices(sys.argv[1:])
-    ALGO_OVERRIDES.extend(a for a in sys.argv[1:] if a.startswith("algo."))
-    COMMAND_ARGS.extend(a for a in sys.argv[1:] if not a.startswith("hydra.run.dir=${"))
-    sys.argv[1:] = [a for a in sys.argv[1:] if not a.startswith("algo.")]
-    if not any(a.startswith("hydra.run.dir=") for a in sys.argv[1:]):
-        sys.argv.append("hydra.run.dir=benchmarks/${domain._target_}-${setting.name}/${now:%Y-%m-%d_%H-%M-%S}")
-    with stop_cleanly():  # Ctrl-C / SIGTERM: stop at the next oracle call, one line, exit 130 / 143
-        sys.argv[1:] = claim_run_dir(sys.argv[1:], check_overrides(sys.argv[1:]))  # one writer per run dir
-        main()
+    comparison_main(main, DEFAULT_RUN_DIR, ALGO_OVERRIDES, COMMAND_ARGS)

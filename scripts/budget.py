@@ -23,7 +23,6 @@ rollouts.npz, oracle/), `budget.json` (one row per algorithm and budget: `algo` 
 `command`), `budget.md` (the table) and `budget.png` (success against oracle calls, log x).
 """
 
-import shlex
 import sys
 import time
 from pathlib import Path
@@ -35,7 +34,7 @@ import numpy as np  # noqa: E402
 from hydra.core.hydra_config import HydraConfig  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
-from toil.benchmarking import Variant, wilson_yerr  # noqa: E402
+from toil.benchmarking import Variant, comparison_main, recorded_command, refuse_algo_choice, wilson_yerr  # noqa: E402
 from toil.cli import CONF_DIR, fail  # noqa: E402
 
 ALGO_OVERRIDES: list[str] = []
@@ -153,8 +152,7 @@ def main(cfg: DictConfig):
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
     overrides = list(hydra_cfg.overrides.task)
-    if any(o.startswith("algo=") for o in overrides):
-        fail("invalid algo=...: the budget runs several algorithms; choose them with budget_algos=[...]")
+    refuse_algo_choice(overrides, "the budget runs several algorithms; choose them with budget_algos=[...]")
     if any(o.split("=", 1)[0].lstrip("+~") == "n_train" for o in overrides):
         fail("invalid n_train=...: the budget sets n_train from budget_grid=[...]")
     variants = budget_variants(cfg.budget_algos)
@@ -166,7 +164,7 @@ def main(cfg: DictConfig):
     skipped = ([f"dagger at n_train > {dagger_max} (budget_dagger_max_n_train)"]
                if len(plan) < len(grid) * len(variants) else [])
     instances = hydra_cfg.runtime.choices.get("instances", "dev")
-    command = "python scripts/budget.py " + " ".join(shlex.quote(a) for a in COMMAND_ARGS)
+    command = recorded_command("budget.py", COMMAND_ARGS)
     print(f"budget -> {run_dir}: {len(plan)} rows, n_train in {grid}, {[v.name for v in variants]}", flush=True)
     rows = []
     for k, variant in plan:
@@ -191,9 +189,4 @@ def main(cfg: DictConfig):
 
 
 if __name__ == "__main__":
-    from toil.benchmarking import script_argv
-
-    sys.argv[1:], algo_overrides, command_args = script_argv(sys.argv[1:], DEFAULT_RUN_DIR)
-    ALGO_OVERRIDES.extend(algo_overrides)
-    COMMAND_ARGS.extend(command_args)
-    main()
+    comparison_main(main, DEFAULT_RUN_DIR, ALGO_OVERRIDES, COMMAND_ARGS)

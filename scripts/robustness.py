@@ -30,7 +30,6 @@ robustness.png, and per level and method a sub-directory with rollouts.npz and c
 scripts/check_rollouts.py re-checks.
 """
 
-import shlex
 import sys
 import time
 from pathlib import Path
@@ -42,14 +41,15 @@ import numpy as np  # noqa: E402
 from hydra.core.hydra_config import HydraConfig  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
-from toil.cli import CONF_DIR, check_overrides, claim_run_dir, fail  # noqa: E402
+from toil.benchmarking import comparison_main, recorded_command, refuse_algo_choice  # noqa: E402
+from toil.cli import CONF_DIR, fail  # noqa: E402
 from toil.errors import ConfigError  # noqa: E402
-from toil.interrupt import stop_cleanly  # noqa: E402
 
 METHODS = ("toil", "nearest", "trajopt", "mpc")
 DEFAULTS = {"levels": [0.0, 0.5, 1.0, 2.0], "methods": list(METHODS), "n_online": None, "n_mpc": None,
             "online_levels": None, "replan_every": 5}
 OPTIONS: dict = {}  # robustness.* from the command line, checked before Hydra runs
+DEFAULT_RUN_DIR = "benchmarks/robustness-${domain._target_}-${setting.name}/${now:%Y-%m-%d_%H-%M-%S}"
 ALGO_OVERRIDES: list[str] = []
 COMMAND_ARGS: list[str] = []
 
@@ -314,9 +314,8 @@ def plot(rows: list[dict], path: Path):
 def main(cfg: DictConfig):
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     overrides = list(HydraConfig.get().overrides.task)
-    if any(o.startswith("algo=") for o in overrides):
-        fail("invalid algo=...: robustness.py runs its methods itself; choose them with robustness.methods=[...]")
-    command = "python scripts/robustness.py " + " ".join(shlex.quote(a) for a in COMMAND_ARGS)
+    refuse_algo_choice(overrides, "robustness.py runs its methods itself; choose them with robustness.methods=[...]")
+    command = recorded_command("robustness.py", COMMAND_ARGS)
     print(f"robustness -> {run_dir}", flush=True)
     rows = run_rows(cfg, run_dir, OPTIONS, command)
     text = markdown(rows, command)
@@ -325,19 +324,12 @@ def main(cfg: DictConfig):
     print(text)
 
 
-if __name__ == "__main__":
-    from toil.benchmarking import script_argv
-
-    try:
-        options, argv = parse_options(sys.argv[1:])
-    except ConfigError as exc:
-        fail(str(exc))
+def take_options(argv: list[str]) -> list[str]:
+    """The robustness.* arguments into OPTIONS (checked); the others back."""
+    options, rest = parse_options(argv)
     OPTIONS.update(options)
-    hydra_args, algo_overrides, command_args = script_argv(
-        argv, "benchmarks/robustness-${domain._target_}-${setting.name}/${now:%Y-%m-%d_%H-%M-%S}")
-    ALGO_OVERRIDES.extend(algo_overrides)
-    COMMAND_ARGS.extend(a for a in sys.argv[1:] if not a.startswith("hydra.run.dir=${"))
-    sys.argv[1:] = hydra_args
-    with stop_cleanly():
-        sys.argv[1:] = claim_run_dir(sys.argv[1:], check_overrides(sys.argv[1:]))
-        main()
+    return rest
+
+
+if __name__ == "__main__":
+    comparison_main(main, DEFAULT_RUN_DIR, ALGO_OVERRIDES, COMMAND_ARGS, take_options)

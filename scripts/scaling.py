@@ -29,7 +29,6 @@ smallest k)), `scaling.md` (the table, the command on top) and `scaling.png` (su
 and training time against k).
 """
 
-import shlex
 import sys
 import time
 from pathlib import Path
@@ -41,9 +40,9 @@ import numpy as np  # noqa: E402
 from hydra.core.hydra_config import HydraConfig  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
-from toil.cli import CONF_DIR, check_overrides, claim_run_dir, fail  # noqa: E402
+from toil.benchmarking import comparison_main, recorded_command, script_options  # noqa: E402
+from toil.cli import CONF_DIR, fail  # noqa: E402
 from toil.errors import ConfigError  # noqa: E402
-from toil.interrupt import stop_cleanly  # noqa: E402
 
 ALGOS = ("toil", "nearest", "dagger")
 DEFAULTS = {"params": ["speed", "gain", "wind_x", "wind_y", "drag"], "ks": None, "algos": list(ALGOS)}
@@ -235,7 +234,7 @@ def main(cfg: DictConfig):
         fail(f"invalid domain={hydra_cfg.runtime.choices.get('domain')}: it has no domain.uncertain option; "
              f"valid: {', '.join(valid)}")
     instances = hydra_cfg.runtime.choices.get("instances", "dev")
-    command = "python scripts/scaling.py " + " ".join(shlex.quote(a) for a in COMMAND_ARGS)
+    command = recorded_command("scaling.py", COMMAND_ARGS)
     print(f"scaling -> {run_dir}: k in {OPTIONS['ks']} of {OPTIONS['params']}, {OPTIONS['algos']}", flush=True)
     started = time.perf_counter()
     rows = run_rows(cfg, run_dir, OPTIONS, command, instances)
@@ -246,18 +245,12 @@ def main(cfg: DictConfig):
     print(f"scaling done in {time.perf_counter() - started:.0f} s -> {run_dir}", flush=True)
 
 
-if __name__ == "__main__":
-    from toil.benchmarking import script_argv, script_options
+def take_options(argv: list[str]) -> list[str]:
+    """The scaling.* arguments into OPTIONS (checked); the others back."""
+    options, rest = script_options(argv, "scaling", DEFAULTS)
+    OPTIONS.update(check_options(options))
+    return rest
 
-    try:
-        options, argv = script_options(sys.argv[1:], "scaling", DEFAULTS)
-        OPTIONS.update(check_options(options))
-    except ConfigError as exc:
-        fail(str(exc))
-    hydra_args, algo_overrides, command_args = script_argv(argv, DEFAULT_RUN_DIR)
-    ALGO_OVERRIDES.extend(algo_overrides)
-    COMMAND_ARGS.extend(a for a in sys.argv[1:] if not a.startswith("hydra.run.dir=${"))
-    sys.argv[1:] = hydra_args
-    with stop_cleanly():
-        sys.argv[1:] = claim_run_dir(sys.argv[1:], check_overrides(sys.argv[1:]))
-        main()
+
+if __name__ == "__main__":
+    comparison_main(main, DEFAULT_RUN_DIR, ALGO_OVERRIDES, COMMAND_ARGS, take_options)

@@ -430,3 +430,19 @@ def test_the_shipped_values_pass_the_group_checks(groups):
     from toil.cli import check_groups
 
     check_groups(_cfg(**groups))
+
+
+@pytest.mark.parametrize("script", ["benchmark.py", "ablation.py", "budget.py", "robustness.py", "scaling.py"])
+def test_every_comparison_script_refuses_a_run_directory_in_use(tmp_path, script):
+    """The comparison scripts share one launcher (toil.benchmarking.comparison_main): a directory
+    another run holds is one line and exit 2, before any work, whichever script."""
+    run = tmp_path / "run"
+    lock = runlock.acquire(run)
+    try:
+        res = subprocess.run([sys.executable, str(ROOT / "scripts" / script), f"hydra.run.dir={run}", *TINY],
+                             cwd=ROOT, capture_output=True, text=True, timeout=120)
+    finally:
+        lock.release()
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert len(res.stderr.strip().splitlines()) == 1 and "in use by another run" in res.stderr, res.stderr
+    assert not (run / ".hydra").exists() and not list(run.iterdir())[1:]  # only the lock file

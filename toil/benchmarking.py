@@ -12,6 +12,7 @@ trajectory.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -133,7 +134,52 @@ def results_table(rows: list[dict]) -> list[str]:
     return lines
 
 
-# -- shared by the comparison scripts (budget.py, ablation.py) -----------------------------------
+# -- shared by the comparison scripts (benchmark, budget, ablation, robustness, scaling) ---------
+def comparison_main(main: Callable[[], None], default_run_dir: str, algo_overrides: list[str],
+                    command_args: list[str], take_options: Callable[[list[str]], list[str]] | None = None) -> None:
+    """A comparison script's `__main__`: its own options taken out first (`take_options(argv)` ->
+    the other arguments; a ConfigError is one line and exit 2), the `algo.*` overrides split off
+    into `algo_overrides`, the recorded command's arguments into `command_args`, the config
+    composed once (a typo is one line and exit 2), the run directory claimed (one writer; a
+    directory holding another run is refused unless `resume=`), then `main()` (a `hydra.main`)
+    inside `stop_cleanly()`: Ctrl-C / SIGTERM stop at the next oracle call, one line, exit 130 / 143."""
+    import sys
+
+    from toil.cli import check_overrides, claim_run_dir
+    from toil.errors import fail
+    from toil.interrupt import stop_cleanly
+
+    argv = sys.argv[1:]
+    rest = argv
+    if take_options is not None:
+        try:
+            rest = take_options(argv)
+        except ConfigError as exc:
+            fail(str(exc))
+    hydra_args, algos, _ = script_argv(rest, default_run_dir)
+    algo_overrides.extend(algos)
+    command_args.extend(a for a in argv if not a.startswith("hydra.run.dir=${"))
+    sys.argv[1:] = hydra_args
+    with stop_cleanly():
+        sys.argv[1:] = claim_run_dir(sys.argv[1:], check_overrides(sys.argv[1:]))
+        main()
+
+
+def refuse_algo_choice(overrides: list[str], why: str) -> None:
+    """`algo=NAME` given to a script that runs its own algorithms: one line naming what to use, exit 2."""
+    from toil.errors import fail
+
+    if any(o.startswith("algo=") for o in overrides):
+        fail(f"invalid algo=...: {why}")
+
+
+def recorded_command(script: str, args: list[str]) -> str:
+    """The command line a results file records, quoted so it can be pasted into a shell."""
+    import shlex
+
+    return f"python scripts/{script} " + " ".join(shlex.quote(a) for a in args)
+
+
 def script_argv(argv: list[str], default_run_dir: str) -> tuple[list[str], list[str], list[str]]:
     """What a comparison script does with its command line before `hydra.main`: checks the group
     choices, takes the `algo.KEY=VALUE` overrides out (the top-level compose would reject a key
