@@ -126,9 +126,9 @@ def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str, instan
     started, rows, total = time.perf_counter(), [], len(ks) * len(algos)
     for k in ks:
         mine: list[dict] = []
-        for variant in row_variants(k, params, algos, None):
-            if variant.name == "nearest":  # the table at the budget TOIL spent at this k
-                variant = row_variants(k, params, ["nearest"], mine[0]["oracle_calls"])[0]
+        for name in algos:  # TOIL first: the table takes the budget TOIL spent at this k
+            budget = mine[0]["oracle_calls"] if name == "nearest" else None
+            variant = row_variants(k, params, [name], budget)[0]
             row_cfg = compose_variant(variant, overrides, ALGO_OVERRIDES)
             sub = run_dir / f"k{k}" / variant.name
             row = run_variant(row_cfg, sub, variant.name,

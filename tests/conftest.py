@@ -30,6 +30,20 @@ runpy.run_path(sys.argv[0], run_name='__main__')
 """
 
 
+def run_script(script: str, *args, timeout: float = 900, cwd=ROOT) -> subprocess.CompletedProcess:
+    """scripts/<script> with args in a subprocess (its stdout, stderr and exit code)."""
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def load_script(script: str):
+    """scripts/<script> imported as a module (its `__main__` block not run), for its functions."""
+    spec = importlib.util.spec_from_file_location(f"{Path(script).stem}_under_test", ROOT / "scripts" / script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def check(run_dir) -> subprocess.CompletedProcess:
     """scripts/check_rollouts.py on run_dir, unable to import toil or domains."""
     return subprocess.run([sys.executable, "-c", NO_PROJECT, str(CHECKER), str(run_dir)], cwd=ROOT,

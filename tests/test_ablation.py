@@ -1,31 +1,24 @@
 """scripts/ablation.py: TOIL's defaults with one part changed per row, at tiny sizes."""
 
-import importlib.util
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
+from conftest import load_script, run_script
 from toil.stats import mcnemar_exact, wilson_interval
 
 ROOT = Path(__file__).resolve().parent.parent
-SCRIPT = ROOT / "scripts" / "ablation.py"
 
 
 def run(*args, timeout=300):
-    return subprocess.run([sys.executable, str(SCRIPT), *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout)
+    return run_script("ablation.py", *args, timeout=timeout)
 
 
-def load_script():
-    spec = importlib.util.spec_from_file_location("ablation_under_test", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def load():
+    return load_script("ablation.py")
 
 
 @pytest.mark.slow
@@ -66,7 +59,7 @@ def test_ablation_writes_one_row_per_part_and_skips_rows_equal_to_toil(tmp_path)
 
 
 def test_ablation_figure_has_one_bar_and_interval_per_row(tmp_path):
-    ablation = load_script()
+    ablation = load()
     rows = [{"name": n, "algo": a, "success_rate": k / 10, "success_ci": list(wilson_interval(k, 10)),
              "domain": "airplane", "setting": "observable", "test_seed": 1000, "n_test": 10}
             for n, a, k in (("toil", "toil", 9), ("no_feedback", "toil", 2), ("nearest", "nearest", 4))]
@@ -89,7 +82,7 @@ def test_paper_selection_differs_from_toil_only_where_the_domain_has_selection_d
     from toil.benchmarking import compose_variant
     from toil.cli import CONF_DIR, build_domain
 
-    ablation = load_script()
+    ablation = load()
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
         for common, skipped in ((["domain=airplane"], True), (["experiment=manip"], False),
                                 (["experiment=airplane_partial"], False)):

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import run_script
 from domains.airplane import dynamics
 from domains.airplane.domain import UNCERTAIN_NAMES, AirplaneDomain
 from toil.domain import Task
@@ -170,8 +169,7 @@ def test_partial_refuses_more_uncertain_parameters():
 
 # -- end to end -------------------------------------------------------------------------------------
 def run(script, *args):
-    return subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=900)
+    return run_script(script, *args, timeout=900)
 
 
 @pytest.mark.parametrize("override, needle", [

@@ -1,13 +1,12 @@
 """Baselines (supervised, DAgger, nearest) and the side-by-side benchmark, at tiny sizes."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import run_script
 from toil.algorithms.nearest import NearestPlanPolicy
 from toil.types import Trajectory
 
@@ -15,8 +14,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(script, *args):
-    return subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=900)
+    return run_script(script, *args, timeout=900)
 
 
 def test_nearest_picks_the_plan_with_the_nearest_condition():

@@ -1,33 +1,26 @@
 """scripts/budget.py: success against oracle calls, at tiny sizes (a 2-point grid, 3 test instances)."""
 
-import importlib.util
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
+from conftest import load_script, run_script
 from toil.stats import mcnemar_exact, wilson_interval
 
 ROOT = Path(__file__).resolve().parent.parent
-SCRIPT = ROOT / "scripts" / "budget.py"
 ROW_KEYS = ("algo", "n_train", "oracle_calls", "success_rate", "success_ci", "n_success", "n_test", "test_seed",
             "p_vs_toil", "training_time_s", "command", "instance_success")
 
 
 def run(*args, timeout=300):
-    return subprocess.run([sys.executable, str(SCRIPT), *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout)
+    return run_script("budget.py", *args, timeout=timeout)
 
 
-def load_script():
-    spec = importlib.util.spec_from_file_location("budget_under_test", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def load():
+    return load_script("budget.py")
 
 
 @pytest.mark.slow
@@ -74,7 +67,7 @@ def test_budget_writes_one_row_per_algorithm_and_budget(tmp_path):
 
 
 def test_budget_figure_is_log_x_with_one_line_and_interval_per_algorithm(tmp_path):
-    budget = load_script()
+    budget = load()
     rows = []
     for name, calls in (("toil", [1, 3, 12]), ("nearest", [1, 2, 5])):
         for k, c in zip((1, 2, 5), calls):

@@ -1,12 +1,12 @@
 """Small end-to-end runs of the scripts, as a user runs them."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from conftest import run_script
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -14,8 +14,7 @@ TINY = ["n_train=4", "n_test=4", "n_val=4"]
 
 
 def run(script, *args, cwd=ROOT):
-    return subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], cwd=cwd,
-                          capture_output=True, text=True, timeout=600)
+    return run_script(script, *args, timeout=600, cwd=cwd)
 
 
 @pytest.fixture(scope="module")

@@ -4,13 +4,12 @@ the observed transitions favour. Checked on hand-made plans against the airplane
 
 import dataclasses
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import run_script
 from domains.airplane import dynamics
 from domains.airplane.domain import AirplaneDomain
 from toil.domain import Task
@@ -149,8 +148,7 @@ def test_bad_identify_is_a_config_error_and_save_load_keeps_it(open_sky, tmp_pat
 
 
 def run(script, *args):
-    return subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=900)
+    return run_script(script, *args, timeout=900)
 
 
 @pytest.mark.slow
@@ -173,10 +171,46 @@ def test_tiny_partial_run_with_identify_is_checked_from_outside_and_reloads(tmp_
     assert bad.returncode == 2 and "detector.identify" in bad.stderr and "plan" in bad.stderr
 
 
-def test_identify_with_a_coverage_loop_is_refused_before_any_oracle_call(tmp_path):
-    """The loop (on by default: algo.max_passes=5) adds controllers mid-rollout, which a rollout's
-    identification never sees: a clear refusal rather than oracle calls that repair nothing."""
-    out = run("train.py", f"hydra.run.dir={tmp_path}", "setting=partial", "detector.identify=library")
-    assert out.returncode == 2 and "detector.identify" in out.stderr and "algo.max_passes=0" in out.stderr
+@pytest.mark.parametrize("loop", [[], ["algo.coverage=adaptive"]])  # the rest: the truth table below
+def test_identify_with_a_coverage_loop_calling_mid_rollout_is_refused_before_any_oracle_call(tmp_path, loop):
+    """The paper's loop (on by default: algo.max_passes=5) and the adaptive loop calling from an
+    uncovered state add plans that start mid-rollout, which a rollout's identification never
+    flies: a clear refusal rather than oracle calls that repair nothing."""
+    out = run("train.py", f"hydra.run.dir={tmp_path}", "setting=partial", "detector.identify=library", *loop)
+    assert out.returncode == 2 and "detector.identify" in out.stderr, out.stderr
+    assert "algo.max_passes=0" in out.stderr and "algo.call_from=x0" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1, out.stderr
     assert not list((tmp_path / "oracle").glob("*.npz"))
+
+
+def test_which_coverage_loops_add_only_whole_plans():
+    from toil.algorithms.toil import loop_adds_whole_plans
+    from toil.coverage import AdaptiveOptions
+
+    def adaptive(**kw):
+        return AdaptiveOptions(target_success=0.9, max_oracle_calls=10, seed=0, setting=None, **kw)
+
+    assert loop_adds_whole_plans("sequential", 0, None) and not loop_adds_whole_plans("sequential", 1, None)
+    assert not loop_adds_whole_plans("batched", 2, None)
+    assert loop_adds_whole_plans("adaptive", 5, adaptive(call_from="x0"))  # max_passes does not apply there
+    assert not loop_adds_whole_plans("adaptive", 0, adaptive())  # first_uncovered
+    assert not loop_adds_whole_plans("adaptive", 0, adaptive(call_from="before_failure"))
+    assert not loop_adds_whole_plans("adaptive", 0, adaptive(call_from="x0", call_uncovered=True))
+
+
+@pytest.mark.slow
+def test_identify_with_the_adaptive_loop_from_x0_adds_whole_plans_and_certifies(tmp_path):
+    """algo.coverage=adaptive algo.call_from=x0: every call plans a fresh task from its x0, so each
+    added plan is one a later rollout's first step can pick and identify within."""
+    out = tmp_path / "run"
+    res = run("train.py", f"hydra.run.dir={out}", "setting=partial", "n_train=2", "n_test=3", "n_val=2",
+              "oracle.n_retries=0", "setting.n_samples=3", "algo.coverage=adaptive", "algo.call_from=x0",
+              "algo.target_success=0.5", "algo.max_oracle_calls=4", "algo.fresh_per_pass=2", "algo.n_certify=4",
+              "detector.sticky=true", "detector.progress=true", "detector.identify=library")
+    assert res.returncode == 0, res.stderr[-3000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["policy_path"] == "reference" and m["oracle_calls"] <= 4
+    assert m["certified_success_lcb"] is not None and m["adaptive_calls_uncovered"] == 0
+    events = [json.loads(str(np.load(p)["meta"]))["event"] for p in sorted((out / "oracle").glob("*.npz"))]
+    x0 = [0.0, 0.0, 0.0, 0.0]
+    assert events and all(e["x0"] == x0 for e in events), events  # every plan starts where a rollout does

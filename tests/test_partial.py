@@ -1,14 +1,13 @@
 """The partially observable setting: tasks, the robust oracle (Eqn. 3), and a tiny end-to-end run."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
+from conftest import run_script
 from domains.airplane.oracle import AirplaneOracle
 from toil.domain import PartiallyObservableDomain, Task
 from toil.errors import ConfigError
@@ -175,8 +174,7 @@ def test_local_controllers_of_robust_plans_use_no_parameter_feedback(airplane, r
 
 # -- end to end -----------------------------------------------------------------------------------
 def run(script, *args):
-    return subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=900)
+    return run_script(script, *args, timeout=900)
 
 
 TINY_PARTIAL = ["setting=partial", "n_train=3", "n_test=3", "n_val=3", "oracle.n_retries=0"]  # one attempt per call: fast

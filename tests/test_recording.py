@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import run_script
+
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["n_train=4", "n_test=4", "n_val=4"]
 
@@ -15,8 +17,7 @@ pytest.importorskip("rerun", reason="rerun-sdk is part of the test extra")
 
 
 def run(script, *args):
-    return subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=600)
+    return run_script(script, *args, timeout=600)
 
 
 @pytest.fixture(scope="module")

@@ -1,34 +1,27 @@
 """scripts/scaling.py: success, oracle calls and training time against the number of uncertain
 parameters, at tiny sizes (k = 1, 2; 3 test instances)."""
 
-import importlib.util
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
+from conftest import load_script, run_script
 from toil.benchmarking import script_options
 from toil.errors import ConfigError
 from toil.stats import mcnemar_exact, wilson_interval
 
 ROOT = Path(__file__).resolve().parent.parent
-SCRIPT = ROOT / "scripts" / "scaling.py"
 
 
 def run(*args, timeout=300):
-    return subprocess.run([sys.executable, str(SCRIPT), *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout)
+    return run_script("scaling.py", *args, timeout=timeout)
 
 
-def load_script():
-    spec = importlib.util.spec_from_file_location("scaling_under_test", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def load():
+    return load_script("scaling.py")
 
 
 @pytest.mark.slow
@@ -66,7 +59,7 @@ def test_scaling_writes_one_row_per_k_and_algorithm(tmp_path):
 
 
 def test_scaling_figure_has_success_with_intervals_and_log_calls(tmp_path):
-    scaling = load_script()
+    scaling = load()
     rows = []
     for name, calls in (("toil", [5, 9, 20]), ("nearest", [5, 9, 20]), ("dagger", [80, 90, 120])):
         for k, c in zip((1, 2, 3), calls):
@@ -80,7 +73,7 @@ def test_scaling_figure_has_success_with_intervals_and_log_calls(tmp_path):
 
 
 def test_scaling_options_are_checked():
-    scaling = load_script()
+    scaling = load()
     options, rest = script_options(["scaling.ks=[1,3]", "n_test=3"], "scaling", scaling.DEFAULTS)
     assert rest == ["n_test=3"] and scaling.check_options(options)["ks"] == [1, 3]
     assert scaling.check_options(dict(scaling.DEFAULTS))["ks"] == [1, 2, 3, 4, 5]  # null: every prefix
@@ -111,7 +104,7 @@ def test_scaling_rejects_bad_arguments_before_any_oracle_call(tmp_path, args, me
 
 
 def test_uncertain_prefix_override():
-    scaling = load_script()
+    scaling = load()
     params = ["speed", "gain", "wind_x"]
     assert scaling.uncertain_override(params, 2) == "domain.uncertain=[speed,gain]"
     names = [v.name for v in scaling.row_variants(1, params, ["toil", "nearest", "dagger"], 7)]

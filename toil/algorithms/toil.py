@@ -217,6 +217,14 @@ def _near(row, points, radius) -> bool:
     return any(np.linalg.norm(row - p) < radius for p in points)
 
 
+def loop_adds_whole_plans(coverage: str, max_passes: int, adaptive) -> bool:
+    """Whether every plan the coverage loop may add starts at a task's x0 (or it adds none), as
+    `detector.identify` needs: the adaptive loop calling from x0 only, or no sequential pass."""
+    if coverage == "adaptive":
+        return adaptive is not None and adaptive.call_from == "x0" and not adaptive.call_uncovered
+    return max_passes == 0
+
+
 def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg, train_tasks,
                val_tasks, max_steps: int, max_passes: int, feedback_params=(), coverage: str = "sequential",
                adaptive=None):
@@ -227,13 +235,13 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
     report = ToilReport()
     variant = selection_config(detector_cfg, domain)
     rule = SelectionRule.from_config(variant)
-    if rule.identify != "none" and (coverage == "adaptive" or max_passes > 0):
-        # a rollout identifies among the controllers it started with, so a plan the loop adds
-        # mid-rollout would never be flown there and the loop would call again and again
+    if rule.identify != "none" and not loop_adds_whole_plans(coverage, max_passes, adaptive):
+        # a rollout identifies among the plans whose first knot it could start on, so a plan the
+        # loop makes from a mid-rollout state would never be flown and the loop would call again
         raise ConfigError("detector.identify", rule.identify,
-                          "identifies within a rollout among its first step's controllers, which the coverage "
-                          "loop changes mid-rollout: use it with algo.max_passes=0 (and not algo.coverage=adaptive), "
-                          "or detector.identify=none")
+                          "identifies within a rollout among whole plans, and this coverage loop calls from "
+                          "mid-rollout states: use it with algo.max_passes=0, or with algo.coverage=adaptive "
+                          "algo.call_from=x0 (and algo.call_uncovered=false), or detector.identify=none")
     scaler, controllers = initial_controllers(domain, ledger, spec, train_tasks, feedback_params, report,
                                               condition_weight=variant["condition_weight"])
     generator = TrajectoryGenerator(domain, scaler, None, spec, feedback_params,
