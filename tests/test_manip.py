@@ -136,6 +136,77 @@ def test_oracle_plan_succeeds_when_replayed_in_a_fresh_model():
     assert plan.info["family"] in ("push", "lift")
 
 
+
+@pytest.mark.parametrize("bad", [-0.001, 0.035, "far", True])
+def test_com_margin_out_of_range_is_a_config_error(domain, bad):
+    from domains.manip.oracle import ManipCMAOracle
+
+    with pytest.raises(ConfigError, match=r"oracle\.com_margin.*\[0, 0\.035\)"):
+        ManipCMAOracle(domain, com_margin=bad)
+
+
+def test_com_margin_exits_2_with_one_line(tmp_path):
+    out = subprocess.run([sys.executable, "scripts/train.py", "domain=manip", "+oracle.com_margin=-0.01",
+                          f"hydra.run.dir={tmp_path}/run"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: invalid oracle.com_margin=-0.01"), lines
+
+
+def test_com_margin_neighbours_are_further_out_and_higher_within_the_clip(domain):
+    from domains.manip.oracle import ManipCMAOracle
+    from toil.domain import Task
+
+    oracle = ManipCMAOracle(domain, com_margin=0.005)
+    out, up = oracle.harder_neighbours(params([0.006, -0.008, 0.05]))
+    np.testing.assert_allclose(out, params([0.009, -0.012, 0.05]))  # 1 cm from the axis -> 1.5 cm, same direction
+    np.testing.assert_allclose(up, params([0.006, -0.008, 0.055]))
+    rim, top = oracle.harder_neighbours(params([0.0, 0.032, 0.158]))
+    np.testing.assert_allclose(rim[:2], [0.0, domain.com_clip * 0.035])  # never beyond the COMs tasks are drawn from
+    assert top[2] == 0.16  # nor above the top
+    beyond, _ = oracle.harder_neighbours(params([0.034, 0.0, 0.05]))  # a fixed COM outside the clip
+    np.testing.assert_allclose(beyond[:2], [0.034, 0.0])  # is never moved inward
+    axis, _ = oracle.harder_neighbours(params([0.0, 0.0, 0.08]))
+    np.testing.assert_allclose(axis[:2], [0.005, 0.0])  # on the axis: towards the goal
+    task = Task(params=params([0.006, -0.008, 0.05]), condition=np.array([0.006, -0.008, 0.05]))
+    assert ManipCMAOracle(domain).samples_for(task).shape == (1, 5)  # the default: the task's own COM
+    samples = oracle.samples_for(task)
+    assert samples.shape == (3, 5) and np.array_equal(samples[0], task.params)
+
+
+def test_com_margin_plan_holds_for_its_neighbours_and_keeps_the_true_states(domain):
+    """A plan solved with com_margin reaches the goal under the harder neighbours too; its knot
+    states, params and condition are the true alpha's (the controller tracks the true path)."""
+    from domains.manip.oracle import ManipCMAOracle
+
+    task = domain.sample_tasks(1, np.random.default_rng(3))[0]
+    oracle = ManipCMAOracle(domain, max_generations=4, com_margin=0.004)
+    plan = oracle.solve(domain.x0, task)
+    assert plan, plan
+    assert plan.info["n_samples"] == 3 and not plan.info["robust"]
+    for sample in oracle.samples_for(task):
+        assert domain.judge_plan(domain.x0, plan.controls, plan.durations, sample)[0] == "goal"
+    _, _, knots = domain.judge_plan(domain.x0, plan.controls, plan.durations, task.params)
+    np.testing.assert_array_equal(knots, plan.states)
+    assert np.array_equal(plan.params, task.params) and np.array_equal(plan.condition, task.condition)
+
+
+def test_the_margin_experiment_builds_the_adaptive_loop_with_a_margin_oracle():
+    """experiment=manip_adaptive_margin is manip_adaptive plus oracle.com_margin, and the oracle it
+    builds uses it; the hand's default oracle has no margin (its answers stay those of earlier runs)."""
+    from hydra import compose, initialize_config_dir
+
+    from toil.cli import CONF_DIR, build_domain, instantiate_checked
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=manip_adaptive_margin"])
+        plain = compose("config", overrides=["domain=manip"])
+    assert (cfg.algo.coverage, cfg.algo.target_success, cfg.algo.max_oracle_calls, cfg.algo.call_from,
+            cfg.n_train) == ("adaptive", 0.97, 60, "x0", 10)
+    oracle = instantiate_checked(cfg.oracle, domain=build_domain(cfg))
+    assert oracle.com_margin == 0.005
+    assert "com_margin" not in plain.oracle
+
 def test_partial_observation_and_posterior(domain):
     rng = np.random.default_rng(0)
     o = domain.sample_observation(rng)

@@ -5,7 +5,8 @@ family's parameters in [0, 1], starting from a quasi-static initial guess
 (`plans.initial_guess`). Every candidate plan is executed in MuJoCo under every centre of
 mass it must work for (one sample when alpha is known; when the task carries posterior
 samples, those plus `robust_samples` fresh draws from P(alpha | o): the sampled robust
-problem, Eqn. 3) in one `mujoco.rollout` call on `domain.n_threads` threads. A candidate's
+problem, Eqn. 3; with `com_margin`, a known alpha and its two harder neighbours) in one
+`mujoco.rollout` call on `domain.n_threads` threads. A candidate's
 score is its effort (integral of |qdot|^2, angles weighted, plus finger torque^2) averaged
 over samples, plus a failure penalty with shaped terms for every sample it fails on.
 
@@ -57,7 +58,7 @@ class ManipCMAOracle:
     def __init__(self, domain, families=("push", "lift"), popsize=10, max_generations=8,
                  min_generations=2, give_up_generations=4, sigma0=0.15, stop_at_first_success=True,
                  robust_samples=6,
-                 finger_torque_weight=0.1, failure_penalty=20.0, margin_weight=0.5, seed=0):
+                 finger_torque_weight=0.1, failure_penalty=20.0, margin_weight=0.5, com_margin=0.0, seed=0):
         self.domain = domain
         families = list(families)
         bad = [f for f in families if f not in plans.FAMILIES]
@@ -76,6 +77,10 @@ class ManipCMAOracle:
         self.finger_torque_weight = float(finger_torque_weight)
         self.failure_penalty = float(failure_penalty)
         self.margin_weight = float(margin_weight)
+        if isinstance(com_margin, bool) or not isinstance(com_margin, (int, float)) or not 0.0 <= com_margin < domain.radius:
+            raise ConfigError("oracle.com_margin", com_margin,
+                              f"expected a distance in metres in [0, {domain.radius:g}) (the cylinder's radius)")
+        self.com_margin = float(com_margin)
         self.seed = int(seed)
         self.n_solves = 0
         self.build_time_s = 0.0  # ReportsBuildTime: nothing is built before a solve
@@ -83,9 +88,11 @@ class ManipCMAOracle:
 
     # -- which centres of mass a plan must work for ---------------------------------------
     def samples_for(self, task: Task) -> np.ndarray:
-        """The task's own alpha, or its posterior samples plus `robust_samples` fresh ones."""
+        """The task's own alpha (with `com_margin`: and its harder neighbours), or its posterior
+        samples plus `robust_samples` fresh ones."""
         if task.posterior_samples is None:
-            return np.atleast_2d(task.params)
+            own = np.atleast_2d(np.asarray(task.params, float))
+            return own if self.com_margin == 0.0 else np.vstack([own, self.harder_neighbours(own[0])])
         own = np.asarray(task.posterior_samples, float)
         extra = max(0, self.robust_samples - len(own))
         if extra == 0:
@@ -94,6 +101,21 @@ class ManipCMAOracle:
         key = [self.seed, *np.round(np.asarray(task.condition, float) * 1e6).astype(np.int64).tolist()]
         fresh = self.domain.sample_posterior(task.condition, extra, np.random.default_rng(np.abs(key)))
         return np.vstack([own, fresh])
+
+    def harder_neighbours(self, params) -> np.ndarray:
+        """The centre of mass moved `com_margin` radially outward and, apart, as far up (clipped to
+        `com_clip` x r and to the cylinder's length): a push tips sooner for a COM further from the
+        axis or higher, so a plan that also holds for these has slack for the test COMs whose
+        nearest plan this is. Known alpha only; the plan's states stay the true alpha's."""
+        params = np.asarray(params, float)
+        r, l = params[3], params[4]
+        xy, rho = params[:2], float(np.hypot(*params[:2]))
+        out, up = params.copy(), params.copy()
+        goal = np.asarray(self.domain.goal, float)
+        direction = xy / rho if rho > 1e-9 else goal / max(np.linalg.norm(goal), 1e-12)  # at the axis: towards the goal
+        out[:2] = direction * max(rho, min(rho + self.com_margin, self.domain.com_clip * r))  # never inward
+        up[2] = min(params[2] + self.com_margin, l)
+        return np.stack([out, up])
 
     # -- scoring a batch of candidate plans ------------------------------------------------
     def _score(self, x0, family, zs, samples):
