@@ -4,6 +4,8 @@
 # posterior sample best predicts them (detector.identify=library: another plan when none of
 # this one's members predicts well). Chosen on development instances (test_seed=1, 200 instances).
 # python scripts/train.py experiment=airplane_partial
+# To certify it (a lower bound on success over fresh tasks), add algo.coverage=adaptive
+# algo.call_from=x0: that loop plans only from a task's x0, the one kind of plan identify can fly.
 defaults:
   - override /setting: partial
 algo:
