@@ -14,6 +14,9 @@ command line composes: `domain=manip experiment=manip` ablates the hand's defaul
   knot query, least-score fallback, condition weight 1, no identification): differs only on a
   domain with `selection_defaults` (the hand) or a command that sets the selection
   (`experiment=airplane_partial`);
+- `no_identify`, `identify_plan`: `detector.identify=none` / `plan` (only where the command sets
+  `detector.identify`, e.g. `experiment=airplane_partial`: the transitions identify the hidden
+  parameter within the whole library / within the first pick's plan);
 - `median_bandwidth`: `detector.bandwidth=median` (the paper's heuristic) instead of validation;
 - `learner_tvlqr`, `learner_rf`, `learner_mlp`: `learner=<that>` (the default learner's row is skipped);
 - `detector_knn`: `detector=knn`, the k-NN coverage test instead of MMD;
@@ -57,6 +60,8 @@ ROWS = {v.name: v for v in (
     Variant("no_feedback", "toil", ("learner.feedback=false",)),
     Variant("no_coverage", "toil", ("algo.max_passes=0",)),
     Variant("paper_selection", "toil", PAPER_SELECTION),
+    Variant("no_identify", "toil", ("detector.identify=none",)),  # runs only where identify is on
+    Variant("identify_plan", "toil", ("detector.identify=plan",)),
     Variant("median_bandwidth", "toil", ("detector.bandwidth=median",)),
     Variant("learner_tvlqr", "toil", ("learner=tvlqr",)),
     Variant("learner_rf", "toil", ("learner=rf",)),

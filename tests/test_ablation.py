@@ -98,6 +98,24 @@ def test_paper_selection_differs_from_toil_only_where_the_domain_has_selection_d
             assert ablation.skip_reason(ablation.ROWS["no_feedback"], feedback, toil_cfg, domain) is None
 
 
+def test_identify_rows_run_only_where_the_command_identifies():
+    from hydra import initialize_config_dir
+
+    from toil.benchmarking import compose_variant
+    from toil.cli import CONF_DIR, build_domain
+
+    ablation = load()
+    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        for common, identifies in ((["setting=partial"], False), (["experiment=airplane_partial"], True)):
+            toil_cfg = compose_variant(ablation.ROWS["toil"], common, [])
+            domain = build_domain(toil_cfg)
+            none = compose_variant(ablation.ROWS["no_identify"], common, [])
+            assert (ablation.skip_reason(ablation.ROWS["no_identify"], none, toil_cfg, domain) is None) == identifies
+            plan = compose_variant(ablation.ROWS["identify_plan"], common, [])
+            assert ablation.skip_reason(ablation.ROWS["identify_plan"], plan, toil_cfg, domain) is None
+            assert ablation.effective_config(plan, domain)["detector"]["identify"] == "plan"
+
+
 @pytest.mark.parametrize("args, message", [
     (["ablation_rows=[toil,foo]"], "ablation_rows"),
     (["algo=nearest"], "ablation_rows"),
