@@ -147,15 +147,10 @@ class StepTables(structref.StructRefProxy):
     object is one pointer to pass, and `_direct` skips the type check altogether."""
 
     def __new__(cls, sel, ctl, reg, idx):
-        return _new_step_tables(sel, ctl, reg, idx)  # cached, unlike structref's own constructor
+        return structref.StructRefProxy.__new__(cls, sel, ctl, reg, idx)
 
 
 structref.define_proxy(StepTables, StepTablesType, ["sel", "ctl", "reg", "idx"])
-
-
-@njit(cache=True)
-def _new_step_tables(sel, ctl, reg, idx):
-    return StepTables(sel, ctl, reg, idx)
 
 
 def _direct(dispatcher, *args):
