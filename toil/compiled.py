@@ -400,9 +400,7 @@ def _select_indexed(row, sel, idx):
     mostly choose the same controller or a neighbour, and the leaf's siblings on the way up
     to the root (one bound per level, where starting at the root costs two) hold every other
     controller, so the heap holds the whole library from the start and the search stays
-    exact whatever the start; the start only changes how soon the best is found. A start leaf
-    whose bound shows all its knots kernel-far from the row (a jump to a new task) is dropped
-    for the root, as its siblings' bounds would be computed for nothing."""
+    exact whatever the start; the start only changes how soon the best is found."""
     nodes, order, boxes, terms, state = idx[0], idx[1], idx[2], idx[3], idx[4]
     kind, gamma, n_neighbors = sel[KIND], sel[GAMMA], sel[N_NEIGHBORS]
     K = order.shape[0]

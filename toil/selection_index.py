@@ -21,9 +21,7 @@ scores that is cheaper than the scores shows it. The bound here uses every featu
 - The search starts at the leaf of the previous choice (`SelectionIndex.state`), whose
   siblings on the way up hold the rest of the library: consecutive steps mostly choose the
   same controller or a neighbour, so the best is found at once, at one bound per tree level
-  where a start at the root computes two. Where that leaf's bound shows every knot of it far
-  from the query (a jump: the first step of a new task), the siblings would be bounded for
-  nothing and the search starts at the root. Any start gives the same choice.
+  where a start at the root computes two. Any start gives the same choice.
 
 The bounds are computed so that floating-point rounding can only loosen them: the box corners
 are float32 (half the memory a search touches), each rounded outward; in `toil.compiled` the
