@@ -326,15 +326,9 @@ def _node_bound(row, node, nodes, boxes, terms, kind, gamma, n_neighbors, buf):
     if kind == 0:
         total = 0.0
         if n_min == n_max:
-            # most positions are far: their kernel bound is a constant above it, counted apart
-            n_near = 0
-            for i in range(n_max):
+            for i in range(n_max):  # most positions are far: their kernel bound is a constant above it
                 x = gamma * buf[i]
-                buf[n_near] = x
-                n_near += x < _FAR
-            total = (n_max - n_near) * _EXP_FAR
-            for i in range(n_near):
-                total += math.exp(-buf[i])
+                total += math.exp(-x) if x < _FAR else _EXP_FAR
             upper = total / n_max
         else:
             upper = 0.0
