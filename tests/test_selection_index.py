@@ -259,23 +259,3 @@ def test_stateful_rules_with_the_index_roll_out_as_the_reference(airplane, small
     batch = rollout_batch(airplane, gen, tasks, 40)  # one memory per instance, the index inside
     for task, r in zip(tasks, batch):
         np.testing.assert_array_equal(r.selected, rollout(airplane, generator_policy(gen), task, 40).selected)
-
-
-def test_a_jump_to_a_far_region_restarts_at_the_root_and_still_makes_the_brute_force_choice():
-    """The last choice's leaf may be far from every query of a new task (its kernel-mean bound
-    at the far constant); the search then starts at the root: the same choices, ties included,
-    covered or not, and the next search starts at the new choice."""
-    rng = np.random.default_rng(21)
-    near, far = random_library(rng, 120, 3, duplicates=20, clusters=2), random_library(rng, 80, 3, clusters=1)
-    plans = near + [p + 40.0 for p in far]  # a second region of plans, kernel-far from the first
-    sel, idx = tables_and_index(plans, "mmd")
-    state, order = idx[-1], idx[1]
-    far_positions = [p for p in range(len(plans)) if order[p] >= len(near)]
-    n_uncovered = 0
-    for q in queries(rng, near, 40):
-        ref = compiled.select_row(q, sel, ())
-        n_uncovered += not ref[1]
-        state[0] = far_positions[int(rng.integers(len(far_positions)))]
-        assert compiled.select_row(q, sel, idx) == ref
-        assert order[state[0]] == ref[0]
-    assert 0 < n_uncovered < 40

@@ -49,8 +49,6 @@ _SQUARED_SLACK = 1e-12
 # a kernel value exp(-x) with x >= _FAR is bounded by _EXP_FAR (>= exp(-_FAR)) without an exp
 _FAR = 30.0
 _EXP_FAR = math.exp(-_FAR) * (1.0 + 1e-9)
-# a warm-start leaf whose kernel-mean bound is at most this has every knot that far from the row
-_FAR_LEAF = 2.0 * _EXP_FAR
 
 
 def find_hot_path_spec(domain) -> HotPathSpec | None:
@@ -410,11 +408,6 @@ def _select_indexed(row, sel, idx):
             left = nodes[start, 2]
             start = left if last < nodes[left, 1] else nodes[start, 3]
     lb, upper, cov = _node_bound(row, start, nodes, boxes, terms, kind, gamma, n_neighbors, buf)
-    if kind == 0 and depth > 0 and upper <= _FAR_LEAF:
-        # every knot of that leaf is kernel-far from the row (a jump: a new task): its siblings
-        # on the way up would be bounded for nothing, the root's descent finds the region
-        start, depth = 0, 0
-        lb, upper, cov = _node_bound(row, start, nodes, boxes, terms, kind, gamma, n_neighbors, buf)
     keys, items, n = _heap_push(keys, items, 0, lb, start, upper, cov)
     child = start
     for a in range(depth - 1, -1, -1):
@@ -1036,14 +1029,8 @@ def selection_index(tables: SelectionTables, index: bool | None):
     return build_selection_index(tables.data, tables.sizes, tables.gram, tables.thresholds, _COVER_TOL)
 
 
-_FLOAT = np.dtype(float)
-
-
 def _plain(a) -> np.ndarray:
-    """`a` as a writable C-contiguous float64 array (itself where it is one already, the
-    per-step case, checked without `np.asarray`'s conversion machinery)."""
-    if type(a) is not np.ndarray or a.dtype is not _FLOAT:
-        a = np.asarray(a, dtype=float)
+    a = np.asarray(a, dtype=float)
     flags = a.flags
     return a if flags.writeable and flags.c_contiguous else np.array(a, order="C")
 
