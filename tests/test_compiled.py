@@ -207,33 +207,3 @@ def test_the_kernels_ball_clip_is_the_specs_in_several_dimensions():
         u_ref, dt_ref = reference_clip(spec, w[:du], w[du], 1.0)
         np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-12)
         assert np.linalg.norm(u) <= 1.5 + 1e-12 and abs(dt - dt_ref) <= 1e-12
-
-
-@pytest.mark.parametrize("learner_name", ["tvlqr", "mlp"])
-@pytest.mark.parametrize("index", [False, True])
-def test_the_direct_step_equals_the_dispatched_one(airplane, small_trajectories, learner_name, index):
-    """`CompiledPolicy.act` passes one `StepTables` to its compiled specialization, called without
-    the dispatcher: the same (u, dt, controller, covered, knot) as `act_one` on the tables' tuples,
-    whatever the inputs' flavour (lists, read-only, strided, integers); a fresh u each call; other
-    shapes go to the dispatcher, which refuses them."""
-    import toil.compiled as compiled
-
-    gen = make_generator(airplane, small_trajectories, SPECS[learner_name])
-    policy = gen.compiled_policy.with_index(index)
-    assert policy.selection_method == ("indexed" if index else "brute_force")
-    args = policy._sel, policy._ctl, policy._reg, policy._idx
-    controls = []
-    for i, (state, cond) in enumerate(probe_states(gen, 40)):
-        flavours = [state, list(state), np.repeat(state, 2)[::2], state.astype(np.float32).astype(int)]
-        x = flavours[i % len(flavours)]
-        if i % 5 == 0:
-            x = np.asarray(x, float).copy()
-            x.flags.writeable = False
-        got = policy.act(x, cond)
-        want = compiled.act_one(np.array(x, float), np.array(cond, float), *args)
-        np.testing.assert_array_equal(got[0], want[0])
-        assert got[1:] == tuple(want[1:])
-        controls.append(got[0])
-    assert len({id(u) for u in controls}) == len(controls)  # never a buffer handed out twice
-    with pytest.raises(Exception):  # a matrix of states is not one state: numba's typing error
-        policy.act(np.zeros((2, airplane.state_dim)), np.zeros(1))

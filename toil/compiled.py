@@ -21,10 +21,6 @@ a whole step, while a plain tuple is typed by its C fast path. Inside the kernel
 read by its name's index (`sel[THRESHOLDS]`, the constants below, derived from the records).
 One entry point serves every regressor kind: `reg` is `()` (none), a forest's or an MLP's
 table tuple, and numba compiles one specialization per kind (`_predict_into`).
-The per-step call (`CompiledPolicy.act`) goes further: even on its C fast path the dispatcher
-checks the type of every array in the tuples at every call, so the four tuples travel in one
-`StepTables` (a structref, one pointer) and the step calls its compiled specialization directly
-(`_direct`), with inputs made the exact vectors it was compiled for.
 """
 
 from __future__ import annotations
@@ -33,8 +29,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, typeof, types
-from numba.experimental import structref
+from numba import njit, types
 from numba.extending import overload
 
 from toil.domain import ControlBox, FeatureRowKernel, HotPath
@@ -127,35 +122,6 @@ STATES, FF, HORIZONS, GAINS, HAS_GAINS, N_FB, TRAJ_COND, WRAP, BOUNDS, DT_CLIP, 
 STICKY, PROGRESS, KNOT_QUERY, NEAREST_FALLBACK = (RuleFlags._fields.index(f) for f in RuleFlags._fields)
 NO_REGRESSOR = ()
 _N_FOREST, _N_MLP = len(ForestTables._fields), len(MLPTables._fields)
-
-
-# -- one step's tables as one compiled object ---------------------------------------------------
-@structref.register
-class StepTablesType(types.StructRef):
-    """numba's type of a `StepTables`."""
-
-    def preprocess_fields(self, fields):
-        return tuple((name, types.unliteral(typ)) for name, typ in fields)
-
-
-class StepTables(structref.StructRefProxy):
-    """The four table tuples a step reads (selection, control, regressor, index) in one compiled
-    object, made once per policy. A call with the tuples has numba type-check each of their
-    twenty-odd arrays and unbox it, which costs more than the selection of a typical step; this
-    object is one pointer to pass, and `_direct` skips the type check altogether."""
-
-    def __new__(cls, sel, ctl, reg, idx):
-        return structref.StructRefProxy.__new__(cls, sel, ctl, reg, idx)
-
-
-structref.define_proxy(StepTables, StepTablesType, ["sel", "ctl", "reg", "idx"])
-
-
-def _direct(dispatcher, *args):
-    """The compiled specialization of `dispatcher` for exactly these arguments' types (compiled or
-    loaded from the cache now), called without the dispatcher's per-call type check. Its callers
-    pass arguments of those types only: float64 vectors made by `_plain`, the same tables."""
-    return dispatcher.compile(tuple(typeof(a) for a in args))
 
 
 # -- kernels ------------------------------------------------------------------------------------
@@ -668,15 +634,6 @@ def act_one(x, c, sel, ctl, reg, idx):
 
 
 @njit(cache=True)
-def act_step(x, c, tables, u):
-    """`act_one` with its tables in one `StepTables`, the control written into `u` (du,) (a new
-    array made in Python costs less than boxing one made here): (dt, controller, covered, knot)."""
-    w, dt, k, covered, knot = _act_row(x, c, tables.sel, tables.ctl, tables.reg, tables.idx)
-    u[:] = w
-    return dt, k, covered, knot
-
-
-@njit(cache=True)
 def act_many(X, C, sel, ctl, reg, idx):
     """`act_one` row by row over a batch (each row identical to a single call)."""
     B = X.shape[0]
@@ -899,15 +856,8 @@ class CompiledPolicy:
         self.regressor_kind, self.regressor = regressor_tables(controllers)
         # plain tuples for the kernels, made once (see the module's docstring)
         self._sel, self._ctl, self._reg = tuple(self.tables), tuple(self.control), tuple(self.regressor)
-        self._set_index(selection_index(self.tables, index))
-
-    def _set_index(self, index) -> None:
-        self.index = index
-        self._idx = () if index is None else tuple(index)
-        self._step = StepTables(self._sel, self._ctl, self._reg, self._idx)
-        self._du = self.control.bounds.shape[1]
-        x, c, u = np.zeros(self.control.states.shape[2]), np.zeros(self.cond_dim), np.zeros(self._du)
-        self._act = _direct(act_step, x, c, self._step, u)
+        self.index = selection_index(self.tables, index)
+        self._idx = () if self.index is None else tuple(self.index)
 
     selection_method = property(lambda self: "brute_force" if self.index is None else "indexed")
 
@@ -915,17 +865,15 @@ class CompiledPolicy:
         """The same tables with the selection index on or off (for checks and benchmarks)."""
         other = object.__new__(CompiledPolicy)
         other.__dict__.update(self.__dict__)
-        other._set_index(self.index if index and self.index is not None else selection_index(self.tables, index))
+        other.index = self.index if index and self.index is not None else selection_index(self.tables, index)
+        other._idx = () if other.index is None else tuple(other.index)
         return other
 
     # Inputs are made writable and contiguous: numba compiles one specialization per array
     # flavour, and a read-only input (a Trajectory's states) would otherwise compile a second
     # one inside a timed step.
     def act(self, x, c):
-        x, c, u = _plain(x), _plain(c), np.empty(self._du)
-        # `_act` was compiled for vectors; the dispatcher gives other shapes its own error
-        dt, k, covered, knot = (self._act if x.ndim == 1 and c.ndim == 1 else act_step)(x, c, self._step, u)
-        return u, dt, k, covered, knot
+        return act_one(_plain(x), _plain(c), self._sel, self._ctl, self._reg, self._idx)
 
     def act_batch(self, X, C):
         return act_many(np.array(X, dtype=float, order="C"), np.array(C, dtype=float, order="C"),
