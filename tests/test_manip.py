@@ -1,21 +1,17 @@
 """The hand-and-cylinder domain (domains/manip): model, physics, judge, oracle, CLI."""
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
 mujoco = pytest.importorskip("mujoco")
 pytest.importorskip("cma")
 
+from conftest import run_script  # noqa: E402
 from domains.manip import judge as judging  # noqa: E402
 from domains.manip import plans  # noqa: E402
 from domains.manip.domain import ManipDomain  # noqa: E402
 from domains.manip.model import CTRL, N_HAND, OBJ_POS, OBJ_QUAT, STATE_DIM  # noqa: E402
 from toil.errors import ConfigError  # noqa: E402
-
-ROOT = __import__("pathlib").Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="module")
@@ -146,8 +142,8 @@ def test_com_margin_out_of_range_is_a_config_error(domain, bad):
 
 
 def test_com_margin_exits_2_with_one_line(tmp_path):
-    out = subprocess.run([sys.executable, "scripts/train.py", "domain=manip", "+oracle.com_margin=-0.01",
-                          f"hydra.run.dir={tmp_path}/run"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    out = run_script("train.py", "domain=manip", "+oracle.com_margin=-0.01", f"hydra.run.dir={tmp_path}/run",
+                     timeout=120)
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: invalid oracle.com_margin=-0.01"), lines
@@ -254,8 +250,7 @@ def test_bad_input_is_a_config_error(kwargs, key):
 @pytest.mark.parametrize("override", ["domain.radius=-0.01", "domain.goal=[2.0,0.0]",
                                       "domain.fixed_com=[0.1,0,0.05]"])
 def test_bad_input_exits_2_with_one_line(override, tmp_path):
-    out = subprocess.run([sys.executable, "scripts/train.py", "domain=manip", override, f"hydra.run.dir={tmp_path}/run"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    out = run_script("train.py", "domain=manip", override, f"hydra.run.dir={tmp_path}/run", timeout=120)
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: invalid domain.")
@@ -264,8 +259,7 @@ def test_bad_input_exits_2_with_one_line(override, tmp_path):
 @pytest.mark.slow
 def test_tiny_train_run_end_to_end(tmp_path):
     run_dir = tmp_path / "run"
-    out = subprocess.run([sys.executable, "scripts/train.py", "experiment=manip_ci", f"hydra.run.dir={run_dir}"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+    out = run_script("train.py", "experiment=manip_ci", f"hydra.run.dir={run_dir}", timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     rollouts = np.load(run_dir / "rollouts.npz")
     domain = ManipDomain()
@@ -276,14 +270,12 @@ def test_tiny_train_run_end_to_end(tmp_path):
         assert (verdict == "goal") == bool(rollouts["success"][i])
     assert (run_dir / "generator.npz").is_file() and (run_dir / "metrics.json").is_file()
     # the push/lift report and the generation-vs-oracle benchmark on that run
-    out = subprocess.run([sys.executable, "scripts/push_lift.py", str(run_dir)], cwd=ROOT, capture_output=True,
-                         text=True, timeout=300)
+    out = run_script("push_lift.py", str(run_dir), timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     (row,) = __import__("json").loads((run_dir / "push_lift.json").read_text())
     assert row["n"] == len(rollouts["success"]) and row["success"] == int(rollouts["success"].sum())
     assert 0 <= row["lifted"] <= row["n"] and row["pushed_and_succeeded"] + row["lifted_and_succeeded"] == row["success"]
-    out = subprocess.run([sys.executable, "scripts/bench_generation.py", str(run_dir), "--instances", "2",
-                          "--passes", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    out = run_script("bench_generation.py", str(run_dir), "--instances", "2", "--passes", "1", timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     bench = __import__("json").loads((run_dir / "bench_generation.json").read_text())
     assert bench["fast_equals_reference"] and bench["success"] == int(rollouts["success"][:2].sum())

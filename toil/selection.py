@@ -272,7 +272,7 @@ class ReferenceSelection:
         member of the committed plan; a no-op when nothing is pending."""
         if memory.pending is None or memory.plan is None:
             return
-        x, u, dt = memory.pending.state, memory.pending.control, memory.pending.duration
+        x, u, dt = memory.pending
         memory.pending = None
         domain, params = self.cset.domain, memory.params
         n = len(params)
