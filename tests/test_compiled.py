@@ -207,3 +207,67 @@ def test_the_kernels_ball_clip_is_the_specs_in_several_dimensions():
         u_ref, dt_ref = reference_clip(spec, w[:du], w[du], 1.0)
         np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-12)
         assert np.linalg.norm(u) <= 1.5 + 1e-12 and abs(dt - dt_ref) <= 1e-12
+
+
+# One process of `test_cached_dispatch_kernels_never_swap_bodies`: numba names a compiled function
+# by qualname, argument types and a per-process counter. Two processes whose compile histories
+# line up (as two pytest-xdist workers' often do; here the counter is set to the same value before
+# each compile) give equal counter values to the functions they compile; where two different
+# bodies get one name, a third use of the cache links one of them for both.
+_CACHE_CHILD = r"""
+import itertools, sys
+import numpy as np
+from numba.core.bytecode import FunctionIdentity
+import toil.compiled as compiled
+from toil.selection_index import build_selection_index
+
+rng = np.random.default_rng(0)
+K, n, d, gamma = 30, 5, 3, 2.0
+data = rng.normal(0.0, 1.0, (K, n, d)) + 3.0 * rng.normal(0.0, 1.0, (K, 1, d))
+d2 = ((data[:, :, None, :] - data[:, None, :, :]) ** 2).sum(-1)
+gram = np.exp(-gamma * d2).mean(axis=(1, 2))
+sizes, thr = np.full(K, n), np.full(K, 0.5)
+box = np.stack([data[:, :, 2:].min(axis=1), data[:, :, 2:].max(axis=1)])
+sel = (np.vstack([np.zeros(d), np.ones(d)]), data, sizes, 0, 0, gamma, gram, thr, np.array([2]), box)
+idx = tuple(build_selection_index(data, sizes, gram, thr, 1e-12))
+q = data[7, 2] + 5.0  # far from every plan: nothing covers
+
+
+def truth(name):  # numpy: the least score (nothing covers q), or the nearest knot overall
+    dq = ((data - q) ** 2).sum(-1)
+    if name == "select_row":
+        k = int(np.argmin(np.sqrt(np.maximum(1.0 - 2.0 * np.exp(-gamma * dq).mean(1) + gram, 0.0))))
+        return k, False, int(np.argmin(dq[k]))
+    k = int(np.argmin(dq.min(1)))
+    return k, int(np.argmin(dq[k]))
+
+
+compile_first = sys.argv[1]
+for name in (compile_first, "select_row"):
+    for uid, tables in ((1000, ()), (2000, idx)):
+        if name == compile_first:  # a cache miss: compiled now
+            FunctionIdentity._unique_ids = itertools.count(uid)
+        got = getattr(compiled, name)(q, sel, tables)
+        print(name, "indexed" if tables else "brute force", got, "numpy", truth(name))
+        assert tuple(got) == truth(name), (name, tables != ())
+"""
+
+
+@pytest.mark.slow
+def test_cached_dispatch_kernels_never_swap_bodies(tmp_path):
+    """Select and nearest-controller dispatch compiled in two processes on one fresh numba cache
+    (the second loads the first's select_row after compiling its own nearest_controller) both
+    answer as numpy does: no two kernels share a compiled name (the CI failure of a fallback
+    `rule_step` that returned the least-score controller as the nearest knot's)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"),
+               PYTHONPATH=os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]))
+    for first in ("select_row", "nearest_controller"):
+        done = subprocess.run([sys.executable, "-c", _CACHE_CHILD, first], env=env, capture_output=True,
+                              text=True, timeout=600)
+        assert done.returncode == 0, done.stdout + done.stderr

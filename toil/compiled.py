@@ -439,24 +439,29 @@ def _nearest_controller_indexed(row, sel, idx):
     return kb, jb
 
 
-def _by_index(brute, indexed):
-    """A function of (row, sel, idx) for compiled code: `brute(row, sel)` when `idx` is `()`, else
-    `indexed(row, sel, idx)`; chosen by idx's type when compiling, one specialization each."""
-    def any_kind(row, sel, idx):
-        raise NotImplementedError("a numba overload: called from compiled code only")
-
-    @overload(any_kind)
-    def choose(row, sel, idx):
-        if not isinstance(idx, types.BaseTuple):
-            return None
-        if len(idx) == 0:
-            return lambda row, sel, idx: brute(row, sel)
-        return lambda row, sel, idx: indexed(row, sel, idx)
-
-    return any_kind
+# Every function numba compiles here has its own qualified name, so that its name and argument
+# types determine its body: a cached library names a callee by qualname, argument types and a
+# per-process counter, and two bodies under one such name in two cache files (a factory's
+# closures, compiled by two processes, cache=True) link as one, so the wrong one runs (numba
+# issue #10486; tests/test_compiled.py::test_cached_dispatch_kernels_never_swap_bodies).
+def _select_any(row, sel, idx):
+    """(k, covered): `_select(row, sel)` when `idx` is `()`, else `_select_indexed(row, sel, idx)`;
+    chosen by idx's type when compiling, one specialization each."""
+    raise NotImplementedError("a numba overload: called from compiled code only")
 
 
-_select_any = _by_index(_select, _select_indexed)  # (k, covered)
+@overload(_select_any)
+def _select_any_kind(row, sel, idx):
+    if not isinstance(idx, types.BaseTuple):
+        return None
+    if len(idx) == 0:
+        def select_brute_force(row, sel, idx):
+            return _select(row, sel)
+        return select_brute_force
+
+    def select_by_index(row, sel, idx):
+        return _select_indexed(row, sel, idx)
+    return select_by_index
 
 
 @njit(cache=True)
@@ -578,11 +583,17 @@ def _predict_into_kind(row, k, reg, w):
     if not isinstance(reg, types.BaseTuple):
         return None
     if len(reg) == 0:
-        return lambda row, k, reg, w: None
+        def predict_none(row, k, reg, w):
+            return None
+        return predict_none
     if len(reg) == _N_FOREST:
-        return lambda row, k, reg, w: _forest_predict(row, k, reg, w)
+        def predict_forest(row, k, reg, w):
+            _forest_predict(row, k, reg, w)
+        return predict_forest
     if len(reg) == _N_MLP:
-        return lambda row, k, reg, w: _mlp_predict(row, k, reg, w)
+        def predict_mlp(row, k, reg, w):
+            _mlp_predict(row, k, reg, w)
+        return predict_mlp
     return None
 
 
@@ -596,14 +607,16 @@ def _rule_feed_forward_kind(q, k, reg, n_out, box):
     if not isinstance(reg, types.BaseTuple):
         return None
     if len(reg) == 0:
-        return lambda q, k, reg, n_out, box: np.zeros(0)
+        def no_feed_forward(q, k, reg, n_out, box):
+            return np.zeros(0)
+        return no_feed_forward
 
-    def impl(q, k, reg, n_out, box):
+    def clipped_feed_forward(q, k, reg, n_out, box):
         w = np.zeros(n_out)
         _predict_into(q, k, reg, w)
         _box_clip(w, box)
         return w
-    return impl
+    return clipped_feed_forward
 
 
 @njit(cache=True)
@@ -702,7 +715,23 @@ def _nearest_controller(row, sel):
     return kb, jb
 
 
-_nearest_controller_any = _by_index(_nearest_controller, _nearest_controller_indexed)  # (k, knot)
+def _nearest_controller_any(row, sel, idx):
+    """(k, knot): `_nearest_controller` when `idx` is `()`, else `_nearest_controller_indexed`."""
+    raise NotImplementedError("a numba overload: called from compiled code only")
+
+
+@overload(_nearest_controller_any)
+def _nearest_controller_any_kind(row, sel, idx):
+    if not isinstance(idx, types.BaseTuple):
+        return None
+    if len(idx) == 0:
+        def nearest_controller_brute_force(row, sel, idx):
+            return _nearest_controller(row, sel)
+        return nearest_controller_brute_force
+
+    def nearest_controller_by_index(row, sel, idx):
+        return _nearest_controller_indexed(row, sel, idx)
+    return nearest_controller_by_index
 
 
 @njit(cache=True)
