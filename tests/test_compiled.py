@@ -209,6 +209,35 @@ def test_the_kernels_ball_clip_is_the_specs_in_several_dimensions():
         assert np.linalg.norm(u) <= 1.5 + 1e-12 and abs(dt - dt_ref) <= 1e-12
 
 
+@pytest.mark.parametrize("learner_name", ["tvlqr", "mlp"])
+@pytest.mark.parametrize("index", [False, True])
+def test_the_direct_step_equals_the_dispatched_one(airplane, small_trajectories, learner_name, index):
+    """`CompiledPolicy.act` passes one `StepTables` to its compiled specialization, called without
+    the dispatcher: the same (u, dt, controller, covered, knot) as `act_one` on the tables' tuples,
+    whatever the inputs' flavour (lists, read-only, strided, integers); a fresh u each call; other
+    shapes go to the dispatcher, which refuses them."""
+    import toil.compiled as compiled
+
+    gen = make_generator(airplane, small_trajectories, SPECS[learner_name])
+    policy = gen.compiled_policy.with_index(index)
+    assert policy.selection_method == ("indexed" if index else "brute_force")
+    args = policy._sel, policy._ctl, policy._reg, policy._idx
+    controls = []
+    for i, (state, cond) in enumerate(probe_states(gen, 40)):
+        flavours = [state, list(state), np.repeat(state, 2)[::2], state.astype(np.float32).astype(int)]
+        x = flavours[i % len(flavours)]
+        if i % 5 == 0:
+            x = np.asarray(x, float).copy()
+            x.flags.writeable = False
+        got = policy.act(x, cond)
+        want = compiled.act_one(np.array(x, float), np.array(cond, float), *args)
+        np.testing.assert_array_equal(got[0], want[0])
+        assert got[1:] == tuple(want[1:])
+        controls.append(got[0])
+    assert len({id(u) for u in controls}) == len(controls)  # never a buffer handed out twice
+    with pytest.raises(Exception):  # a matrix of states is not one state: numba's typing error
+        policy.act(np.zeros((2, airplane.state_dim)), np.zeros(1))
+
 # One process of `test_cached_dispatch_kernels_never_swap_bodies`: numba names a compiled function
 # by qualname, argument types and a per-process counter. Two processes whose compile histories
 # line up (as two pytest-xdist workers' often do; here the counter is set to the same value before

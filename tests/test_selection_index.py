@@ -140,7 +140,8 @@ def test_consecutive_steps_started_at_the_last_choice_match_the_brute_force():
 
 def test_the_float32_boxes_hold_every_knot_of_their_nodes():
     """Box corners are kept in float32, rounded outward: every knot of a node's controllers lies
-    in its node's box at its position, also for values float32 cannot represent exactly."""
+    in its node's box at its position and in its node's hull, also for values float32 cannot
+    represent exactly."""
     rng = np.random.default_rng(13)
     plans = [1e3 + p * 1e-3 for p in random_library(rng, 120, 3, n_range=(1, 7))]
     sel, idx = tables_and_index(plans, "mmd", leaf_size=3)
@@ -151,6 +152,10 @@ def test_the_float32_boxes_hold_every_knot_of_their_nodes():
             n = len(plans[k])
             lo, hi = index.boxes[node, :, 0, :n].T.astype(float), index.boxes[node, :, 1, :n].T.astype(float)
             assert np.all(lo <= plans[k]) and np.all(plans[k] <= hi)
+            # the hull (the search's cheap first bound) holds every knot, whatever its position
+            assert np.all(index.hull[node, :, 0].astype(float) <= plans[k])
+            assert np.all(plans[k] <= index.hull[node, :, 1].astype(float))
+    assert index.hull.dtype == np.float32 and index.hull.shape == (len(index.nodes), 3, 2)
 
 
 def test_a_wrong_index_is_caught_on_probes_and_the_brute_force_kept(airplane, small_trajectories, monkeypatch, caplog):
@@ -259,3 +264,23 @@ def test_stateful_rules_with_the_index_roll_out_as_the_reference(airplane, small
     batch = rollout_batch(airplane, gen, tasks, 40)  # one memory per instance, the index inside
     for task, r in zip(tasks, batch):
         np.testing.assert_array_equal(r.selected, rollout(airplane, generator_policy(gen), task, 40).selected)
+
+
+def test_a_jump_to_a_far_region_restarts_at_the_root_and_still_makes_the_brute_force_choice():
+    """The last choice's leaf may be far from every query of a new task (its kernel-mean bound
+    at the far constant); the search then starts at the root: the same choices, ties included,
+    covered or not, and the next search starts at the new choice."""
+    rng = np.random.default_rng(21)
+    near, far = random_library(rng, 120, 3, duplicates=20, clusters=2), random_library(rng, 80, 3, clusters=1)
+    plans = near + [p + 40.0 for p in far]  # a second region of plans, kernel-far from the first
+    sel, idx = tables_and_index(plans, "mmd")
+    state, order = idx[-1], idx[1]
+    far_positions = [p for p in range(len(plans)) if order[p] >= len(near)]
+    n_uncovered = 0
+    for q in queries(rng, near, 40):
+        ref = compiled.select_row(q, sel, ())
+        n_uncovered += not ref[1]
+        state[0] = far_positions[int(rng.integers(len(far_positions)))]
+        assert compiled.select_row(q, sel, idx) == ref
+        assert order[state[0]] == ref[0]
+    assert 0 < n_uncovered < 40

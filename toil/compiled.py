@@ -21,6 +21,10 @@ a whole step, while a plain tuple is typed by its C fast path. Inside the kernel
 read by its name's index (`sel[THRESHOLDS]`, the constants below, derived from the records).
 One entry point serves every regressor kind: `reg` is `()` (none), a forest's or an MLP's
 table tuple, and numba compiles one specialization per kind (`_predict_into`).
+The per-step call (`CompiledPolicy.act`) goes further: even on its C fast path the dispatcher
+checks the type of every array in the tuples at every call, so the four tuples travel in one
+`StepTables` (a structref, one pointer) and the step calls its compiled specialization directly
+(`_direct`), with inputs made the exact vectors it was compiled for.
 """
 
 from __future__ import annotations
@@ -29,7 +33,8 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, types
+from numba import njit, typeof, types
+from numba.experimental import structref
 from numba.extending import overload
 
 from toil.domain import ControlBox, FeatureRowKernel, HotPath
@@ -44,6 +49,8 @@ _SQUARED_SLACK = 1e-12
 # a kernel value exp(-x) with x >= _FAR is bounded by _EXP_FAR (>= exp(-_FAR)) without an exp
 _FAR = 30.0
 _EXP_FAR = math.exp(-_FAR) * (1.0 + 1e-9)
+# a warm-start leaf whose kernel-mean bound is at most this has every knot that far from the row
+_FAR_LEAF = 2.0 * _EXP_FAR
 
 
 def find_hot_path_spec(domain) -> HotPathSpec | None:
@@ -122,6 +129,40 @@ STATES, FF, HORIZONS, GAINS, HAS_GAINS, N_FB, TRAJ_COND, WRAP, BOUNDS, DT_CLIP, 
 STICKY, PROGRESS, KNOT_QUERY, NEAREST_FALLBACK = (RuleFlags._fields.index(f) for f in RuleFlags._fields)
 NO_REGRESSOR = ()
 _N_FOREST, _N_MLP = len(ForestTables._fields), len(MLPTables._fields)
+
+
+# -- one step's tables as one compiled object ---------------------------------------------------
+@structref.register
+class StepTablesType(types.StructRef):
+    """numba's type of a `StepTables`."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class StepTables(structref.StructRefProxy):
+    """The four table tuples a step reads (selection, control, regressor, index) in one compiled
+    object, made once per policy. A call with the tuples has numba type-check each of their
+    twenty-odd arrays and unbox it, which costs more than the selection of a typical step; this
+    object is one pointer to pass, and `_direct` skips the type check altogether."""
+
+    def __new__(cls, sel, ctl, reg, idx):
+        return _new_step_tables(sel, ctl, reg, idx)  # cached, unlike structref's own constructor
+
+
+structref.define_proxy(StepTables, StepTablesType, ["sel", "ctl", "reg", "idx"])
+
+
+@njit(cache=True)
+def _new_step_tables(sel, ctl, reg, idx):
+    return StepTables(sel, ctl, reg, idx)
+
+
+def _direct(dispatcher, *args):
+    """The compiled specialization of `dispatcher` for exactly these arguments' types (compiled or
+    loaded from the cache now), called without the dispatcher's per-call type check. Its callers
+    pass arguments of those types only: float64 vectors made by `_plain`, the same tables."""
+    return dispatcher.compile(tuple(typeof(a) for a in args))
 
 
 # -- kernels ------------------------------------------------------------------------------------
@@ -290,9 +331,15 @@ def _node_bound(row, node, nodes, boxes, terms, kind, gamma, n_neighbors, buf):
     if kind == 0:
         total = 0.0
         if n_min == n_max:
-            for i in range(n_max):  # most positions are far: their kernel bound is a constant above it
+            # most positions are far: their kernel bound is a constant above it, counted apart
+            n_near = 0
+            for i in range(n_max):
                 x = gamma * buf[i]
-                total += math.exp(-x) if x < _FAR else _EXP_FAR
+                buf[n_near] = x
+                n_near += x < _FAR
+            total = (n_max - n_near) * _EXP_FAR
+            for i in range(n_near):
+                total += math.exp(-buf[i])
             upper = total / n_max
         else:
             upper = 0.0
@@ -313,6 +360,36 @@ def _node_bound(row, node, nodes, boxes, terms, kind, gamma, n_neighbors, buf):
         buf[r], buf[best] = buf[best], buf[r]
     lb = math.sqrt(buf[kk - 1]) * (1.0 - 1e-9)
     return lb, 0.0, lb <= terms[node, 2]
+
+
+@njit(cache=True)
+def _hull_bound(row, node, hull, terms, kind, gamma):
+    """`_node_bound` from the node's hull (the box of all its knots, one per column): every knot is
+    at least that far from the row, so a bound as valid as the node's own and cheaper (one
+    distance, one exponential), though looser; the same (lower bound, kernel-mean upper bound,
+    may cover)."""
+    s = 0.0
+    for j in range(row.shape[0]):
+        q = row[j]
+        g = max(hull[node, j, 0] - q, q - hull[node, j, 1], 0.0)
+        s += g * g
+    if kind == 0:
+        upper = math.exp(-gamma * s)
+        cover = 1.0 - 2.0 * upper + terms[node, 1] - _SQUARED_SLACK <= 0.0
+        return _mmd_lower(upper, terms[node, 0]), upper, cover
+    lb = math.sqrt(s) * (1.0 - 1e-9)
+    return lb, 0.0, lb <= terms[node, 2]
+
+
+@njit(cache=True)
+def _push_lazily(row, node, hull, terms, kind, gamma, found, keys, items, n):
+    """Push the node keyed by its hull's bound, as `-node - 1` (its own bound is computed when it
+    is popped, so a node the search never reaches costs one hull bound), unless that bound rules
+    it out already."""
+    lb, upper, cov = _hull_bound(row, node, hull, terms, kind, gamma)
+    if (cov and lb <= found[0]) or (found[4] < 0.5 and lb <= found[2]):
+        return _heap_push(keys, items, n, lb, -node - 1, upper, cov)
+    return keys, items, n
 
 
 @njit(cache=True)
@@ -358,8 +435,10 @@ def _select_indexed(row, sel, idx):
     mostly choose the same controller or a neighbour, and the leaf's siblings on the way up
     to the root (one bound per level, where starting at the root costs two) hold every other
     controller, so the heap holds the whole library from the start and the search stays
-    exact whatever the start; the start only changes how soon the best is found."""
-    nodes, order, boxes, terms, state = idx[0], idx[1], idx[2], idx[3], idx[4]
+    exact whatever the start; the start only changes how soon the best is found. A start leaf
+    whose bound shows all its knots kernel-far from the row (a jump to a new task) is dropped
+    for the root, as its siblings' bounds would be computed for nothing."""
+    nodes, order, boxes, terms, hull, state = idx[0], idx[1], idx[2], idx[3], idx[4], idx[5]
     kind, gamma, n_neighbors = sel[KIND], sel[GAMMA], sel[N_NEIGHBORS]
     K = order.shape[0]
     keys, items = np.empty(64), np.empty((64, 3))
@@ -374,17 +453,25 @@ def _select_indexed(row, sel, idx):
             left = nodes[start, 2]
             start = left if last < nodes[left, 1] else nodes[start, 3]
     lb, upper, cov = _node_bound(row, start, nodes, boxes, terms, kind, gamma, n_neighbors, buf)
-    keys, items, n = _heap_push(keys, items, 0, lb, start, upper, cov)
+    if kind == 0 and depth > 0 and upper <= _FAR_LEAF:
+        # every knot of that leaf is kernel-far from the row (a jump: a new task): its siblings
+        # on the way up would be bounded for nothing, the root's descent finds the region
+        start, depth = 0, 0
+        lb, upper, cov = _node_bound(row, start, nodes, boxes, terms, kind, gamma, n_neighbors, buf)
+    found = np.array([np.inf, -1.0, np.inf, -1.0, 0.0])  # see `_score_leaf`
+    n = 0
+    if nodes[start, 2] < 0:  # the start leaf first: its scores prune its siblings as they come
+        _score_leaf(row, start, lb, upper, sel, nodes, order, buf, found)
+    else:
+        keys, items, n = _heap_push(keys, items, 0, lb, start, upper, cov)
     child = start
     for a in range(depth - 1, -1, -1):
         parent = path[a]
         sibling = nodes[parent, 2] if nodes[parent, 3] == child else nodes[parent, 3]
-        lb, upper, cov = _node_bound(row, sibling, nodes, boxes, terms, kind, gamma, n_neighbors, buf)
-        keys, items, n = _heap_push(keys, items, n, lb, sibling, upper, cov)
+        keys, items, n = _push_lazily(row, sibling, hull, terms, kind, gamma, found, keys, items, n)
         child = parent
-    found = np.array([np.inf, -1.0, np.inf, -1.0, 0.0])  # see `_score_leaf`
     while n > 0:
-        key, node, upper, node_covers, n = _heap_pop(keys, items, n)
+        key, code, upper, node_covers, n = _heap_pop(keys, items, n)
         if found[4] > 0.5:
             if key > found[0]:
                 break  # every node left is bounded above the least covering score
@@ -392,14 +479,20 @@ def _select_indexed(row, sel, idx):
                 continue
         elif key > found[2] and not node_covers:
             continue
-        left = nodes[node, 2]
+        if code < 0:  # pushed with its hull's bound: now its own, which may rule it out
+            code = -code - 1
+            key, upper, node_covers = _node_bound(row, code, nodes, boxes, terms, kind, gamma, n_neighbors, buf)
+            if not ((node_covers and key <= found[0]) or (found[4] < 0.5 and key <= found[2])):
+                continue
+            if n > 0 and key > keys[0]:  # no longer the least: back into the heap
+                keys, items, n = _heap_push(keys, items, n, key, code, upper, node_covers)
+                continue
+        left = nodes[code, 2]
         if left < 0:
-            _score_leaf(row, node, key, upper, sel, nodes, order, buf, found)
+            _score_leaf(row, code, key, upper, sel, nodes, order, buf, found)
             continue
-        for child in (left, nodes[node, 3]):
-            lb, upper, cov = _node_bound(row, child, nodes, boxes, terms, kind, gamma, n_neighbors, buf)
-            if (cov and lb <= found[0]) or (found[4] < 0.5 and lb <= found[2]):
-                keys, items, n = _heap_push(keys, items, n, lb, child, upper, cov)
+        for child in (left, nodes[code, 3]):
+            keys, items, n = _push_lazily(row, child, hull, terms, kind, gamma, found, keys, items, n)
     covered = found[4] > 0.5
     p = int(found[1]) if covered else int(found[3])
     state[0] = p
@@ -647,6 +740,15 @@ def act_one(x, c, sel, ctl, reg, idx):
 
 
 @njit(cache=True)
+def act_step(x, c, tables, u):
+    """`act_one` with its tables in one `StepTables`, the control written into `u` (du,) (a new
+    array made in Python costs less than boxing one made here): (dt, controller, covered, knot)."""
+    w, dt, k, covered, knot = _act_row(x, c, tables.sel, tables.ctl, tables.reg, tables.idx)
+    u[:] = w
+    return dt, k, covered, knot
+
+
+@njit(cache=True)
 def act_many(X, C, sel, ctl, reg, idx):
     """`act_one` row by row over a batch (each row identical to a single call)."""
     B = X.shape[0]
@@ -885,8 +987,15 @@ class CompiledPolicy:
         self.regressor_kind, self.regressor = regressor_tables(controllers)
         # plain tuples for the kernels, made once (see the module's docstring)
         self._sel, self._ctl, self._reg = tuple(self.tables), tuple(self.control), tuple(self.regressor)
-        self.index = selection_index(self.tables, index)
-        self._idx = () if self.index is None else tuple(self.index)
+        self._set_index(selection_index(self.tables, index))
+
+    def _set_index(self, index) -> None:
+        self.index = index
+        self._idx = () if index is None else tuple(index)
+        self._step = StepTables(self._sel, self._ctl, self._reg, self._idx)
+        self._du = self.control.bounds.shape[1]
+        x, c, u = np.zeros(self.control.states.shape[2]), np.zeros(self.cond_dim), np.zeros(self._du)
+        self._act = _direct(act_step, x, c, self._step, u)
 
     selection_method = property(lambda self: "brute_force" if self.index is None else "indexed")
 
@@ -894,15 +1003,17 @@ class CompiledPolicy:
         """The same tables with the selection index on or off (for checks and benchmarks)."""
         other = object.__new__(CompiledPolicy)
         other.__dict__.update(self.__dict__)
-        other.index = self.index if index and self.index is not None else selection_index(self.tables, index)
-        other._idx = () if other.index is None else tuple(other.index)
+        other._set_index(self.index if index and self.index is not None else selection_index(self.tables, index))
         return other
 
     # Inputs are made writable and contiguous: numba compiles one specialization per array
     # flavour, and a read-only input (a Trajectory's states) would otherwise compile a second
     # one inside a timed step.
     def act(self, x, c):
-        return act_one(_plain(x), _plain(c), self._sel, self._ctl, self._reg, self._idx)
+        x, c, u = _plain(x), _plain(c), np.empty(self._du)
+        # `_act` was compiled for vectors; the dispatcher gives other shapes its own error
+        dt, k, covered, knot = (self._act if x.ndim == 1 and c.ndim == 1 else act_step)(x, c, self._step, u)
+        return u, dt, k, covered, knot
 
     def act_batch(self, X, C):
         return act_many(np.array(X, dtype=float, order="C"), np.array(C, dtype=float, order="C"),
@@ -1006,8 +1117,14 @@ def selection_index(tables: SelectionTables, index: bool | None):
     return build_selection_index(tables.data, tables.sizes, tables.gram, tables.thresholds, _COVER_TOL)
 
 
+_FLOAT = np.dtype(float)
+
+
 def _plain(a) -> np.ndarray:
-    a = np.asarray(a, dtype=float)
+    """`a` as a writable C-contiguous float64 array (itself where it is one already, the
+    per-step case, checked without `np.asarray`'s conversion machinery)."""
+    if type(a) is not np.ndarray or a.dtype is not _FLOAT:
+        a = np.asarray(a, dtype=float)
     flags = a.flags
     return a if flags.writeable and flags.c_contiguous else np.array(a, order="C")
 

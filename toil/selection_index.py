@@ -21,10 +21,18 @@ scores that is cheaper than the scores shows it. The bound here uses every featu
 - The search starts at the leaf of the previous choice (`SelectionIndex.state`), whose
   siblings on the way up hold the rest of the library: consecutive steps mostly choose the
   same controller or a neighbour, so the best is found at once, at one bound per tree level
-  where a start at the root computes two. Any start gives the same choice.
+  where a start at the root computes two. Where that leaf's bound shows every knot of it far
+  from the query (a jump: the first step of a new task), the siblings would be bounded for
+  nothing and the search starts at the root. Any start gives the same choice. The start leaf
+  is scored first, so its scores already rule out siblings as they are bounded.
+- Each node also keeps its hull (one box over all its knots, whatever their position): a
+  bound of one distance and one exponential, valid as the envelope's (every knot lies in the
+  hull) but looser. A node enters the search keyed by its hull's bound, and its envelope's is
+  computed only when it comes out first (lazily): a node the search never reaches, or whose
+  hull already rules it out, costs one cheap bound instead of one per knot position.
 
 The bounds are computed so that floating-point rounding can only loosen them: the box corners
-are float32 (half the memory a search touches), each rounded outward; in `toil.compiled` the
+and the hull's are float32 (half the memory a search touches), each rounded outward; in `toil.compiled` the
 squared score is lowered by 1e-12 and the score by 1e-9 relative; so the indexed choice is
 exactly the brute-force one (tests/test_selection_index.py). It pays only
 for large libraries: `INDEX_MIN_CONTROLLERS` below which the brute force is kept.
@@ -47,7 +55,7 @@ LEAF_SIZE = 4  # controllers per leaf: a leaf's bound is shared, then each membe
 
 # a node row of `SelectionIndex.nodes`
 N_START, N_END, N_LEFT, N_RIGHT, N_MIN_KNOTS, N_MAX_KNOTS = range(6)
-I_NODES, I_ORDER, I_BOXES, I_TERMS, I_STATE = range(5)  # fields of `SelectionIndex`
+I_NODES, I_ORDER, I_BOXES, I_TERMS, I_HULL, I_STATE = range(6)  # fields of `SelectionIndex`
 # a node row of `SelectionIndex.terms`
 T_GRAM_MIN, T_COVER_MIN, T_THRESHOLD_MAX = range(3)
 LO, HI = 0, 1  # the box corners in `SelectionIndex.boxes`
@@ -60,6 +68,7 @@ class SelectionIndex(NamedTuple):
     order: np.ndarray  # (K,) int64: controller indices, each node's controllers contiguous
     boxes: np.ndarray  # (n_nodes, d, 2, n_max) float32: per feature column, the [lo; hi] of the node's knots per position
     terms: np.ndarray  # (n_nodes, 3): least Gram term, least (Gram term - inflated threshold^2), largest threshold
+    hull: np.ndarray  # (n_nodes, d, 2) float32: per feature column, the [lo, hi] of all the node's knots
     # (1,) int64, written by every search: the position in `order` of its choice (-1: none yet),
     # where the next search starts; any value gives the same choice (only the time differs)
     state: np.ndarray
@@ -145,4 +154,8 @@ def build_selection_index(data: np.ndarray, sizes: np.ndarray, gram: np.ndarray,
     # (n_nodes, d, 2, n_max): per column the corners over contiguous positions, so the
     # kernel's inner loop over positions vectorizes and a node's box is one block of memory
     boxes = np.ascontiguousarray(np.stack([lo, hi], axis=1).transpose(0, 3, 1, 2))
-    return SelectionIndex(nodes=nodes, order=order, boxes=boxes, terms=terms, state=np.full(1, -1, np.int64))
+    # the hull: the box of every knot of the node, whatever its position (a cheaper, looser bound)
+    hull_lo, hull_hi = outward_float32(env[:, 0].min(axis=1), env[:, 1].max(axis=1))
+    hull = np.ascontiguousarray(np.stack([hull_lo, hull_hi], axis=2))
+    return SelectionIndex(nodes=nodes, order=order, boxes=boxes, terms=terms, hull=hull,
+                          state=np.full(1, -1, np.int64))
