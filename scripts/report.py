@@ -259,7 +259,8 @@ def adaptive_section(domain: str, setting: str, rows: list[dict]) -> list[str]:
             "same training tasks.", "", *results_table(rows), ""]
 
 
-ROBUSTNESS_METHODS = {"toil": "TOIL", "nearest": "look-up table", "trajopt": "online trajopt, open loop",
+ROBUSTNESS_METHODS = {"toil": "TOIL", "nearest": "look-up table",
+                      "nearest_registered": "look-up table, in the start's frame", "trajopt": "online trajopt, open loop",
                       "mpc": "online trajopt, replanning"}
 
 

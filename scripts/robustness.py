@@ -5,7 +5,8 @@ same disturbance realisations (docs/robustness.md).
 
     python scripts/robustness.py [domain=manip learner=rf] [instances=final]
         [robustness.levels=[0,0.5,1,2]] [robustness.methods=[toil,nearest,trajopt,mpc]]
-        [robustness.n_online=N] [robustness.n_mpc=M] [robustness.online_levels=[...]]
+        (also nearest_registered: the table's plan in the frame of the episode's start, for a
+        domain that registers starts) [robustness.n_online=N] [robustness.n_mpc=M] [robustness.online_levels=[...]]
         [robustness.replan_every=K] [overrides]
 
 TOIL is trained once in RUN_DIR/toil: undisturbed (disturbances meet only the test instances),
@@ -45,8 +46,8 @@ from toil.benchmarking import comparison_main, recorded_command, refuse_algo_cho
 from toil.cli import CONF_DIR, fail  # noqa: E402
 from toil.errors import ConfigError  # noqa: E402
 
-METHODS = ("toil", "nearest", "trajopt", "mpc")
-DEFAULTS = {"levels": [0.0, 0.5, 1.0, 2.0], "methods": list(METHODS), "n_online": None, "n_mpc": None,
+METHODS = ("toil", "nearest", "nearest_registered", "trajopt", "mpc")
+DEFAULTS = {"levels": [0.0, 0.5, 1.0, 2.0], "methods": ["toil", "nearest", "trajopt", "mpc"], "n_online": None, "n_mpc": None,
             "online_levels": None, "replan_every": 5}
 OPTIONS: dict = {}  # robustness.* from the command line, checked before Hydra runs
 DEFAULT_RUN_DIR = "benchmarks/robustness-${domain._target_}-${setting.name}/${now:%Y-%m-%d_%H-%M-%S}"
@@ -127,11 +128,11 @@ def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str) -> lis
     from toil.algorithms.trajopt import run_trajopt
     from toil.benchmarking import Variant, compose_variant, run_variant
     from toil.cli import build_domain, make_tasks, prepare
-    from toil.domain import KnotBudget, RunTimeDisturbances
+    from toil.domain import KnotBudget, RunTimeDisturbances, StartRegistration
     from toil.evaluation import save_json, save_rollouts
     from toil.generator import TrajectoryGenerator
     from toil.progress import Progress, emit
-    from toil.rollout import disturb_tasks, generator_policy, plan_policy, rollout
+    from toil.rollout import disturb_tasks, generator_policy, in_start_frame, plan_policy, rollout, start_state
 
     overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith("domain.disturbance.level=")]
     at_level = [*overrides, "domain.disturbance.level=0.0"]
@@ -148,13 +149,16 @@ def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str) -> lis
     if not isinstance(base, RunTimeDisturbances):
         fail(f"invalid domain={base.name}: it has no run-time disturbances (domain.disturbance); "
              "valid: airplane, manip")
+    if "nearest_registered" in methods and not isinstance(base, StartRegistration):
+        fail(f"invalid robustness.methods={methods}: nearest_registered needs a domain that registers starts "
+             "(StartRegistration); valid here: toil, nearest, trajopt, mpc")
     toil_metrics = run_variant(toil_cfg, run_dir / "toil", "toil")
     print(f"toil trained (train_disturbance_level={toil_cfg.get('train_disturbance_level', 0.0)}): "
           f"{toil_metrics['n_success']}/{toil_metrics['n_test']} undisturbed, "
           f"{toil_metrics['oracle_calls']} oracle calls, {toil_metrics['training_time_s']:.0f} s", flush=True)
     generator = TrajectoryGenerator.load(run_dir / "toil" / "generator.npz", base)
     library = None
-    if "nearest" in methods:
+    if "nearest" in methods or "nearest_registered" in methods:
         # the table keeps plans from the undisturbed start (it never looks at the state); with
         # train_disturbance_level 0 they are TOIL's initial answers, reused
         nearest_cfg = compose_variant(Variant("nearest", "nearest"), [*at_level, "train_disturbance_level=0.0"],
@@ -201,15 +205,21 @@ def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str) -> lis
         policy = generator_policy(generator)
         runs = [rollout(domain, policy, t, H) for t in Progress(f"toil, level {level:g}", total=len(tasks)).iterate(tasks)]
         record("toil", runs, {"policy_path": generator.policy_path})
-        if library is not None:
+        # the table: its nearest plan open loop; nearest_registered: the same plan in the frame of
+        # the episode's start (StartRegistration), what registration alone buys without TOIL
+        for method in ("nearest", "nearest_registered"):
+            if method not in methods:
+                continue
             runs = []
             for t in tasks:
                 t1 = time.perf_counter()
-                plan = library.plan_for(t.condition)
+                frame = domain.start_frame(start_state(domain, t)) if method == "nearest_registered" else None
+                plan = library.plan_for(t.condition if frame is None else frame.plan_condition(t.condition))
                 lookup = time.perf_counter() - t1
-                r = rollout(domain, plan_policy(plan.controls, plan.durations), t, H)
+                policy = plan_policy(plan.controls, plan.durations)
+                r = rollout(domain, in_start_frame(domain, policy) if method == "nearest_registered" else policy, t, H)
                 runs.append(type(r)(**{**r.__dict__, "control_time_s": r.control_time_s + lookup}))
-            record("nearest", runs, {"policy_path": "lookup_table"})
+            record(method, runs, {"policy_path": "lookup_table"})
         for method in ("trajopt", "mpc"):
             if method not in methods or level not in online_levels:
                 continue
@@ -291,7 +301,8 @@ def plot(rows: list[dict], path: Path):
     from toil.benchmarking import wilson_yerr
 
     fig, ax = plt.subplots(figsize=(6, 3.8))
-    colors = {"toil": "#1f77b4", "nearest": "#999999", "trajopt": "#444444", "mpc": "#d62728"}
+    colors = {"toil": "#1f77b4", "nearest": "#999999", "nearest_registered": "#2ca02c", "trajopt": "#444444",
+              "mpc": "#d62728"}
     for method in [m for m in METHODS if any(r["method"] == m for r in rows)]:
         mine = [r for r in rows if r["method"] == method]
         x = np.array([r["level"] for r in mine])

@@ -364,6 +364,26 @@ def check_RunTimeDisturbances(domain):
         assert np.all(np.isfinite(shaken.next_state))
 
 
+def check_StartRegistration(domain):
+    assert isinstance(domain.registers_start, bool)
+    assert domain.start_frame(domain.x0) is None  # x0 is every plan's own start
+    if not isinstance(domain, seam.RunTimeDisturbances):
+        return
+    rng = np.random.default_rng(3)
+    task = domain.sample_tasks(1, rng)[0]
+    start = domain.at_disturbance_level(1.0).draw_disturbance(np.random.default_rng(7), 2).start
+    frame = domain.start_frame(start)
+    if frame is None:
+        return
+    seen = frame.to_plan(start)  # a StartFrame
+    assert seen.shape == start.shape and np.all(np.isfinite(seen))
+    condition = np.asarray(task.condition, float)
+    assert np.shape(frame.plan_condition(condition)) == condition.shape
+    u, dt = probe_control(domain, rng)
+    executed = frame.from_plan(u)
+    assert executed.shape == u.shape and domain.step(start, executed, dt, task.params).status != "invalid"
+
+
 @pytest.mark.parametrize("name, capability", offered(DOMAIN_CAPABILITIES))
 def test_capability_keeps_its_promise(name, capability):
     globals()[f"check_{capability.__name__}"](built(name))

@@ -354,9 +354,41 @@ class RunTimeDisturbances(Protocol):
         """`step` under one shock row."""
 
 
+class StartFrame(Protocol):
+    """One episode's plan frame (`StartRegistration`): `to_plan(state)` -> the state as the
+    library's plans see it; `plan_condition(condition)` -> the condition as they see it (the same
+    shape); `from_plan(control)` -> that frame's control as the world executes it (a control
+    `step` accepts)."""
+
+    def to_plan(self, state: np.ndarray) -> np.ndarray:
+        """The world state in the plan frame."""
+
+    def plan_condition(self, condition: np.ndarray) -> np.ndarray:
+        """The condition in the plan frame."""
+
+    def from_plan(self, control: np.ndarray) -> np.ndarray:
+        """A plan-frame control in the world."""
+
+
+@runtime_checkable
+class StartRegistration(Protocol):
+    """A domain whose task looks the same from other starts up to a transform (a symmetry, or an
+    approximation of one): a plan made from `x0` serves an episode that starts elsewhere when it
+    runs in that start's frame. `registers_start` (bool): whether the domain's config turned it on.
+    `start_frame(start)` -> a `StartFrame`, or None where the start needs none (it is x0, or not
+    an episode start the domain can register): fixed for the whole episode, so a deviation that
+    arises during it is left to the controller's own feedback. Policies run in it through
+    `toil.rollout.in_start_frame`; rollouts record world states and controls."""
+
+    registers_start: bool
+
+    def start_frame(self, start: np.ndarray):
+        """The episode's plan frame, or None."""
+
+
 DOMAIN_CAPABILITIES = (PartiallyObservableDomain, JudgesPlans, BatchedStep, HotPath, FeedbackLaw,
                        SelectionDefaults, BandwidthCandidates, ControlBox, FeatureRowKernel, NamedStates,
-                       Draws2D, Draws3D, RunTimeDisturbances)
+                       Draws2D, Draws3D, RunTimeDisturbances, StartRegistration)
 
 
 # -- oracles ---------------------------------------------------------------------------------

@@ -17,6 +17,10 @@ algorithm meets the same disturbances on the same instance. With `train_disturba
 the training and validation tasks meet them too, at that level ([seed, 9, i] and [seed, 10, i]):
 a learner's initial calls plan from each task's own start and its coverage loop sees where the
 disturbed rollouts fail.
+
+Start registration (`StartRegistration`, on where the domain's config says so): the generator's
+policy runs in the frame of each episode's start (`in_start_frame`, fixed at step 0), so a plan
+made from x0 serves a start elsewhere; states and controls are recorded in the world.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ import numpy as np
 
 from dataclasses import replace
 
-from toil.domain import BatchedStep, RunTimeDisturbances, Task
+from toil.domain import BatchedStep, RunTimeDisturbances, StartRegistration, Task
 from toil.errors import ConfigError
 from toil.types import Rollout
 
@@ -136,9 +140,39 @@ def _applied(shocks, H: int, n_steps: int):
     return out
 
 
+def registers_start(domain) -> bool:
+    """Whether this domain runs plans in the frame of each episode's start (`StartRegistration`, on)."""
+    return isinstance(domain, StartRegistration) and domain.registers_start
+
+
+def in_start_frame(domain, policy: Policy) -> Policy:
+    """`policy` run in the frame of each episode's start (`StartRegistration`), fixed at step 0:
+    it sees the state in the plan frame and its control is executed in the world."""
+    if not isinstance(domain, StartRegistration):
+        raise TypeError(f"domain {domain.name} cannot register starts (no StartRegistration)")
+    frame = seen = None
+
+    def registered(state, condition, step):
+        nonlocal frame, seen
+        if step == 0:
+            frame = domain.start_frame(state)
+            seen = None if frame is None else frame.plan_condition(condition)
+        if frame is None:
+            return policy(state, condition, step)
+        u, dt, selection = policy(frame.to_plan(state), seen, step)
+        return (None if u is None else frame.from_plan(u)), dt, selection
+    return registered
+
+
 def generator_policy(generator, record_scores: bool = False) -> Policy:
     """The generator as a policy. With a stateful selection rule (sticky / progress) the policy
-    holds one rollout's `SelectionMemory`, reset at step 0: a new rollout starts afresh."""
+    holds one rollout's `SelectionMemory`, reset at step 0: a new rollout starts afresh. Where the
+    domain registers starts, in each episode's start frame (`in_start_frame`)."""
+    policy = _generator_policy(generator, record_scores)
+    return in_start_frame(generator.domain, policy) if registers_start(generator.domain) else policy
+
+
+def _generator_policy(generator, record_scores: bool) -> Policy:
     generator.prepare()  # compile the hot path here, not inside the first timed step
     act = generator.act
     if generator.rule.stateful:
@@ -179,14 +213,20 @@ def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None)
     active = np.arange(B)
     step_many = domain.step_many if isinstance(domain, BatchedStep) and not disturbed else None
     memories = [generator.new_memory() for _ in range(B)] if generator.rule.stateful else None
+    frames = [domain.start_frame(x[i]) for i in range(B)] if registers_start(domain) else [None] * B
+    framed = any(f is not None for f in frames)
+    plan_conds = conds if not framed else np.stack([c if f is None else f.plan_condition(c) for c, f in zip(conds, frames)])
     for t in range(H):
         if not len(active):
             break
         t0 = time.perf_counter()
+        seen = np.stack([x[i] if frames[i] is None else frames[i].to_plan(x[i]) for i in active]) if framed else x[active]
         if memories is None:
-            U, DT, sel = generator.act_batch(x[active], conds[active])
+            U, DT, sel = generator.act_batch(seen, plan_conds[active])
         else:  # each instance's own selection state
-            U, DT, sel = generator.act_batch(x[active], conds[active], [memories[i] for i in active])
+            U, DT, sel = generator.act_batch(seen, plan_conds[active], [memories[i] for i in active])
+        if framed:
+            U = np.stack([u if frames[i] is None else frames[i].from_plan(u) for u, i in zip(U, active)])
         control_time[active] += (time.perf_counter() - t0) / len(active)
         if step_many is not None:
             results = step_many(x[active], U, DT, [tasks[i].params for i in active])

@@ -30,6 +30,7 @@ selection:               # TOIL's selection variant here, chosen on development 
   progress: true         # a kept controller's knot advances along its plan (paper: nearest knot by state)
   knot_query: true       # a forest / MLP feed-forward is queried at its knot, so it advances too
   fallback: nearest_knot # when nothing covers (step 0: the home state, where no kernel window reaches): the nearest knot's controller (paper: least MMD)
+register_start: false    # true: a plan runs in the goal frame of the cylinder's start pose (domains/manip/registration.py; off: the paper's setting)
 disturbance:             # run-time disturbances (docs/robustness.md; domains/manip/disturbance.py): off at level 0, the paper's setting
   level: 0.0             # scales every magnitude below (dimensionless); scripts/robustness.py sweeps it
   pose_std: 0.01         # m: the cylinder starts offset by this per planar component, at level 1

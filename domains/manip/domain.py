@@ -26,6 +26,7 @@ from domains.manip.disturbance import HandDisturbanceConfig, HandDisturbances
 from domains.manip.model import (CTRL, N_HAND, NV, OBJ_LINVEL, OBJ_POS, OBJ_QUAT, PLAIN_FEATURES, STATE_DIM,
                                  STATE_NAMES, TIP_SITES, HandGeometry, ModelCache, Simulator, model_xml, ramp_controls)
 from domains.manip.plans import Scene
+from domains.manip.registration import HandStartRegistration
 from toil.domain import StepResult, Task, bandwidth_candidate
 from toil.errors import ConfigError, check_number
 
@@ -46,7 +47,7 @@ def _pair(key, value, lo=0.0) -> tuple[float, float]:
     return a, b
 
 
-class ManipDomain(HandDisturbances):
+class ManipDomain(HandDisturbances, HandStartRegistration):
     name = "manip"
     state_dim = STATE_DIM
     control_dim = N_HAND
@@ -58,7 +59,7 @@ class ManipDomain(HandDisturbances):
                  radius_range=(0.03, 0.04), length_range=(0.13, 0.17), dt_range=(0.02, 1.0),
                  tolerances=None, hand=None, feedback_gain=0.0, fixed_com=None, n_threads=2,
                  posterior_clip=0.85, com_clip=0.95, selection=None, bandwidth_candidates=None,
-                 fingertip_features=False, hold_s=1.0, disturbance=None):
+                 fingertip_features=False, hold_s=1.0, disturbance=None, register_start=False):
         self.radius = _number("domain.radius", radius, 0.0, 0.06)
         self.length = _number("domain.length", length, 0.0, 0.2)
         self.mass = _number("domain.mass", mass, 0.0, 5.0)
@@ -83,6 +84,9 @@ class ManipDomain(HandDisturbances):
         self.selection = self._validate_selection(selection)
         # run-time disturbances (off at level 0): domains/manip/disturbance.py
         self.disturbance = HandDisturbanceConfig.from_config(disturbance)
+        if not isinstance(register_start, bool):
+            raise ConfigError("domain.register_start", register_start, "expected true or false")
+        self.register_start = register_start  # plans run in the goal frame of the cylinder's start (registration.py)
         self.bandwidth_candidates = self._validate_candidates(bandwidth_candidates)
         if not isinstance(fingertip_features, bool):
             raise ConfigError("domain.fingertip_features", fingertip_features, "expected true or false")

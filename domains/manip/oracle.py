@@ -22,12 +22,15 @@ controller whose states it follows, not only by the sample mean's.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from domains.manip import judge as judging
 from domains.manip import plans
 from domains.manip.domain import ManipDomain
+from domains.manip.model import N_HAND, OBJ_POS, OBJ_QUAT
+from domains.manip.registration import quat_mul
 from toil.domain import Task
 from toil.errors import ConfigError
 from toil.types import OracleFailure, Trajectory
@@ -37,6 +40,18 @@ def _positive_int(key, value, lo=1):
     if isinstance(value, bool) or not isinstance(value, int) or value < lo:
         raise ConfigError(key, value, f"expected an integer >= {lo}")
     return value
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What one candidate execution meets: the COM sample, the start state, and (a disturbance
+    draw) its shock rows (knot t's servo target offsets and friction factors, the layout of
+    domains/manip/disturbance.py; None: undisturbed) and the compiled model they make."""
+
+    params: np.ndarray
+    start: np.ndarray
+    shocks: np.ndarray | None
+    model: object
 
 
 def _request_key(x0, task) -> list[int]:
@@ -53,12 +68,15 @@ class ManipCMAOracle:
     # AnswerNeutralKeys: how a run learns, reports or threads its solves; no answer depends on them
     # (com_clip only shapes which tasks are drawn, not the answer to a given task)
     answer_neutral_keys = frozenset({"domain.n_threads", "domain.fingertip_features", "domain.selection",
-                                     "domain.bandwidth_candidates", "domain.com_clip", "domain.feedback_gain"})
+                                     "domain.bandwidth_candidates", "domain.com_clip", "domain.feedback_gain",
+                                     "domain.register_start"})
 
     def __init__(self, domain, families=("push", "lift"), popsize=10, max_generations=8,
                  min_generations=2, give_up_generations=4, sigma0=0.15, stop_at_first_success=True,
                  robust_samples=6,
-                 finger_torque_weight=0.1, failure_penalty=20.0, margin_weight=0.5, com_margin=0.0, seed=0):
+                 finger_torque_weight=0.1, failure_penalty=20.0, margin_weight=0.5, com_margin=0.0,
+                 disturbance_draws=0, disturbance_level=1.0, disturbance_pass=0.5, disturbance_start=True,
+                 seed=0):
         self.domain = domain
         families = list(families)
         bad = [f for f in families if f not in plans.FAMILIES]
@@ -81,6 +99,19 @@ class ManipCMAOracle:
             raise ConfigError("oracle.com_margin", com_margin,
                               f"expected a distance in metres in [0, {domain.radius:g}) (the cylinder's radius)")
         self.com_margin = float(com_margin)
+        self.disturbance_draws = _positive_int("oracle.disturbance_draws", disturbance_draws, 0)
+        if isinstance(disturbance_level, bool) or not isinstance(disturbance_level, (int, float)) \
+                or not 0.0 < disturbance_level <= 100.0:
+            raise ConfigError("oracle.disturbance_level", disturbance_level,
+                              "expected a number in (0, 100] (the level of domain.disturbance's magnitudes)")
+        self.disturbance_level = float(disturbance_level)
+        if isinstance(disturbance_pass, bool) or not isinstance(disturbance_pass, (int, float)) \
+                or not 0.0 <= disturbance_pass <= 1.0:
+            raise ConfigError("oracle.disturbance_pass", disturbance_pass, "expected a fraction in [0, 1]")
+        self.disturbance_pass = float(disturbance_pass)
+        if not isinstance(disturbance_start, bool):
+            raise ConfigError("oracle.disturbance_start", disturbance_start, "expected true or false")
+        self.disturbance_start = disturbance_start
         self.seed = int(seed)
         self.n_solves = 0
         self.build_time_s = 0.0  # ReportsBuildTime: nothing is built before a solve
@@ -117,53 +148,95 @@ class ManipCMAOracle:
         up[2] = min(params[2] + self.com_margin, l)
         return np.stack([out, up])
 
+    # -- run-time disturbances a plan should tolerate (`disturbance_draws`) ------------------
+    def draws_for(self, x0, samples, rng) -> list[Scenario]:
+        """`disturbance_draws` realisations of the domain's run-time disturbances (its
+        `domain.disturbance` magnitudes at `disturbance_level`: the cylinder's start pose, servo
+        target offsets, friction factors), each under one of the samples in turn, drawn once per
+        solve so every candidate of the search meets the same ones."""
+        if self.disturbance_draws == 0:
+            return []
+        dom = self.domain.at_disturbance_level(self.disturbance_level)
+        home = np.asarray(dom.x0, float)
+        out = []
+        for d in range(self.disturbance_draws):
+            drawn = dom.draw_disturbance(rng, plans.N_KNOTS)
+            start = np.array(x0, dtype=float)  # the draw's pose change applied to this solve's start
+            if self.disturbance_start:
+                start[OBJ_POS.start:OBJ_POS.start + 2] += (drawn.start - home)[OBJ_POS.start:OBJ_POS.start + 2]
+                start[OBJ_QUAT] = quat_mul(drawn.start[OBJ_QUAT], start[OBJ_QUAT])
+            params = samples[d % len(samples)]
+            out.append(Scenario(params=params, start=start, shocks=drawn.shocks,
+                                model=dom.disturbed_model(params, drawn.shocks[0])))
+        return out
+
     # -- scoring a batch of candidate plans ------------------------------------------------
-    def _score(self, x0, family, zs, samples):
-        """(scores (P,), success (P,), efforts (P,)) of P candidates, each under every sample."""
-        dom, tol = self.domain, self.domain.tol
+    def _score(self, x0, family, zs, samples, draws=()):
+        """(scores (P,), success (P,), efforts (P,), draws passed (P,)) of P candidates, each under
+        every sample and every disturbance draw: success means under every sample (undisturbed);
+        the draws add their failures and margins to the score and count apart."""
+        dom = self.domain
         scene = dom.scene(samples[0])
         built = [plans.build_plan(family, x0, scene, z) for z in zs]
         P, S = len(zs), len(samples)
+        scenarios = [Scenario(params=p, start=x0, shocks=None, model=dom.model_for(p)) for p in samples] + list(draws)
+        N = len(scenarios)
         targets = np.stack([t for t, _ in built])
         durations = np.stack([d for _, d in built])
         valid = np.array([dom.targets_valid(t) for t in targets])
-        reps = np.repeat(np.arange(P), S)
-        fine, sensors, reset, ends = dom.simulate(np.tile(samples, (P, 1)), np.repeat(x0[None], P * S, 0),
-                                                  targets[reps], durations[reps])
-        dt = dom.hand.timestep
-        judged = [dom.judge_fine(fine[i, :ends[i][-1] + 1], sensors[i, :ends[i][-1] + 1], reset[i], ends[i],
-                                 samples[i % S]) for i in range(P * S)]
+        reps, which = np.repeat(np.arange(P), N), np.tile(np.arange(N), P)
+        run_targets = targets[reps].copy()
+        for i, j in enumerate(which):
+            shocks = scenarios[j].shocks
+            if shocks is not None:  # the servo saturates: an offset target stays within the joint ranges
+                offsets = shocks[:run_targets.shape[1], :N_HAND]
+                run_targets[i] = np.clip(run_targets[i] + offsets, dom._ctrl_low, dom._ctrl_high)
+        params = np.stack([scenarios[j].params for j in which])
+        models = [scenarios[j].model for j in which]
+        fine, sensors, reset, ends = dom.simulate(params, np.stack([scenarios[j].start for j in which]),
+                                                  run_targets, durations[reps], models=models)
+        judged = [dom.judge_fine(fine[i, :ends[i][-1] + 1], sensors[i, :ends[i][-1] + 1], reset[i], ends[i], params[i])
+                  for i in range(P * N)]
         # a knot at the goal succeeds only through the domain's hold (one batched simulation for all)
         at_goal = [i for i, (status, _) in enumerate(judged) if status == "goal"]
-        held = dom.hold_verdicts([fine[i, ends[i][judged[i][1]]] for i in at_goal], samples[[i % S for i in at_goal]])
+        held = dom.hold_verdicts([fine[i, ends[i][judged[i][1]]] for i in at_goal], params[at_goal],
+                                 models=[models[i] for i in at_goal])
         statuses = [status for status, _ in judged]
         for i, verdict in zip(at_goal, held):
             statuses[i] = verdict
-        scores, success, efforts = np.zeros(P), np.ones(P, bool), np.zeros(P)
-        for i in range(P * S):
-            c = reps[i]
-            end = ends[i][-1]
-            path, sens = fine[i, :end + 1], sensors[i, :end + 1]
-            status = statuses[i]
-            torque = float(np.sum(sens[:, judging.SENS_FINGER] ** 2) * dt)
-            effort = plans.effort(targets[c], durations[c], x0[plans.NQ + plans.NV:]) \
-                + self.finger_torque_weight * torque
-            margins = np.array([judging.goal_distance(path[-1], dom.goal) / tol.goal_tolerance,
-                                judging.tilt_deg(path).max() / tol.max_tilt,
-                                -sens[:, judging.SENS_MIN_DIST].min() / tol.max_penetration,
-                                np.linalg.norm(sens[:, judging.SENS_TABLE_FORCE], axis=1).max() / tol.max_table_force])
-            margins = np.nan_to_num(margins, nan=10.0, posinf=10.0)
-            ok = status == "goal" and valid[c]
-            penalty = self.margin_weight * np.sum(np.maximum(margins - 0.5, 0.0))
-            if not ok:
-                penalty += self.failure_penalty + np.sum(np.minimum(margins, 5.0))
-            scores[c] += (effort + penalty) / S
-            efforts[c] += effort / S
-            success[c] &= ok
-        return scores, success, efforts
+        scores, success, efforts, passed = np.zeros(P), np.ones(P, bool), np.zeros(P), np.zeros(P, int)
+        for i in range(P * N):
+            c, end = reps[i], ends[i][-1]
+            ok = statuses[i] == "goal" and valid[c]
+            effort, penalty = self._cost(fine[i, :end + 1], sensors[i, :end + 1], targets[c], durations[c], x0, ok)
+            if which[i] < S:  # undisturbed: the plan must succeed under every sample
+                scores[c] += (effort + penalty) / S
+                efforts[c] += effort / S
+                success[c] &= ok
+            else:  # a disturbance draw: its failures and margins count, its effort is noise
+                scores[c] += penalty / (N - S)
+                passed[c] += ok
+        return scores, success, efforts, passed
 
-    def _search(self, x0, family, samples, rng):
-        """CMA-ES over one family; every successful candidate seen, best score first."""
+    def _cost(self, path, sens, targets, durations, x0, ok) -> tuple[float, float]:
+        """(effort, penalty) of one executed plan: effort of the targets plus finger torque; slack
+        in every tolerance, plus the failure penalty with shaped terms where it failed."""
+        dom, tol = self.domain, self.domain.tol
+        torque = float(np.sum(sens[:, judging.SENS_FINGER] ** 2) * dom.hand.timestep)
+        effort = plans.effort(targets, durations, x0[plans.NQ + plans.NV:]) + self.finger_torque_weight * torque
+        margins = np.array([judging.goal_distance(path[-1], dom.goal) / tol.goal_tolerance,
+                            judging.tilt_deg(path).max() / tol.max_tilt,
+                            -sens[:, judging.SENS_MIN_DIST].min() / tol.max_penetration,
+                            np.linalg.norm(sens[:, judging.SENS_TABLE_FORCE], axis=1).max() / tol.max_table_force])
+        margins = np.nan_to_num(margins, nan=10.0, posinf=10.0)
+        penalty = self.margin_weight * np.sum(np.maximum(margins - 0.5, 0.0))
+        if not ok:
+            penalty += self.failure_penalty + np.sum(np.minimum(margins, 5.0))
+        return effort, float(penalty)
+
+    def _search(self, x0, family, samples, rng, draws=()):
+        """CMA-ES over one family; every successful candidate seen, those that also pass
+        `disturbance_pass` of the draws first, then best score first."""
         import cma
 
         scene = self.domain.scene(samples[0])
@@ -171,23 +244,24 @@ class ManipCMAOracle:
         es = cma.CMAEvolutionStrategy(start, self.sigma0, {
             "bounds": [0.0, 1.0], "popsize": self.popsize, "seed": int(rng.integers(1, 2 ** 31 - 1)),
             "verbose": -9, "maxiter": self.max_generations})
+        need = int(np.ceil(self.disturbance_pass * len(draws)))
         found, evaluations = [], 0
-        scores, success, efforts = self._score(x0, family, start[None], samples)  # the guess itself
-        evaluations += 1
-        if success[0]:
-            found.append((scores[0], efforts[0], start))
-        for generation in range(self.max_generations):
-            zs = np.array(es.ask())
-            scores, success, efforts = self._score(x0, family, zs, samples)
+        candidates = [start[None]]  # the guess itself, then CMA-ES's generations
+        for generation in range(-1, self.max_generations):
+            zs = candidates[0] if generation < 0 else np.array(es.ask())
+            scores, success, efforts, passed = self._score(x0, family, zs, samples, draws)
             evaluations += len(zs)
-            es.tell(list(zs), scores.tolist())
-            found += [(s, e, z) for s, e, z, ok in zip(scores, efforts, zs, success) if ok]
-            if found and generation + 1 >= self.min_generations:
+            if generation >= 0:
+                es.tell(list(zs), scores.tolist())
+            found += [(s, e, z, n >= need) for s, e, z, n, ok in zip(scores, efforts, zs, passed, success) if ok]
+            if generation < 0:
+                continue
+            if any(f[3] for f in found) and generation + 1 >= self.min_generations:
                 break
             if not found and generation + 1 >= self.give_up_generations:
                 break  # this family is hopeless here; the next one gets the time
-        found.sort(key=lambda f: f[0])
-        return found, evaluations, generation + 1
+        found.sort(key=lambda f: (not f[3], f[0]))
+        return [(s, e, z) for s, e, z, _ in found], evaluations, generation + 1
 
     def _verify(self, x0, family, z, samples, params_for_states, robust: bool):
         """Re-judge one plan under every sample; (targets, durations, knot states) or None."""
@@ -215,9 +289,10 @@ class ManipCMAOracle:
         robust = task.posterior_samples is not None
         # the reference the local controller tracks: the true alpha, or (robust) the sample mean
         reference = np.asarray(task.params, float) if not robust else samples.mean(axis=0)
+        draws = self.draws_for(x0, samples, rng)
         best, attempts = None, []
         for family in self.families:
-            found, evaluations, generations = self._search(x0, family, samples, rng)
+            found, evaluations, generations = self._search(x0, family, samples, rng, draws)
             attempt = {"family": family, "evaluations": evaluations, "generations": generations,
                        "successful_candidates": len(found)}
             attempts.append(attempt)
