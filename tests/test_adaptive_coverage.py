@@ -1,14 +1,13 @@
 """The adaptive coverage loop (algo.coverage=adaptive, toil/coverage.py): its stopping rule,
 the honesty of its certificate, its random streams, its config keys."""
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
+from conftest import run_script
 from toil.coverage import CERTIFY_STREAM, EXPLORE_STREAM, AdaptiveOptions, draw_fresh
 from toil.errors import ConfigError
 from toil.stats import clopper_pearson_lower
@@ -159,9 +158,8 @@ def test_validate_config_checks_the_adaptive_keys(override, key):
     ("algo.target_success=1.2", "algo.target_success"),
 ])
 def test_cli_bad_adaptive_keys_exit_2_in_one_line(tmp_path, override, key):
-    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "train.py"), f"hydra.run.dir={tmp_path}",
-                          "n_train=5", "algo.coverage=adaptive", override],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    res = run_script("train.py", f"hydra.run.dir={tmp_path}", "n_train=5", "algo.coverage=adaptive", override,
+                     timeout=300)
     assert res.returncode == 2, res.stderr[-2000:]
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and key in lines[0] and "Traceback" not in res.stderr

@@ -1,10 +1,8 @@
 import csv
 import json
-import subprocess
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from conftest import run_script
 
 
 def fake_run(root: Path, num: int, overrides: list[str], success: float, calls: int):
@@ -22,8 +20,9 @@ def test_seeds_are_pooled_per_configuration(tmp_path):
     fake_run(tmp_path, 1, ["learner=rf", "detector=mmd", "seed=1"], 0.5, 40)
     fake_run(tmp_path, 2, ["learner=mlp", "detector=mmd", "seed=0"], 0.25, 30)
     (tmp_path / "not_a_run").mkdir()
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "aggregate.py"), str(tmp_path)],
-                         capture_output=True, text=True, check=True).stdout
+    res = run_script("aggregate.py", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    out = res.stdout
     assert "detector=mmd learner=rf" in out and "0.75 ± 0.25" in out and "35.0 ± 5.0" in out
     rows = list(csv.DictReader(open(tmp_path / "summary.csv")))
     assert len(rows) == 2
@@ -33,6 +32,5 @@ def test_seeds_are_pooled_per_configuration(tmp_path):
 
 
 def test_an_empty_directory_is_a_clear_error(tmp_path):
-    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "aggregate.py"), str(tmp_path)],
-                         capture_output=True, text=True)
+    res = run_script("aggregate.py", str(tmp_path))
     assert res.returncode == 2 and "no run directories" in res.stderr

@@ -11,15 +11,13 @@ from __future__ import annotations
 
 import importlib.util
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-from conftest import CHECKER, HAS_HAND, ROOT, check, needs_hand
+from conftest import CHECKER, HAS_HAND, ROOT, check, needs_hand, run_script
 
 if HAS_HAND:
     from domains.manip.domain import ManipDomain
@@ -48,8 +46,7 @@ def tamper(run_dir: Path, out: Path, **changes) -> Path:
 def hand_run(tmp_path_factory):
     """experiment=manip_ci (3 training COMs, 3 test rollouts of at most 14 knots, short CMA-ES)."""
     run_dir = tmp_path_factory.mktemp("hand") / "run"
-    out = subprocess.run([sys.executable, "scripts/train.py", "experiment=manip_ci", f"hydra.run.dir={run_dir}"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+    out = run_script("train.py", "experiment=manip_ci", f"hydra.run.dir={run_dir}", timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     return run_dir
 

@@ -8,15 +8,13 @@ disturbed step and the checker's replay of a short disturbed rollout.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-from conftest import ROOT, check, needs_hand
+from conftest import ROOT, check, needs_hand, run_script
 from toil.controllers import ControllerSpec
 from toil.domain import Disturbance, RunTimeDisturbances
 from toil.errors import ConfigError
@@ -146,16 +144,14 @@ def test_bad_hand_disturbance_is_a_config_error(node, key):
 
 
 def test_bad_level_on_the_command_line_is_one_line_and_exit_2(tmp_path):
-    out = subprocess.run([sys.executable, "scripts/train.py", "domain.disturbance.level=-2",
-                          f"hydra.run.dir={tmp_path / 'run'}"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    out = run_script("train.py", "domain.disturbance.level=-2", f"hydra.run.dir={tmp_path / 'run'}", timeout=120)
     assert out.returncode == 2
     lines = [ln for ln in out.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and "domain.disturbance.level" in lines[0] and "-2" in lines[0], out.stderr
 
 
 def test_bad_robustness_option_is_one_line_and_exit_2():
-    out = subprocess.run([sys.executable, "scripts/robustness.py", "robustness.levels=[-1]"], cwd=ROOT,
-                         capture_output=True, text=True, timeout=60)
+    out = run_script("robustness.py", "robustness.levels=[-1]", timeout=60)
     assert out.returncode == 2 and "robustness.levels" in out.stderr and len(out.stderr.strip().splitlines()) == 1
 
 
@@ -328,10 +324,8 @@ def test_checker_replays_a_disturbed_hand_rollout(tmp_path):
 # -- robustness.py end to end ---------------------------------------------------------------------
 def test_robustness_end_to_end_tiny(tmp_path):
     run = tmp_path / "rob"
-    out = subprocess.run([sys.executable, "scripts/robustness.py", "n_train=2", "n_test=3", "n_val=2",
-                          "algo.max_passes=0", "robustness.levels=[0,1]", "robustness.n_online=1",
-                          "robustness.replan_every=10", f"hydra.run.dir={run}"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+    out = run_script("robustness.py", "n_train=2", "n_test=3", "n_val=2", "algo.max_passes=0", "robustness.levels=[0,1]",
+                     "robustness.n_online=1", "robustness.replan_every=10", f"hydra.run.dir={run}", timeout=600)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     rows = json.loads((run / "robustness.json").read_text())
     assert [(r["level"], r["method"]) for r in rows] == [(lv, m) for lv in (0.0, 1.0)

@@ -1,19 +1,15 @@
 """detector=ensemble (toil/detectors/ensemble.py): the members' disagreement as a coverage test."""
 
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 from sklearn.base import clone
 
+from conftest import run_script
 from toil.detectors import DETECTORS, EnsembleDisagreement, StackedEnsemble, detector_from_config
 from toil.detectors import ensemble as ensemble_module
 from toil.errors import ConfigError
 from toil.generator import ControllerSpec, FeatureScaler, SelectionRule, TrajectoryGenerator, build_local_controller
 
-ROOT = Path(__file__).resolve().parent.parent
 SMALL = dict(n_members=3, hidden=8, depth=2, max_iter=150)
 
 
@@ -126,8 +122,7 @@ def test_the_stateful_rules_use_it_too(airplane, small_trajectories):
 
 
 def train(*args):
-    return subprocess.run([sys.executable, str(ROOT / "scripts" / "train.py"), *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=900)
+    return run_script("train.py", *args, timeout=900)
 
 
 @pytest.mark.slow

@@ -15,6 +15,7 @@ pytest.importorskip("onnxruntime")
 
 from omegaconf import OmegaConf  # noqa: E402
 
+from conftest import run_script  # noqa: E402
 from toil.detectors import EnsembleDisagreement, KNNDistance  # noqa: E402
 from toil.evaluation import evaluate_generator, save_rollouts  # noqa: E402
 from toil.export import ExportError, build_model, export_onnx, onnx_session, parity, rollout_queries  # noqa: E402
@@ -23,7 +24,6 @@ from toil.generator import (ControllerSpec, FeatureScaler, SelectionRule, Trajec
 from toil.learners.forest import RandomForest  # noqa: E402
 from toil.learners.mlp import MLPEnsemble  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
 TOLERANCE = 1e-5
 SPECS = {"tvlqr": ControllerSpec("tvlqr", None, True),
          "tvlqr_no_feedback": ControllerSpec("tvlqr", None, False),
@@ -161,8 +161,7 @@ def run_dir_with(gen, tmp_path, overrides=()) -> Path:
 
 
 def export_cli(*args):
-    return subprocess.run([sys.executable, str(ROOT / "scripts" / "export.py"), *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=300)
+    return run_script("export.py", *args, timeout=300)
 
 
 def test_export_script_writes_the_file_and_checks_parity_on_the_run_rollouts(airplane, small_trajectories,

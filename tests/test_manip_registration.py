@@ -13,7 +13,6 @@ from domains.manip import plans  # noqa: E402
 from domains.manip.domain import ManipDomain  # noqa: E402
 from domains.manip.model import N_HAND, OBJ_POS, OBJ_QUAT  # noqa: E402
 from domains.manip.oracle import ManipCMAOracle  # noqa: E402
-from domains.manip.registration import quat_mul  # noqa: E402
 from toil.domain import Disturbance, StartRegistration, Task  # noqa: E402
 from toil.errors import ConfigError  # noqa: E402
 from toil.rollout import generator_policy, in_start_frame, plan_policy, registers_start, rollout  # noqa: E402
@@ -266,3 +265,19 @@ def test_robustness_refuses_a_registered_table_where_the_domain_cannot_register(
                      f"hydra.run.dir={tmp_path}/run")
     lines = [line for line in out.stderr.splitlines() if line.strip()]
     assert out.returncode == 2 and len(lines) == 1 and "nearest_registered" in lines[0], out.stderr
+
+
+def test_the_disturbance_experiment_builds_a_registering_domain_and_a_drawing_oracle():
+    from hydra import compose, initialize_config_dir
+
+    from toil.cli import CONF_DIR, build_domain, instantiate_checked
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=manip_disturbance"])
+        plain = compose("config", overrides=["domain=manip"])
+    dom = build_domain(cfg)
+    assert registers_start(dom) and dom.disturbance_level == 0.0  # the test level is the user's
+    oracle = instantiate_checked(cfg.oracle, domain=dom)
+    assert (oracle.disturbance_draws, oracle.disturbance_level, oracle.disturbance_pass, oracle.disturbance_start,
+            oracle.min_generations) == (8, 1.5, 0.75, False, 3)
+    assert "disturbance_draws" not in plain.oracle and not plain.domain.register_start
