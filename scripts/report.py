@@ -283,9 +283,13 @@ def robustness_headline(domain: str, setting: str, rows: list[dict]) -> str:
         return ""
     level = fallen[0]
     toil, table = cell[("toil", level)], cell[("nearest", level)]
+    registered = cell.get(("nearest_registered", level))
+    also = "" if registered is None else (
+        f"; the table's plan in the start's frame {rate(registered)}: TOIL is "
+        f"{verdict(toil, registered, 'it')}")
     return (f"- **Disturbances, {TITLES[domain]} {setting}**: at level {level:g} (the lowest above 0 where the "
             f"table is at most 0.6) TOIL {rate(toil)}, look-up table {rate(table)}: TOIL is "
-            f"{verdict(toil, table, 'the table')} (every level and online trajopt: docs/results.md).")
+            f"{verdict(toil, table, 'the table')}{also} (every level and online trajopt: docs/results.md).")
 
 
 def robustness_section(domain: str, setting: str, rows: list[dict]) -> list[str]:

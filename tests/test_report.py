@@ -113,6 +113,20 @@ def test_a_robustness_sweep_is_published_and_names_the_level_where_the_table_fal
     assert "| 1 | 0.75" in doc and "(TOIL 2/2 on these)" in doc and "every 5 steps" in doc
     block = report.headline_block(tmp_path / "results")
     assert "at level 1 (the lowest above 0 where the table is at most 0.6) TOIL 0.75" in block
+    assert "start's frame" not in block
+
+
+def test_the_registered_table_stands_beside_toil_in_the_headline_and_the_table(tmp_path):
+    rows = robustness_rows()
+    registered = {**next(r for r in rows if r["level"] == 1.0 and r["method"] == "nearest"),
+                  "method": "nearest_registered", "n_success": 3, "success_rate": 0.75, "p_vs_toil": 1.0}
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "robustness.json").write_text(json.dumps(rows + [registered]))
+    report.collect([run], tmp_path / "results")
+    block = report.headline_block(tmp_path / "results")
+    assert "the table's plan in the start's frame 0.75" in block and "TOIL is within noise of it" in block
+    assert "look-up table, in the start's frame" in report.results_markdown(tmp_path / "results")
 
 
 def scaling_rows():
