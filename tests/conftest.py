@@ -36,6 +36,13 @@ def run_script(script: str, *args, timeout: float = 900, cwd=ROOT) -> subprocess
                           capture_output=True, text=True, timeout=timeout)
 
 
+def one_error_line(out: subprocess.CompletedProcess) -> str:
+    """The one stderr line of a run refused for bad input (exit 2); fails on anything else."""
+    lines = [line for line in out.stderr.splitlines() if line.strip()]
+    assert out.returncode == 2 and len(lines) == 1, (out.returncode, out.stderr[-3000:])
+    return lines[0]
+
+
 def load_script(script: str):
     """scripts/<script> imported as a module (its `__main__` block not run), for its functions."""
     spec = importlib.util.spec_from_file_location(f"{Path(script).stem}_under_test", ROOT / "scripts" / script)

@@ -8,7 +8,7 @@ import pytest
 mujoco = pytest.importorskip("mujoco")
 pytest.importorskip("cma")
 
-from conftest import run_script  # noqa: E402
+from conftest import one_error_line, run_script  # noqa: E402
 from domains.manip import plans  # noqa: E402
 from domains.manip.domain import ManipDomain  # noqa: E402
 from domains.manip.model import N_HAND, OBJ_POS, OBJ_QUAT  # noqa: E402
@@ -60,8 +60,7 @@ def test_register_start_must_be_a_boolean(bad):
 def test_bad_register_start_on_the_command_line_is_one_line_and_exit_2(tmp_path):
     out = run_script("train.py", "domain=manip", "domain.register_start=maybe", f"hydra.run.dir={tmp_path}/run",
                      "n_train=1", "n_test=1")
-    lines = [line for line in out.stderr.splitlines() if line.strip()]
-    assert out.returncode == 2 and len(lines) == 1 and "domain.register_start" in lines[0], out.stderr
+    assert "domain.register_start" in one_error_line(out)
 
 
 def test_home_and_mid_episode_states_get_no_frame(domain):
@@ -256,15 +255,13 @@ def test_rollout_batch_equals_one_by_one_in_start_frames():
 def test_oracle_draw_options_on_the_command_line_are_one_line_and_exit_2(tmp_path):
     out = run_script("train.py", "domain=manip", "+oracle.disturbance_draws=-2", f"hydra.run.dir={tmp_path}/run",
                      "n_train=1", "n_test=1")
-    lines = [line for line in out.stderr.splitlines() if line.strip()]
-    assert out.returncode == 2 and len(lines) == 1 and "oracle.disturbance_draws" in lines[0], out.stderr
+    assert "oracle.disturbance_draws" in one_error_line(out)
 
 
 def test_robustness_refuses_a_registered_table_where_the_domain_cannot_register(tmp_path):
     out = run_script("robustness.py", "robustness.methods=[toil,nearest_registered]", "n_train=1", "n_test=1",
                      f"hydra.run.dir={tmp_path}/run")
-    lines = [line for line in out.stderr.splitlines() if line.strip()]
-    assert out.returncode == 2 and len(lines) == 1 and "nearest_registered" in lines[0], out.stderr
+    assert "nearest_registered" in one_error_line(out)
 
 
 def test_the_disturbance_experiment_builds_a_registering_domain_and_a_drawing_oracle():

@@ -86,7 +86,7 @@ class ManipDomain(HandDisturbances, HandStartRegistration):
         self.disturbance = HandDisturbanceConfig.from_config(disturbance)
         if not isinstance(register_start, bool):
             raise ConfigError("domain.register_start", register_start, "expected true or false")
-        self.register_start = register_start  # plans run in the goal frame of the cylinder's start (registration.py)
+        self.registers_start = register_start  # plans run in the goal frame of the cylinder's start (registration.py)
         self.bandwidth_candidates = self._validate_candidates(bandwidth_candidates)
         if not isinstance(fingertip_features, bool):
             raise ConfigError("domain.fingertip_features", fingertip_features, "expected true or false")

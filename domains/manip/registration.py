@@ -106,11 +106,7 @@ class GoalFrame:
 class HandStartRegistration:
     """The `StartRegistration` capability of `ManipDomain` (toil/domain.py)."""
 
-    register_start: bool
-
-    @property
-    def registers_start(self) -> bool:
-        return self.register_start
+    registers_start: bool  # domain.register_start
 
     def start_frame(self, start):
         """The goal frame of an episode start (the hand at home, its servo targets home, the
