@@ -30,6 +30,9 @@ from toil.compiled import CompiledPolicy, NotCompilable, RowKernels, find_hot_pa
 from toil.selection import BatchSelection, ReferenceSelection, Selection, SelectionMemory
 
 log = logging.getLogger("toil.generator")
+# `tuple.__new__(Selection, fields)` makes the same record as `Selection(*fields)` without the
+# Python frame of its generated constructor, which costs a tenth of a small library's step
+_new_tuple = tuple.__new__
 PATH_NAMES = ("compiled", "row_kernels", "reference")
 
 
@@ -146,8 +149,8 @@ class CompiledPath(ReferencePath):
     def act(self, state, condition, with_scores: bool = False, memory=None):
         if with_scores:
             return self._act_rows(state, condition, True, memory, None)
-        u, dt, k, covered, knot = self.policy.act(np.asarray(state, float), np.asarray(condition, float))
-        return u, dt, Selection(k, covered, knot, None)
+        u, dt, k, covered, knot = self.policy.act(state, condition)  # it makes them plain float vectors
+        return u, dt, _new_tuple(Selection, (k, covered, knot, None))
 
     def act_batch(self, X, C, memories=None):
         U, DT, index, covered, knots = self.policy.act_batch(X, C)

@@ -4,9 +4,9 @@ Algorithm 2 scores every controller against the query. With thousands of control
 of them cannot cover the query and cannot have the least score, and a lower bound on their
 scores that is cheaper than the scores shows it. The bound here uses every feature column:
 
-- The controllers are split recursively (balanced, at the median of the coordinate of widest
-  spread) by a signature of their plan: its knots in order, padded with the last, flattened.
-  Controllers in one node therefore have similar knots at the same knot position.
+- The controllers are split recursively (balanced, at the median along the principal direction
+  of their signatures) by a signature of their plan: its knots in order, padded with the last,
+  flattened. Controllers in one node therefore have similar knots at the same knot position.
 - Each node keeps, per knot position i, the box of its controllers' i-th knots (the knot
   envelope). For any controller k of the node, knot i of k lies in box i, so its kernel value
   exp(-gamma |q - x_i|^2) is at most exp(-gamma D_i^2) with D_i the distance from the query to
@@ -89,11 +89,19 @@ def outward_float32(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndar
     return lo32, hi32
 
 
-def signature_split(signature: np.ndarray, ids: np.ndarray) -> np.ndarray:
-    """`ids` sorted along the signature column of widest spread (the split is at the middle)."""
-    spread = signature[ids].max(axis=0) - signature[ids].min(axis=0)
-    col = int(np.argmax(spread))
-    return ids[np.argsort(signature[ids, col], kind="stable")]
+def signature_split(signature: np.ndarray, ids: np.ndarray, iterations: int = 8) -> np.ndarray:
+    """`ids` sorted along the principal direction of their signatures (the split is at the
+    middle). Plans vary together along many knot columns at once (a faster plan is ahead at
+    every knot), which one direction captures and no single column does, so both halves get
+    narrower envelopes at every position. The direction comes from power iteration started at
+    the columns' spreads (deterministic; a few iterations order the split well enough, and any
+    order keeps the search exact)."""
+    S = signature[ids] - signature[ids].mean(axis=0)
+    v = S.std(axis=0) + 1e-12
+    for _ in range(iterations):
+        v = S.T @ (S @ v)
+        v /= np.linalg.norm(v) + 1e-300
+    return ids[np.argsort(S @ v, kind="stable")]
 
 
 def build_selection_index(data: np.ndarray, sizes: np.ndarray, gram: np.ndarray, thresholds: np.ndarray,
