@@ -49,6 +49,8 @@ _SQUARED_SLACK = 1e-12
 # a kernel value exp(-x) with x >= _FAR is bounded by _EXP_FAR (>= exp(-_FAR)) without an exp
 _FAR = 30.0
 _EXP_FAR = math.exp(-_FAR) * (1.0 + 1e-9)
+# exp(-x) is exactly 0.0 in float64 for x at least this (it underflows below the least subnormal)
+_EXP_ZERO = 746.0
 # a warm-start leaf whose kernel-mean bound is at most this has every knot that far from the row
 _FAR_LEAF = 2.0 * _EXP_FAR
 
@@ -193,7 +195,9 @@ def _score(row, k, sel, buf):
         m = 0.0
         w = 1.0 / n
         for i in range(n):
-            m += math.exp(-gamma * _d2(row, data, k, i)) * w
+            x = gamma * _d2(row, data, k, i)
+            if x < _EXP_ZERO:  # beyond it exp(-x) is exactly 0.0 (and its slow path costs 4x)
+                m += math.exp(-x) * w
         v = 1.0 - 2.0 * m + gram[k]
         return math.sqrt(v) if v > 0.0 else 0.0
     kk = min(sel[N_NEIGHBORS], n)  # k-NN distance: the kk-th smallest squared distance
@@ -374,7 +378,7 @@ def _hull_bound(row, node, hull, terms, kind, gamma):
         g = max(hull[node, j, 0] - q, q - hull[node, j, 1], 0.0)
         s += g * g
     if kind == 0:
-        upper = math.exp(-gamma * s)
+        upper = math.exp(-gamma * s) if gamma * s < _EXP_ZERO else 0.0
         cover = 1.0 - 2.0 * upper + terms[node, 1] - _SQUARED_SLACK <= 0.0
         return _mmd_lower(upper, terms[node, 0]), upper, cover
     lb = math.sqrt(s) * (1.0 - 1e-9)
