@@ -31,7 +31,7 @@ from toil.selection import BatchSelection, ReferenceSelection, Selection, Select
 
 log = logging.getLogger("toil.generator")
 # `tuple.__new__(Selection, fields)` makes the same record as `Selection(*fields)` without the
-# Python frame of its generated constructor, which costs a tenth of a small library's step
+# Python frame of its generated constructor, a noticeable part of a small library's step
 _new_tuple = tuple.__new__
 PATH_NAMES = ("compiled", "row_kernels", "reference")
 
