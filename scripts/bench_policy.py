@@ -3,6 +3,7 @@
 
     python scripts/bench_policy.py [--out DIR] [--n-test 50] [--ks 10,50,200] [--batches 1,64,1024]
                                    [--scale-ks 10,50,200,1000,10000] [--rounds 5] [--only-scale]
+                                   [--instances dev|final]
 
 On the airplane (observable, default layout and seeds) it prints:
   1. per test trajectory, on the same test instances: the online oracle's solve time for each
@@ -20,7 +21,9 @@ On the airplane (observable, default layout and seeds) it prints:
      step (thread_time over each pass) and the load average, `--rounds` passes of each
      alternating, and the controls,
      controller, coverage and knot of the two checked equal on every measured step
-     (DIR/bench_policy_scale.json; --only-scale runs this section alone).
+     (DIR/bench_policy_scale.json; --only-scale runs this section alone; with --instances final
+     the states are those of the final test tasks, and `python scripts/report.py collect DIR`
+     publishes the file).
      The large libraries are real plans: 10,000 tasks (`default_rng([seed, 7])`, speeds uniform
      over the domain's range) each solved by the warm-started oracle (`oracle=casadi_warm`,
      the same NLP and verification as the cold one, started from the nearest solution it has
@@ -174,7 +177,7 @@ def scale_section(args, cfg, domain, test_tasks) -> list:
             # each step's fastest pass: what the step costs without the other processes of a
             # shared machine (a preemption seldom hits the same step in every pass)
             fastest = np.min(np.vstack(wall[m]), axis=0)
-            row = {"domain": domain.name, "setting": cfg.setting.name,
+            row = {"command": args.command, "domain": domain.name, "setting": cfg.setting.name,
                    "test_seed": int(cfg.test_seed), "K": len(gen), "path": f"compiled/{m}",
                    "p50_us": pct(v, 50), "mean_us": float(v.mean()), "p99_us": pct(v, 99),
                    "p50_fastest_pass_us": pct(fastest, 50), "p99_fastest_pass_us": pct(fastest, 99),
@@ -346,12 +349,16 @@ def main(argv=None) -> int:
     parser.add_argument("--rounds", type=int, default=5, help="alternating passes per selection method (section 5)")
     parser.add_argument("--steps", type=int, default=1000, help="visited states timed per pass (section 5)")
     parser.add_argument("--only-scale", action="store_true", help="run section 5 alone")
+    parser.add_argument("--instances", choices=["dev", "final"], default="dev",
+                        help="the test tasks whose visited states are timed (docs/protocol.md); the "
+                             "test count stays --n-test")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     from toil.cli import build_domain, instantiate_checked, make_tasks
     from toil.rollout import generator_policy, rollout
 
-    cfg = compose_config([f"n_test={args.n_test}"])
+    args.command = " ".join(["python scripts/bench_policy.py", *(argv if argv is not None else sys.argv[1:])])
+    cfg = compose_config([f"instances={args.instances}", f"n_test={args.n_test}"])
     domain = build_domain(cfg)
     cold = instantiate_checked(cfg.oracle, domain=domain)
     train_tasks, _, test_tasks = make_tasks(domain, cfg)

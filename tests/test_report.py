@@ -156,3 +156,22 @@ def test_a_scaling_sweep_is_published_with_the_largest_k_in_the_headline(tmp_pat
     block = report.headline_block(tmp_path / "results")
     assert "with k = 3 (speed, gain, wind_x) TOIL 0.75" in block and "4.0x its 5 at k = 1" in block
     assert "look-up table with the same 20 calls 0.25" in block
+
+
+def test_a_selection_at_scale_bench_is_published_per_k(tmp_path):
+    def row(K, method, p99, same=True):
+        return {"command": "python scripts/bench_policy.py --only-scale --instances final", "domain": "airplane",
+                "setting": "observable", "test_seed": 1000, "K": K, "path": f"compiled/{method}", "p50_us": 9.0,
+                "mean_us": 10.5, "p99_us": p99, "p50_fastest_pass_us": 8.0, "p99_fastest_pass_us": p99 - 4.0,
+                "cpu_mean_us": 11.0, "n_steps": 1000, "passes": 5, "uncovered_steps": 3,
+                "same_controls_as_brute_force": same, "load_average_1min": 0.9}
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "bench_policy_scale.json").write_text(json.dumps([row(1000, "brute_force", 98.0), row(1000, "indexed", 19.5),
+                                                             row(10000, "brute_force", 963.7), row(10000, "indexed", 24.5)]))
+    (dst,) = report.collect([run], tmp_path / "results")
+    assert dst.name == "bench_policy_scale-airplane-observable.json"
+    doc = report.results_markdown(tmp_path / "results")
+    assert "## Selection at scale" in doc and "--instances final" in doc
+    assert "| 10,000 | indexed | 9.0 | 10.5 | 24.5 | 20.5 | 11.0 | yes | 0.9 |" in doc
+    assert doc.index("| 1,000 | brute_force") < doc.index("| 10,000 | indexed")
