@@ -300,3 +300,24 @@ def test_cached_dispatch_kernels_never_swap_bodies(tmp_path):
         done = subprocess.run([sys.executable, "-c", _CACHE_CHILD, first], env=env, capture_output=True,
                               text=True, timeout=600)
         assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_the_prefetch_hint_compiles_and_changes_nothing():
+    """`_prefetch` (llvm.prefetch, used by the index search) builds on this llvmlite and is only a
+    hint: the data it names reads back the same, whatever range it is given."""
+    from numba import njit
+
+    from toil.compiled import _prefetch
+
+    @njit
+    def prefetched_sum(a, start, nbytes):
+        _prefetch(a, start, nbytes)
+        s = 0.0
+        for v in a.ravel():
+            s += v
+        return s
+
+    a = np.arange(300.0).reshape(10, 30)
+    expected = float(np.sum(a))
+    for start, nbytes in ((0, a.nbytes), (3 * a.strides[0], a.strides[0]), (a.nbytes - 8, 8), (0, 0)):
+        assert prefetched_sum(a, start, nbytes) == expected

@@ -24,7 +24,11 @@ table tuple, and numba compiles one specialization per kind (`_predict_into`).
 The per-step call (`CompiledPolicy.act`) goes further: even on its C fast path the dispatcher
 checks the type of every array in the tuples at every call, so the four tuples travel in one
 `StepTables` (a structref, one pointer) and the step calls its compiled specialization directly
-(`_direct`), with inputs made the exact vectors it was compiled for.
+(`_direct`), with inputs made the exact vectors it was compiled for. Inside the step the
+helpers are inlined (`inline="always"`): a call between compiled functions passes each array as
+a struct by value and counts its references, which cost more than a bound over a node's hull.
+The index search also asks the CPU to fetch a node's boxes when it enters the heap and a leaf's
+knots before they are scored (`_prefetch`), since a new task's first step finds them out of cache.
 """
 
 from __future__ import annotations
@@ -35,7 +39,9 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, typeof, types
 from numba.experimental import structref
-from numba.extending import overload
+from llvmlite import ir
+from numba.core import cgutils
+from numba.extending import intrinsic, overload
 
 from toil.domain import ControlBox, FeatureRowKernel, HotPath
 from toil.selection_index import INDEX_MIN_CONTROLLERS, build_selection_index
@@ -167,8 +173,29 @@ def _direct(dispatcher, *args):
     return dispatcher.compile(tuple(typeof(a) for a in args))
 
 
+@intrinsic
+def _prefetch(typingctx, arr, start, nbytes):
+    """Ask the CPU to fetch the cache lines of `arr`'s bytes [start, start + nbytes) (from its data
+    pointer) ahead of their use; a hint only: it changes no value and never faults."""
+    if not isinstance(arr, types.Array):
+        return None
+    sig = types.void(arr, types.intp, types.intp)
+
+    def codegen(context, builder, signature, args):
+        data = builder.bitcast(context.make_array(signature.args[0])(context, builder, args[0]).data, cgutils.voidptr_t)
+        i32 = ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [cgutils.voidptr_t, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch." + cgutils.voidptr_t.intrinsic_name)
+        start, nbytes = args[1], args[2]
+        with cgutils.for_range_slice(builder, start, builder.add(start, nbytes), ir.Constant(start.type, 64)) as (off, _):
+            # read access, high temporal locality, data cache
+            builder.call(fn, [builder.gep(data, [off]), ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+    return sig, codegen
+
+
 # -- kernels ------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _feature_row(x, c, feat, row):
     dx = x.shape[0]
     for i in range(dx):
@@ -177,7 +204,7 @@ def _feature_row(x, c, feat, row):
         row[dx + i] = (c[i] - feat[0, dx + i]) / feat[1, dx + i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _d2(row, data, k, i):
     s = 0.0
     for j in range(row.shape[0]):
@@ -186,7 +213,7 @@ def _d2(row, data, k, i):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _score(row, k, sel, buf):
     data, sizes, gram = sel[DATA], sel[SIZES], sel[GRAM]
     n = sizes[k]
@@ -229,7 +256,7 @@ def _lower_bound(row, k, sel):
     return lb - 1e-9 * (1.0 + lb)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _select(row, sel):
     thr, sizes = sel[THRESHOLDS], sel[SIZES]
     K = sizes.shape[0]
@@ -256,7 +283,7 @@ def _select(row, sel):
     return k_best, False
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _nearest_knot(row, k, sel):
     data = sel[DATA]
     best, j = np.inf, 0
@@ -268,7 +295,7 @@ def _nearest_knot(row, k, sel):
 
 
 # -- the indexed selection (toil/selection_index.py builds the tree) --------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _heap_push(keys, items, n, key, node, upper, cover):
     """Push onto the binary min-heap of `keys` (capacity,) and `items` (capacity, 3): node,
     upper bound, may cover; a full heap is doubled. (keys, items, new size)."""
@@ -289,7 +316,7 @@ def _heap_push(keys, items, n, key, node, upper, cover):
     return keys, items, n + 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _heap_pop(keys, items, n):
     """(key, node, upper bound, may cover, new size) of the least key."""
     key, node, upper, cover = keys[0], int(items[0, 0]), items[0, 1], items[0, 2] > 0.5
@@ -312,7 +339,7 @@ def _heap_pop(keys, items, n):
     return key, node, upper, cover, n
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _box_d2(row, node, n, boxes, out):
     """out[i] = squared distance from the row to the box of knot position i < n of a node
     (float32 corners rounded outward when the index was built: never farther than the knots)."""
@@ -326,7 +353,7 @@ def _box_d2(row, node, n, boxes, out):
             out[i] += g * g
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _node_bound(row, node, nodes, boxes, terms, kind, gamma, n_neighbors, buf):
     """(lower bound on a score in the node, its kernel-mean upper bound (MMD; 0 for k-NN),
     whether some controller of the node may cover the row)."""
@@ -366,7 +393,7 @@ def _node_bound(row, node, nodes, boxes, terms, kind, gamma, n_neighbors, buf):
     return lb, 0.0, lb <= terms[node, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _hull_bound(row, node, hull, terms, kind, gamma):
     """`_node_bound` from the node's hull (the box of all its knots, one per column): every knot is
     at least that far from the row, so a bound as valid as the node's own and cheaper (one
@@ -385,7 +412,7 @@ def _hull_bound(row, node, hull, terms, kind, gamma):
     return lb, 0.0, lb <= terms[node, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _push_lazily(row, node, hull, terms, kind, gamma, found, keys, items, n):
     """Push the node keyed by its hull's bound, as `-node - 1` (its own bound is computed when it
     is popped, so a node the search never reaches costs one hull bound), unless that bound rules
@@ -396,13 +423,13 @@ def _push_lazily(row, node, hull, terms, kind, gamma, found, keys, items, n):
     return keys, items, n
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _mmd_lower(upper, gram):
     v = 1.0 - 2.0 * upper + gram - _SQUARED_SLACK
     return (math.sqrt(v) if v > 0.0 else 0.0) * (1.0 - 1e-9)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _score_leaf(row, node, key, upper, sel, nodes, order, buf, found):
     """Score the leaf's controllers that its bound does not rule out; `found` (5,) holds the
     search's least covering score, its position in `order`, the least score, its position, and
@@ -412,6 +439,9 @@ def _score_leaf(row, node, key, upper, sel, nodes, order, buf, found):
     best_cov, best = found[0], found[2]
     k_cov = order[int(found[1])] if found[4] > 0.5 else -1
     k_best = order[int(found[3])] if found[3] >= 0.0 else -1
+    data = sel[DATA]
+    for p in range(nodes[node, 0], nodes[node, 1]):  # the members' knots, all in flight at once
+        _prefetch(data, order[p] * data.strides[0], data.strides[0])
     for p in range(nodes[node, 0], nodes[node, 1]):
         k = order[p]
         lb_k = _mmd_lower(upper, gram[k]) if kind == 0 else key
@@ -427,7 +457,7 @@ def _score_leaf(row, node, key, upper, sel, nodes, order, buf, found):
             found[0], found[1], found[4] = s, p, 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _select_indexed(row, sel, idx):
     """`_select` by best-first search over the tree: the same (k, covered), ties included.
 
@@ -472,7 +502,10 @@ def _select_indexed(row, sel, idx):
     for a in range(depth - 1, -1, -1):
         parent = path[a]
         sibling = nodes[parent, 2] if nodes[parent, 3] == child else nodes[parent, 3]
+        n0 = n
         keys, items, n = _push_lazily(row, sibling, hull, terms, kind, gamma, found, keys, items, n)
+        if n > n0:
+            _prefetch(boxes, sibling * boxes.strides[0], boxes.strides[0])
         child = parent
     while n > 0:
         key, code, upper, node_covers, n = _heap_pop(keys, items, n)
@@ -496,7 +529,10 @@ def _select_indexed(row, sel, idx):
             _score_leaf(row, code, key, upper, sel, nodes, order, buf, found)
             continue
         for child in (left, nodes[code, 3]):
+            n0 = n
             keys, items, n = _push_lazily(row, child, hull, terms, kind, gamma, found, keys, items, n)
+            if n > n0:  # in the heap: its boxes will be read when it comes out
+                _prefetch(boxes, child * boxes.strides[0], boxes.strides[0])
     covered = found[4] > 0.5
     p = int(found[1]) if covered else int(found[3])
     state[0] = p
@@ -561,7 +597,7 @@ def _select_any_kind(row, sel, idx):
     return select_by_index
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _feedback_and_clip(x, c, k, j, w, ctl):
     dx, du = x.shape[0], w.shape[0] - 1
     if ctl[HAS_GAINS] == 1:  # u = w - K_j [x - x_j; c - c*]
@@ -598,7 +634,7 @@ def _feedback_and_clip(x, c, k, j, w, ctl):
     return u, dt
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _forest_predict(row, k, reg, w):
     nodes, value, depth = reg  # ForestTables
     T, n_out = nodes.shape[1], value.shape[3]
@@ -716,14 +752,14 @@ def _rule_feed_forward_kind(q, k, reg, n_out, box):
     return clipped_feed_forward
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _feed_forward(row, k, j, ctl, reg):
     w = ctl[FF][k, j].copy()  # the plan's own [u, dt] unless a regressor replaces it
     _predict_into(row, k, reg, w)
     return w
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _act_row(x, c, sel, ctl, reg, idx):
     row = np.empty(sel[FEAT].shape[1])
     _feature_row(x, c, sel[FEAT], row)
