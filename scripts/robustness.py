@@ -32,7 +32,6 @@ scripts/check_rollouts.py re-checks.
 """
 
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -132,7 +131,7 @@ def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str) -> lis
     from toil.evaluation import save_json, save_rollouts
     from toil.generator import TrajectoryGenerator
     from toil.progress import Progress, emit
-    from toil.rollout import disturb_tasks, generator_policy, in_start_frame, plan_policy, rollout, start_state
+    from toil.rollout import disturb_tasks, generator_policy, in_start_frame, rollout
 
     overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith("domain.disturbance.level=")]
     at_level = [*overrides, "domain.disturbance.level=0.0"]
@@ -210,15 +209,8 @@ def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str) -> lis
         for method in ("nearest", "nearest_registered"):
             if method not in methods:
                 continue
-            runs = []
-            for t in tasks:
-                t1 = time.perf_counter()
-                frame = domain.start_frame(start_state(domain, t)) if method == "nearest_registered" else None
-                plan = library.plan_for(t.condition if frame is None else frame.plan_condition(t.condition))
-                lookup = time.perf_counter() - t1
-                policy = plan_policy(plan.controls, plan.durations)
-                r = rollout(domain, in_start_frame(domain, policy) if method == "nearest_registered" else policy, t, H)
-                runs.append(type(r)(**{**r.__dict__, "control_time_s": r.control_time_s + lookup}))
+            runs = [rollout(domain, in_start_frame(domain, library.policy()) if method == "nearest_registered"
+                            else library.policy(), t, H) for t in tasks]
             record(method, runs, {"policy_path": "lookup_table"})
         for method in ("trajopt", "mpc"):
             if method not in methods or level not in online_levels:

@@ -25,6 +25,19 @@ def test_nearest_picks_the_plan_with_the_nearest_condition():
     assert policy.plan_for(np.array([100.0])).condition[0] == 20.0
 
 
+
+def test_the_tables_policy_looks_up_at_step_0_and_replays_that_plan():
+    plans = [Trajectory(np.zeros((3, 4)), np.full((2, 1), v), np.array([0.1, 0.2]), np.array([v, 1.0]), np.array([v]))
+             for v in (5.0, 10.0, 20.0)]
+    policy = NearestPlanPolicy(plans).policy()
+    x = np.zeros(4)
+    u, dt, _ = policy(x, np.array([11.0]), 0)
+    assert u[0] == 10.0 and dt == 0.1
+    u, dt, _ = policy(x, np.array([100.0]), 1)  # later steps replay the plan chosen at step 0
+    assert u[0] == 10.0 and dt == 0.2
+    assert policy(x, np.array([11.0]), 2)[0] is None  # past the plan's end: nothing to apply
+    assert policy(x, np.array([100.0]), 0)[0][0] == 20.0  # a new episode looks up again
+
 def test_supervised_makes_only_the_initial_oracle_calls(tmp_path):
     res = run("train.py", f"hydra.run.dir={tmp_path}", "algo=supervised", "n_train=3", "n_test=2", "n_val=2")
     assert res.returncode == 0, res.stderr[-3000:]

@@ -11,7 +11,7 @@ import numpy as np
 
 from toil.algorithms.supervised import initial_trajectories
 from toil.progress import Progress
-from toil.rollout import plan_policy, rollout
+from toil.rollout import Policy, plan_policy, rollout
 
 
 class NearestPlanPolicy:
@@ -25,6 +25,20 @@ class NearestPlanPolicy:
         d = np.sum(((np.asarray(condition) - self.mean) / self.scale - self.conds) ** 2, axis=1)
         return self.trajectories[int(np.argmin(d))]
 
+    def policy(self) -> Policy:
+        """The table as a policy: at step 0 the plan nearest the condition it is given, then that
+        plan open loop. The look-up is inside the policy call, so a rollout times it as generation
+        (its whole cost); in a start's frame (`in_start_frame`) it looks up the frame's condition."""
+        replay = None
+
+        def table(state, condition, step):
+            nonlocal replay
+            if step == 0:
+                plan = self.plan_for(condition)
+                replay = plan_policy(plan.controls, plan.durations)
+            return replay(state, condition, step)
+        return table
+
 
 def run(ctx):
     t0 = time.perf_counter()
@@ -34,9 +48,5 @@ def run(ctx):
                "n_controllers": len(library.trajectories), "policy_path": "lookup_table"}
     rollouts = []
     for task in Progress("evaluation rollouts", total=len(ctx.test_tasks)).iterate(ctx.test_tasks):
-        t1 = time.perf_counter()
-        plan = library.plan_for(task.condition)  # the look-up is the whole generation cost
-        lookup = time.perf_counter() - t1
-        r = rollout(ctx.domain, plan_policy(plan.controls, plan.durations), task, ctx.cfg.max_steps)
-        rollouts.append(type(r)(**{**r.__dict__, "control_time_s": r.control_time_s + lookup}))
+        rollouts.append(rollout(ctx.domain, library.policy(), task, ctx.cfg.max_steps))
     return rollouts, metrics, None
