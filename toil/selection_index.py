@@ -47,9 +47,11 @@ from typing import NamedTuple
 import numpy as np
 
 # Below this many controllers the brute-force selection (with its condition-column pruning)
-# is kept: where the index first paid in median and CPU time per step, measured with
-# `scripts/bench_policy.py --only-scale` (its section 5 docstring names the library) on the
-# observable setting's development instances (test_seed=1); at 50 it cost more.
+# is kept. The index pays per step from about 50 (`scripts/bench_policy.py --only-scale
+# --scale-ks 20,30,50,100,200`, its section 5 docstring names the library; the observable
+# setting's development instances, test_seed=1), but a saving of a few µs a step there does not
+# repay compiling its own specialization of the step, which a process does for the first library
+# this large (then it is cached); from here on the brute force costs several times the index.
 INDEX_MIN_CONTROLLERS = 200
 LEAF_SIZE = 4  # controllers per leaf: a leaf's bound is shared, then each member is scored
 
