@@ -37,10 +37,10 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, typeof, types
-from numba.experimental import structref
 from llvmlite import ir
+from numba import njit, typeof, types
 from numba.core import cgutils
+from numba.experimental import structref
 from numba.extending import intrinsic, overload
 
 from toil.domain import ControlBox, FeatureRowKernel, HotPath
