@@ -100,6 +100,7 @@ def main(argv=None):
     import torch
     from hydra.utils import instantiate
 
+    from toil.benchmarking import machine_description
     from toil.cli import build_domain, make_tasks
     from toil.generator import TrajectoryGenerator
 
@@ -126,7 +127,7 @@ def main(argv=None):
               **stats_of("oracle", solve), **stats_of("lookup", lookup),
               "fast_equals_reference": bool(same), "fast_reference_max_control_difference": difference, "success": int(sum(r.success for r in rollouts)),
               "speedup_mean": float(solve.mean() / fast.mean()),
-              "speedup_median": float(np.median(solve) / np.median(fast))}
+              "speedup_median": float(np.median(solve) / np.median(fast)), **machine_description()}
     threads = "" if oracle_threads is None else f", the oracle's simulator on {oracle_threads} thread(s)"
     print(f"`{command}` ({domain.name}, {cfg.setting.name}, test_seed {cfg.test_seed}: {len(test)} instances x "
           f"{args.passes} pass(es) on every side; the generator on one thread{threads})\n")

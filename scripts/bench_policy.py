@@ -133,6 +133,7 @@ def library_generator(cache: Path, domain, trajectories, spec):
 
 def scale_section(args, cfg, domain, test_tasks) -> list:
     """Brute-force vs indexed selection on the same visited states, alternating passes."""
+    from toil.benchmarking import machine_description
     from toil.policy_paths import CompiledPath
 
     ks = [int(k) for k in args.scale_ks.split(",")]
@@ -186,7 +187,7 @@ def scale_section(args, cfg, domain, test_tasks) -> list:
                    "passes": args.rounds, "uncovered_steps": uncovered, "same_controls_as_brute_force": bool(same),
                    "default_selection": policy.selection_method,
                    # the machine is shared: the 1-minute load average beside the times
-                   "load_average_1min": float(os.getloadavg()[0])}
+                   "load_average_1min": float(os.getloadavg()[0]), **machine_description()}
             rows.append(row)
             print(f"| {row['K']} | {m} | {row['p50_us']:.1f} | {row['mean_us']:.1f} | {row['p99_us']:.1f} "
                   f"| {row['p99_fastest_pass_us']:.1f} | {row['cpu_mean_us']:.1f} | {len(X)} | {uncovered} | {'yes' if same else 'NO'} "

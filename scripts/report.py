@@ -365,7 +365,7 @@ def generation_section(domain: str, setting: str, g: dict) -> list[str]:
     return [f"### {TITLES[domain]}, {setting}: generation time against the online oracle", "",
             f"`{g.get('command', 'python scripts/bench_generation.py')}`", "",
             f"The same {g['n_instances']} instances and {g['passes']} pass(es) on every side (oracle, generator, look-up table); the generator on "
-            "one thread.", "",
+            f"one thread{measured_on(g)}.", "",
             "| what | mean | median | speed-up (mean / median) |", "|---|---|---|---|",
             f"| online oracle | {g['oracle_mean_s'] * 1e3:.1f} ms | {g['oracle_median_s'] * 1e3:.1f} ms | 1x |",
             f"| TOIL, fast path | {g['generation_fast_mean_s'] * 1e3:.3f} ms | {g['generation_fast_median_s'] * 1e3:.3f} ms "
@@ -379,6 +379,13 @@ def generation_section(domain: str, setting: str, g: dict) -> list[str]:
             "", f"Fast path equals the reference path on every trajectory: {g['fast_equals_reference']}.", ""]
 
 
+def measured_on(row: dict) -> str:
+    """', measured on <CPU>, <n> logical CPUs' where the row says (rows before it did not)."""
+    if "cpu_model" not in row:
+        return ""
+    return f", measured on {row['cpu_model']}, {row['logical_cpus']} logical CPUs"
+
+
 def selection_scale_section(domain: str, setting: str, rows: list[dict]) -> list[str]:
     """Per-step latency of the compiled step, brute-force against indexed selection, per K."""
     r0 = rows[0]
@@ -386,7 +393,8 @@ def selection_scale_section(domain: str, setting: str, rows: list[dict]) -> list
              f"`{r0.get('command', 'python scripts/bench_policy.py --only-scale')}`", "",
              f"The compiled step on the {r0['n_steps']} states the test rollouts visited, one thread, "
              f"{r0['passes']} passes of each selection alternating; p99 over every pass, and over each step's "
-             "fastest pass (which leaves out most preemptions of the shared machine). µs per step.", "",
+             "fastest pass (which leaves out most preemptions of the shared machine). µs per step"
+             f"{measured_on(r0)}.", "",
              "| K | selection | median | mean | p99 | p99, fastest pass | CPU mean | same controls as brute force | load |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: (r["K"], r["path"])):
@@ -402,7 +410,8 @@ def results_markdown(results: Path) -> str:
              "script named in its command; `python scripts/report.py collect RUN_DIR` publishes one). Every "
              "number is measured on the final instances of docs/protocol.md, which no choice was tuned on. "
              "Success rates carry their Wilson 95% interval; comparisons an exact two-sided McNemar test on the "
-             "paired instances. Timings were measured on the 2-core CPU machine the project is developed on.",
+             "paired instances. Timings were measured on the 2-core CPU machine the project is developed on, a "
+             "shared VM whose host can change: a timing table names the CPU where its rows record it.",
              "", "## Headlines", "", *headline_block(results).splitlines()[4:-2], ""]
     sections = (("Benchmarks: every algorithm on the same instances", "benchmark", benchmark_section),
                 ("Adaptive coverage: the certified bound against the final instances", "adaptive", adaptive_section),

@@ -281,6 +281,7 @@ def test_tiny_train_run_end_to_end(tmp_path):
     assert bench["fast_equals_reference"] and bench["success"] == int(rollouts["success"][:2].sum())
     assert bench["oracle_mean_s"] > bench["generation_fast_mean_s"] > 0
     assert bench["n_instances"] == 2 and bench["passes"] == 1 and bench["lookup_mean_s"] > 0
+    assert bench["cpu_model"] and bench["logical_cpus"] >= 1  # the machine the timings are from
 
 
 def test_oracle_plan_does_not_depend_on_earlier_solves():

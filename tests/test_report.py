@@ -175,3 +175,19 @@ def test_a_selection_at_scale_bench_is_published_per_k(tmp_path):
     assert "## Selection at scale" in doc and "--instances final" in doc
     assert "| 10,000 | indexed | 9.0 | 10.5 | 24.5 | 20.5 | 11.0 | yes | 0.9 |" in doc
     assert doc.index("| 1,000 | brute_force") < doc.index("| 10,000 | indexed")
+
+
+def test_a_timing_table_names_the_cpu_its_rows_were_measured_on(tmp_path):
+    from toil.benchmarking import machine_description
+
+    machine = machine_description()
+    assert machine["cpu_model"] and machine["logical_cpus"] >= 1
+    row = {"command": "python scripts/bench_policy.py --only-scale --instances final", "domain": "airplane",
+           "setting": "observable", "test_seed": 1000, "K": 1000, "path": "compiled/indexed", "p50_us": 9.0,
+           "mean_us": 10.5, "p99_us": 19.0, "p50_fastest_pass_us": 8.0, "p99_fastest_pass_us": 15.0,
+           "cpu_mean_us": 11.0, "n_steps": 1000, "passes": 5, "uncovered_steps": 3,
+           "same_controls_as_brute_force": True, "load_average_1min": 0.9}
+    older = "\n".join(report.selection_scale_section("airplane", "observable", [row]))
+    assert "measured on" not in older  # rows written before the field: no claim about their machine
+    newer = "\n".join(report.selection_scale_section("airplane", "observable", [{**row, **machine}]))
+    assert f"measured on {machine['cpu_model']}, {machine['logical_cpus']} logical CPUs" in newer

@@ -11,6 +11,8 @@ trajectory.
 
 from __future__ import annotations
 
+import os
+import platform
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -21,6 +23,22 @@ from omegaconf import OmegaConf
 
 from toil.errors import ConfigError
 from toil.stats import format_p, format_rate, mcnemar_exact, wilson_interval
+
+
+def machine_description() -> dict:
+    """The machine a timing was measured on (`cpu_model`, `logical_cpus`), for the timing rows:
+    the project's machine is a shared VM whose host can change between sessions, and timings
+    from two hosts do not compare. On Linux the model name carries the CPU's family and model
+    numbers, as a VM's model name may be only the vendor's brand."""
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            fields = dict(line.split(":", 1) for line in f.read().split("\n\n")[0].splitlines() if ":" in line)
+        fields = {k.strip(): v.strip() for k, v in fields.items()}
+        model = f"{fields['model name']} (family {fields['cpu family']}, model {fields['model']})"
+    except (OSError, KeyError):
+        pass  # not Linux (or no such fields): the platform's own name
+    return {"cpu_model": model, "logical_cpus": os.cpu_count() or 0}
 
 
 @dataclass(frozen=True)
