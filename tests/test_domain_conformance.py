@@ -372,16 +372,33 @@ def check_StartRegistration(domain):
     rng = np.random.default_rng(3)
     task = domain.sample_tasks(1, rng)[0]
     start = domain.at_disturbance_level(1.0).draw_disturbance(np.random.default_rng(7), 2).start
-    frame = domain.start_frame(start)
+    check_frame(domain, domain.start_frame(start), start, task, rng)
+
+
+def check_frame(domain, frame, state, task, rng):
+    """A plan frame (`start_frame`'s, `restart_frame`'s) or None: it maps the state and the
+    condition to arrays of their shapes, and its controls are ones the domain accepts."""
     if frame is None:
         return
-    seen = frame.to_plan(start)  # a StartFrame
-    assert seen.shape == start.shape and np.all(np.isfinite(seen))
+    seen = frame.to_plan(state)
+    assert seen.shape == state.shape and np.all(np.isfinite(seen))
     condition = np.asarray(task.condition, float)
     assert np.shape(frame.plan_condition(condition)) == condition.shape
     u, dt = probe_control(domain, rng)
     executed = frame.from_plan(u)
-    assert executed.shape == u.shape and domain.step(start, executed, dt, task.params).status != "invalid"
+    assert executed.shape == u.shape and domain.step(state, executed, dt, task.params).status != "invalid"
+
+
+def check_RestartRegistration(domain):
+    if not isinstance(domain, seam.RunTimeDisturbances):
+        return
+    rng = np.random.default_rng(4)
+    task = domain.sample_tasks(1, rng)[0]
+    one = domain.at_disturbance_level(1.0)
+    state, start = (one.draw_disturbance(np.random.default_rng(s), 2).start for s in (8, 9))
+    assert domain.restart_frame(state, state) is None or np.allclose(
+        domain.restart_frame(state, state).to_plan(state), state, atol=1e-9)  # a state is its own start
+    check_frame(domain, domain.restart_frame(state, start), state, task, rng)
 
 
 @pytest.mark.parametrize("name, capability", offered(DOMAIN_CAPABILITIES))

@@ -145,6 +145,8 @@ def test_generator_policy_registers_only_where_the_domain_says(domain):
         class rule:
             stateful = False
 
+        recovery = ()  # no recovery plans (toil/recovery.py)
+
         def __init__(self, dom, targets, durations):
             self.domain, self.targets, self.durations = dom, targets, durations
             self.seen = []

@@ -51,8 +51,13 @@ class Variant:
 
 
 def split_algo_overrides(overrides: list[str], algo_keys) -> list[str]:
-    """`algo.KEY=VALUE` applies to the algorithms that have KEY (e.g. algo.iterations: DAgger only)."""
-    return [o for o in overrides if o.startswith("algo.") and o.split("=", 1)[0][5:] in algo_keys]
+    """`algo.KEY=VALUE` applies to the algorithms that have KEY (e.g. algo.iterations: DAgger only),
+    a nested `algo.KEY.SUB=VALUE` (algo.recovery.draws) to those that have KEY.SUB."""
+    from omegaconf import OmegaConf
+
+    missing = object()
+    return [o for o in overrides if o.startswith("algo.")
+            and OmegaConf.select(algo_keys, o.split("=", 1)[0][5:], default=missing) is not missing]
 
 
 def compose_variant(variant: Variant, common: list[str], algo_overrides: list[str]):

@@ -235,6 +235,9 @@ def check_algo_group(cfg):
         options = AdaptiveOptions.from_config(cfg)  # its keys are checked whichever loop runs
         if coverage == "adaptive":
             options.check_budget(cfg.n_train)
+        from toil.recovery import RecoveryOptions
+
+        RecoveryOptions.from_config(cfg)  # phase 4's keys (its domain needs: in train_toil)
     elif name == "dagger":
         _int_at_least(cfg, "algo.iterations", 1)
         _number_in(cfg, "algo.beta0", 0.0, 1.0)

@@ -386,9 +386,21 @@ class StartRegistration(Protocol):
         """The episode's plan frame, or None."""
 
 
+@runtime_checkable
+class RestartRegistration(Protocol):
+    """A domain in which a plan made from one mid-episode state serves another up to a transform,
+    for recovery plans (toil/recovery.py). `restart_frame(state, start)` -> a frame with the
+    `start_frame` frame's methods (`to_plan(state)`, `from_plan(control)`,
+    `plan_condition(condition)`) in which `state` looks like `start` as far as the transform
+    can make it, or None where the two cannot be related."""
+
+    def restart_frame(self, state: np.ndarray, start: np.ndarray):
+        """The frame mapping `state` onto `start`, or None."""
+
+
 DOMAIN_CAPABILITIES = (PartiallyObservableDomain, JudgesPlans, BatchedStep, HotPath, FeedbackLaw,
                        SelectionDefaults, BandwidthCandidates, ControlBox, FeatureRowKernel, NamedStates,
-                       Draws2D, Draws3D, RunTimeDisturbances, StartRegistration)
+                       Draws2D, Draws3D, RunTimeDisturbances, StartRegistration, RestartRegistration)
 
 
 # -- oracles ---------------------------------------------------------------------------------

@@ -62,6 +62,9 @@ def export_problems(generator) -> list[str]:
         problems.append(f"the selection rule is stateful (sticky={r.sticky}, progress={r.progress}, "
                         f"knot_query={r.knot_query}, fallback={r.fallback}, identify={r.identify}); only the paper's stateless "
                         "rule (Algorithm 2) is exported")
+    if generator.recovery:
+        problems.append(f"the generator has {len(generator.recovery)} recovery plans (toil/recovery.py), "
+                        "which run per episode outside the per-step graph")
     kind = generator.selector.kind  # every stacked detector names its kind (toil/detectors contract)
     if kind not in ("mmd", "knn"):
         problems.append(f"detector {type(generator.detector).__name__} (kind {kind!r}): only mmd and knn are exported")

@@ -40,10 +40,12 @@ class TrajectoryGenerator:
 
     def __init__(self, domain, scaler: FeatureScaler, bandwidth: float | None, spec: ControllerSpec,
                  feedback_params=(), detector=None, compiled: bool = True, rule: SelectionRule | None = None,
-                 controller_set: ControllerSet | None = None):
+                 controller_set: ControllerSet | None = None, recovery=()):
         self.controller_set = controller_set or ControllerSet(domain, scaler, spec, feedback_params, detector,
                                                               bandwidth)
         self.rule = rule or SelectionRule()
+        # recovery plans (toil/recovery.py): whole plans for where a kept plan runs out, never selected by a step
+        self.recovery = tuple(recovery)
         self.compiled = compiled
         self._path, self._path_version, self._last_path_name = None, -1, None
         self._ref = None
@@ -62,6 +64,10 @@ class TrajectoryGenerator:
     def add(self, controller: LocalController):
         self.controller_set.add(controller)
 
+    def add_recovery(self, plan) -> None:
+        """A recovery plan (an oracle `Trajectory` from where a kept plan ran out)."""
+        self.recovery = (*self.recovery, plan)
+
     def __len__(self):
         return len(self.controller_set)
 
@@ -76,7 +82,7 @@ class TrajectoryGenerator:
     def _copy(self, bandwidth=None, compiled=None, rule=None) -> "TrajectoryGenerator":
         return TrajectoryGenerator(None, None, None, None, compiled=self.compiled if compiled is None else compiled,
                                    rule=self.rule if rule is None else rule,
-                                   controller_set=self.controller_set.copy(bandwidth))
+                                   controller_set=self.controller_set.copy(bandwidth), recovery=self.recovery)
 
     def with_bandwidth(self, bandwidth: float) -> "TrajectoryGenerator":
         if not self.tunes_bandwidth:
@@ -167,13 +173,14 @@ class TrajectoryGenerator:
     def save(self, path):
         from toil.persistence import save_controller_set
 
-        save_controller_set(self.controller_set, self.rule, path)
+        save_controller_set(self.controller_set, self.rule, path, self.recovery)
 
     @staticmethod
     def load(path, domain) -> "TrajectoryGenerator":
         """A saved generator; its policy path is chosen and verified here, before any step."""
         from toil.persistence import load_controller_set
 
-        controller_set, rule = load_controller_set(path, domain)
-        generator = TrajectoryGenerator(None, None, None, None, rule=rule, controller_set=controller_set)
+        saved = load_controller_set(path, domain)
+        generator = TrajectoryGenerator(None, None, None, None, rule=saved.rule, controller_set=saved.controller_set,
+                                        recovery=saved.recovery)
         return generator.prepare()

@@ -8,7 +8,8 @@ Regressors are stored as their arrays: a forest's flattened trees, an MLP ensemb
 weights; so are the ensemble detector's fitted members (`c{k}_detector_*`). Version 1 files
 (MMD only, no MLP) still load.
 
-What is saved is a generator's data: its `ControllerSet` and its `SelectionRule`
+What is saved is a generator's data: its `ControllerSet`, its `SelectionRule` and its
+recovery plans (toil/recovery.py; whole `Trajectory` arrays `r{j}_*`)
 (`TrajectoryGenerator.save` / `.load` call `save_controller_set` / `load_controller_set`);
 this module imports those two and never the generator, whose policy path is chosen again on load.
 """
@@ -19,6 +20,7 @@ import io
 import json
 import zipfile
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -36,7 +38,11 @@ FORMAT_VERSION = 2
 # version 3: a file whose selection rule identifies the plan online (`identify`); a reader of
 # versions 1-2 would fly it with the rule it knows, so it must refuse the file instead
 IDENTIFY_VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)
+# version 4: a file with recovery plans (`r{j}_*`, toil/recovery.py); a reader of versions 1-3
+# would fly it without them, so it must refuse the file instead
+RECOVERY_VERSION = 4
+READABLE_VERSIONS = (1, 2, 3, 4)
+_TRAJECTORY_FIELDS = ("states", "controls", "durations", "params", "condition")
 _FOREST_KEYS = ("feature", "threshold", "left", "right", "value", "depth")
 REGRESSORS = {"random_forest": RandomForest, "mlp_ensemble": MLPEnsemble}
 _SPEC_FIELDS = ("name", "feedback", "fit_on", "tube_samples", "tube_scale", "tube_condition_scale")
@@ -77,15 +83,26 @@ def _rebuild_regressor(cm, arrays, k):
                                 cm["n_outputs"])
 
 
-def save_controller_set(cset: ControllerSet, rule: SelectionRule, path):
+class SavedGenerator(NamedTuple):
+    """What a generator file holds: the controller set, the selection rule, the recovery plans."""
+
+    controller_set: ControllerSet
+    rule: SelectionRule
+    recovery: tuple
+
+
+def save_controller_set(cset: ControllerSet, rule: SelectionRule, path, recovery=()):
     arrays = {"scaler_mean": cset.scaler.mean_, "scaler_scale": cset.scaler.scale_}
+    for j, plan in enumerate(recovery):
+        for name in _TRAJECTORY_FIELDS:
+            arrays[f"r{j}_{name}"] = getattr(plan, name)
     # a detector with fitted state of its own per controller (the ensemble's members)
     detector_arrays = cset.selector.member_arrays if cset.controllers and isinstance(
         cset.selector, StackedEnsemble) else None
     controllers = []
     for k, c in enumerate(cset.controllers):
         t = c.trajectory
-        for name in ("states", "controls", "durations", "params", "condition"):
+        for name in _TRAJECTORY_FIELDS:
             arrays[f"c{k}_{name}"] = getattr(t, name)
         arrays[f"c{k}_features"] = c.features
         if c.gains is not None:
@@ -99,8 +116,8 @@ def save_controller_set(cset: ControllerSet, rule: SelectionRule, path):
         controllers.append({"regressor": _regressor_meta(c.regressor), "has_gains": c.gains is not None,
                             "feedback_params": list(c.feedback_params), "origin": c.origin})
     spec = cset.spec
-    version = FORMAT_VERSION if rule.identify == "none" else IDENTIFY_VERSION
-    meta = {"format": FORMAT, "version": version, "domain": cset.domain.name,
+    version = RECOVERY_VERSION if recovery else FORMAT_VERSION if rule.identify == "none" else IDENTIFY_VERSION
+    meta = {"format": FORMAT, "version": version, "domain": cset.domain.name, "recovery_plans": len(recovery),
             "bandwidth": cset.bandwidth, "feedback_params": list(cset.feedback_params),
             "detector": {"kind": detector_kind(cset.detector), "params": cset.detector.get_params()},
             "selection": {"sticky": rule.sticky, "progress": rule.progress,
@@ -114,7 +131,7 @@ def save_controller_set(cset: ControllerSet, rule: SelectionRule, path):
     atomic_write_bytes(Path(path), buf.getvalue())
 
 
-def load_controller_set(path, domain) -> tuple[ControllerSet, SelectionRule]:
+def load_controller_set(path, domain) -> SavedGenerator:
     path = Path(path)
     if not path.is_file():
         raise GeneratorFileError(f"{path}: no such generator file")
@@ -142,7 +159,7 @@ def load_controller_set(path, domain) -> tuple[ControllerSet, SelectionRule]:
         raise GeneratorFileError(f"{path}: inconsistent generator contents ({exc})")
 
 
-def _rebuild(meta, arrays, domain) -> tuple[ControllerSet, SelectionRule]:
+def _rebuild(meta, arrays, domain) -> SavedGenerator:
     scaler = FeatureScaler()
     scaler.mean_, scaler.scale_ = arrays["scaler_mean"], arrays["scaler_scale"]
     spec_meta = meta["spec"]
@@ -174,11 +191,12 @@ def _rebuild(meta, arrays, domain) -> tuple[ControllerSet, SelectionRule]:
                          fallback=fallback, identify=identify)
     cset = ControllerSet(domain, scaler, spec, tuple(meta["feedback_params"]), detector=detector)
     for k, cm in enumerate(meta["controllers"]):
-        traj = Trajectory(**{n: arrays[f"c{k}_{n}"] for n in
-                             ("states", "controls", "durations", "params", "condition")})
+        traj = Trajectory(**{n: arrays[f"c{k}_{n}"] for n in _TRAJECTORY_FIELDS})
         regressor = None if cm["regressor"] is None else _rebuild_regressor(cm["regressor"], arrays, k)
         cset.add(LocalController(
             trajectory=traj, features=arrays[f"c{k}_features"],
             gains=arrays[f"c{k}_gains"] if cm["has_gains"] else None, regressor=regressor,
             feedback_params=tuple(cm["feedback_params"]), origin=cm["origin"]))
-    return cset, rule
+    recovery = tuple(Trajectory(**{n: arrays[f"r{j}_{n}"] for n in _TRAJECTORY_FIELDS})
+                     for j in range(int(meta.get("recovery_plans", 0))))  # absent (older files): none
+    return SavedGenerator(cset, rule, recovery)

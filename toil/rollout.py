@@ -16,7 +16,7 @@ docstring and bench_policy's [seed, 7]), never from a generator an algorithm sha
 algorithm meets the same disturbances on the same instance. With `train_disturbance_level` > 0
 the training and validation tasks meet them too, at that level ([seed, 9, i] and [seed, 10, i]):
 a learner's initial calls plan from each task's own start and its coverage loop sees where the
-disturbed rollouts fail.
+disturbed rollouts fail. TOIL's recovery phase (toil/recovery.py) draws its own, [seed, 11, draw, i].
 
 Start registration (`StartRegistration`, on where the domain's config says so): the generator's
 policy runs in the frame of each episode's start (`in_start_frame`, fixed at step 0), so a plan
@@ -34,6 +34,7 @@ from dataclasses import replace
 
 from toil.domain import BatchedStep, RunTimeDisturbances, StartRegistration, Task
 from toil.errors import ConfigError
+from toil.recovery import recovers, with_recovery
 from toil.types import Rollout
 
 DISTURBANCE_STREAM = 8  # [test_seed, 8, instance]: the run-time disturbance of each test instance
@@ -49,13 +50,16 @@ def disturbance_on(domain) -> bool:
     return isinstance(domain, RunTimeDisturbances) and domain.disturbance_level > 0
 
 
-def disturb_tasks(domain, tasks: list[Task], seed: int, max_steps: int, stream: int = DISTURBANCE_STREAM) -> list[Task]:
+def disturb_tasks(domain, tasks: list[Task], seed: int, max_steps: int, stream: int = DISTURBANCE_STREAM,
+                  draw: int | None = None) -> list[Task]:
     """The tasks with their run-time disturbance realisations (instance i from the stream
-    [seed, stream, i]); the tasks themselves when the domain disturbs nothing."""
+    [seed, stream, i], or [seed, stream, draw, i] for one of several draws per task); the
+    tasks themselves when the domain disturbs nothing."""
     if not disturbance_on(domain):
         return list(tasks)
-    return [replace(t, disturbance=domain.draw_disturbance(
-        np.random.default_rng([int(seed), int(stream), i]), int(max_steps))) for i, t in enumerate(tasks)]
+    key = [int(seed), int(stream)] + ([] if draw is None else [int(draw)])
+    return [replace(t, disturbance=domain.draw_disturbance(np.random.default_rng(key + [i]), int(max_steps)))
+            for i, t in enumerate(tasks)]
 
 
 def check_train_disturbance(domain, level) -> None:
@@ -164,20 +168,25 @@ def in_start_frame(domain, policy: Policy) -> Policy:
     return registered
 
 
-def generator_policy(generator, record_scores: bool = False) -> Policy:
+def generator_policy(generator, record_scores: bool = False, ran_out: list | None = None) -> Policy:
     """The generator as a policy. With a stateful selection rule (sticky / progress) the policy
     holds one rollout's `SelectionMemory`, reset at step 0: a new rollout starts afresh. Where the
-    domain registers starts, in each episode's start frame (`in_start_frame`)."""
-    policy = _generator_policy(generator, record_scores)
-    return in_start_frame(generator.domain, policy) if registers_start(generator.domain) else policy
+    domain registers starts, in each episode's start frame (`in_start_frame`). With recovery
+    plans, those where a kept plan has run out (`toil.recovery.with_recovery`; `ran_out`, for
+    the recovery phase: a list that gets each (step, state) where a plan ran out)."""
+    memory = generator.new_memory() if generator.rule.stateful else None
+    policy = _generator_policy(generator, record_scores, memory)
+    if registers_start(generator.domain):
+        policy = in_start_frame(generator.domain, policy)
+    if recovers(generator) or (ran_out is not None and memory is not None):
+        policy = with_recovery(generator, policy, memory, ran_out)
+    return policy
 
 
-def _generator_policy(generator, record_scores: bool) -> Policy:
+def _generator_policy(generator, record_scores: bool, memory) -> Policy:
     generator.prepare()  # compile the hot path here, not inside the first timed step
     act = generator.act
-    if generator.rule.stateful:
-        memory = generator.new_memory()
-
+    if memory is not None:
         def stateful_policy(state, condition, step):
             if step == 0:
                 memory.reset()
@@ -195,8 +204,11 @@ def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None)
 
     The simulation is the domain's own `step`, per instance (so verdicts are exactly the
     single-instance simulator's), or `domain.step_many` where a domain offers a batched one (`BatchedStep`).
-    Each rollout's `control_time_s` is its share (1 / active) of each batched call.
+    Each rollout's `control_time_s` is its share (1 / active) of each batched call. A generator
+    with recovery plans runs each task alone (`rollout`): its recovery is per episode.
     """
+    if recovers(generator):
+        return [rollout(domain, generator_policy(generator), t, max_steps, x0) for t in tasks]
     generator.prepare()
     B, H, du = len(tasks), int(max_steps), domain.control_dim
     if x0 is None:

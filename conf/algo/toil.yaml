@@ -13,3 +13,9 @@ n_certify: null        # certification tasks (stream [seed, 6, k]); null: planne
 max_certify: 400       # the most tasks a planned certificate rolls out (rollouts only, no oracle call)
 call_from: first_uncovered   # a failing rollout is repaired from: x0 | first_uncovered (x0 if none) | before_failure (3 steps before it ended)
 call_uncovered: false  # also call from the first uncovered state of a rollout that succeeds
+# phase 4, recovery plans (toil/recovery.py; needs a domain with run-time disturbances and
+# RestartRegistration, and a selection rule with progress): where a kept plan runs out short of the goal
+recovery:
+  draws: 0        # disturbed rollouts of each training task (stream [seed, 11, draw, task]); 0: no phase 4
+  level: 1.0      # the domain.disturbance level of those rollouts
+  max_calls: 50   # recovery oracle calls at most

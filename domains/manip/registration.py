@@ -15,6 +15,13 @@ yaw - angle (the partial setting's condition, radius and length, is the same in 
 The frame is fixed at the episode's start: a deviation that arises during the episode is not
 chased (that is the controller's feedback's job).
 
+`restart_frame(state, start)` (the `RestartRegistration` capability, for recovery plans,
+toil/recovery.py) is the same kind of frame between two mid-episode states: turned about the goal
+so the cylinder's offset from the goal points the same way as in `start`, scaled so its distance
+is the same, the body axes relabelled to start's yaw. The hand turns with the world; a palm yaw
+target turned past the yaw hinge's range saturates (the push holds the palm near +-pi), so there
+the turn is no longer exact.
+
 Plan frame <- world: a point p (palm, cylinder base, palm servo target, in the plane) maps to
 g + R(-angle) (p - g) / scale, planar velocities to R(-angle) v / scale, the palm's yaw and its
 target to yaw - angle, the cylinder's orientation to q_z(-angle) q (the free joint's angular
@@ -48,6 +55,11 @@ def _turn(angle: float) -> np.ndarray:
 
 def _yaw_quat(angle: float) -> np.ndarray:
     return np.array([math.cos(angle / 2), 0.0, 0.0, math.sin(angle / 2)])
+
+
+def _yaw(q) -> float:
+    """The turn about the vertical axis of a (w, x, y, z) quaternion (exact for an upright body)."""
+    return 2 * math.atan2(q[3], q[0])
 
 
 def quat_mul(a, b) -> np.ndarray:
@@ -125,6 +137,24 @@ class HandStartRegistration:
         there, here = x[OBJ_XY] - g, home[OBJ_XY] - g
         angle = math.remainder(math.atan2(there[1], there[0]) - math.atan2(here[1], here[0]), 2 * math.pi)
         scale = float(np.linalg.norm(there) / np.linalg.norm(here))
-        yaw = 2 * math.atan2(q[3], q[0])
+        yaw = _yaw(q)
         return GoalFrame(goal=g, angle=angle, scale=scale, body_turn=math.remainder(yaw - angle, 2 * math.pi),
                          low=self._ctrl_low, high=self._ctrl_high)
+
+    def restart_frame(self, state, start):
+        """The goal frame in which mid-episode `state` looks like `start` (a recovery plan's first
+        state, `RestartRegistration`): turned about the goal so the cylinder's offset from the goal
+        points as in `start`, scaled radially so its distance is the same, the body axes relabelled
+        so the cylinder's yaw is start's. The hand is turned with the world and keeps its own
+        place, so the feature distance between the two says how alike they are. None where
+        either cylinder is within a millimetre of the goal (no direction to turn onto)."""
+        x, s = np.asarray(state, float), np.asarray(start, float)
+        g = np.asarray(self.goal, float)
+        here, there = x[OBJ_XY] - g, s[OBJ_XY] - g
+        if min(np.linalg.norm(here), np.linalg.norm(there)) < 1e-3:
+            return None
+        angle = math.remainder(math.atan2(here[1], here[0]) - math.atan2(there[1], there[0]), 2 * math.pi)
+        scale = float(np.linalg.norm(here) / np.linalg.norm(there))
+        body_turn = math.remainder(_yaw(x[OBJ_QUAT]) - angle - _yaw(s[OBJ_QUAT]), 2 * math.pi)
+        return GoalFrame(goal=g, angle=angle, scale=scale, body_turn=body_turn, low=self._ctrl_low,
+                         high=self._ctrl_high)

@@ -11,6 +11,9 @@ Phases, as in the paper's pseudocode:
      collects each task's first uncovered state per pass and solves them concurrently.
      `coverage=adaptive` (toil/coverage.py) also explores fresh tasks, repairs where rollouts
      fail, and stops on a certified lower bound on success (`algo.target_success`).
+  4. Recovery (`algo.recovery.draws` > 0, toil/recovery.py): execute Pi on every training
+     task under run-time disturbances; where a kept plan ran out and the episode then failed,
+     Optimize from where it ran out and keep that plan as a recovery plan.
 """
 
 from __future__ import annotations
@@ -31,7 +34,8 @@ from toil.generator import (ControllerSpec, FeatureScaler, SelectionRule, Trajec
                             build_local_controller)
 from toil.oracle_store import CallSpec, OracleLedger
 from toil.progress import Progress
-from toil.rollout import generator_policy, rollout, start_state
+from toil.recovery import RECOVERY_STREAM, RecoveryOptions
+from toil.rollout import disturb_tasks, generator_policy, rollout, start_state
 from toil.settings import local_trajectories  # a robust plan: one local trajectory per sample
 
 log = logging.getLogger(__name__)
@@ -48,6 +52,10 @@ class ToilReport:
     bandwidth_validation: list = field(default_factory=list)
     median_bandwidth: float = 0.0
     adaptive: dict = field(default_factory=dict)  # coverage=adaptive: its certificate (toil/coverage.py)
+    recovery_calls: int = 0  # phase 4 (toil/recovery.py): oracle calls from where a plan ran out
+    recovery_failed_calls: int = 0
+    recovery_rollouts: int = 0
+    recovery_rollout_failures: int = 0
 
 
 def initial_controllers(domain, ledger: OracleLedger, spec: ControllerSpec, tasks, feedback_params,
@@ -217,6 +225,39 @@ def _near(row, points, radius) -> bool:
     return any(np.linalg.norm(row - p) < radius for p in points)
 
 
+def recovery_phase(generator: TrajectoryGenerator, ledger: OracleLedger, tasks, max_steps: int,
+                   options: RecoveryOptions, seed: int, report: ToilReport):
+    """Phase 4: `options.draws` disturbed rollouts of every training task (stream [seed,
+    RECOVERY_STREAM, draw, task], at `options.level`), each with the recovery plans found so far;
+    where a plan ran out and the episode failed, Optimize from the first state where one ran
+    out and keep the plan (a state near one the oracle failed from is skipped)."""
+    domain = generator.domain.at_disturbance_level(options.level)
+    given_up: list[np.ndarray] = []
+    for draw in range(options.draws):
+        disturbed = disturb_tasks(domain, tasks, seed, max_steps, RECOVERY_STREAM, draw)
+        for i, task in enumerate(Progress(f"recovery draw {draw + 1}/{options.draws}", total=len(tasks)).iterate(disturbed)):
+            ran_out: list = []
+            run = rollout(domain, generator_policy(generator, ran_out=ran_out), task, max_steps)
+            report.recovery_rollouts += 1
+            report.recovery_rollout_failures += not run.success
+            if run.success or not ran_out:
+                continue  # it reached the goal, or failed before any plan ran out (nothing to recover)
+            step, state = ran_out[0]
+            row = generator.feature_row(state, task.condition)
+            if _near(row, given_up, generator.bandwidth):
+                continue
+            if report.recovery_calls >= options.max_calls:
+                log.warning("recovery phase stopped at algo.recovery.max_calls=%d", options.max_calls)
+                return
+            plan = ledger.solve(state, task, "recovery", task_index=i, step=step, pass_index=draw)
+            report.recovery_calls += 1
+            if plan:
+                generator.add_recovery(plan)
+            else:
+                report.recovery_failed_calls += 1
+                given_up.append(row)
+
+
 def loop_adds_whole_plans(coverage: str, max_passes: int, adaptive) -> bool:
     """Whether every plan the coverage loop may add starts at a task's x0 (or it adds none), as
     `detector.identify` needs: the adaptive loop calling from x0 only, or no sequential pass."""
@@ -227,14 +268,17 @@ def loop_adds_whole_plans(coverage: str, max_passes: int, adaptive) -> bool:
 
 def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg, train_tasks,
                val_tasks, max_steps: int, max_passes: int, feedback_params=(), coverage: str = "sequential",
-               adaptive=None):
+               adaptive=None, recovery: RecoveryOptions | None = None, seed: int = 0):
     """Algorithm 1. Returns the generator Pi and a report of what the loop did. `adaptive`: the
-    AdaptiveOptions of `coverage=adaptive` (toil/coverage.py)."""
+    AdaptiveOptions of `coverage=adaptive` (toil/coverage.py); `recovery`: phase 4's options
+    (toil/recovery.py; None or draws 0: no phase 4), its rollouts' streams keyed on `seed`."""
     if max_passes < 0:
         raise ConfigError("algo.max_passes", max_passes, "expected a non-negative integer")
     report = ToilReport()
     variant = selection_config(detector_cfg, domain)
     rule = SelectionRule.from_config(variant)
+    recovery = recovery or RecoveryOptions()
+    recovery.check_domain(domain, rule)  # before any oracle call
     if rule.identify != "none" and not loop_adds_whole_plans(coverage, max_passes, adaptive):
         # a rollout identifies among the plans whose first knot it could start on, so a plan the
         # loop makes from a mid-rollout state would never be flown and the loop would call again
@@ -269,6 +313,13 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
     generator = loop(generator, ledger, spec, train_tasks, max_steps, max_passes, report) or generator
     log.info("coverage loop: %d passes, %d oracle calls, %d states given up, %.1fs",
              report.passes, report.coverage_calls, report.given_up_states, time.perf_counter() - t0)
+    if recovery.on:
+        t0 = time.perf_counter()
+        recovery_phase(generator, ledger, train_tasks, max_steps, recovery, seed, report)
+        log.info("recovery phase: %d disturbed rollouts (%d failed), %d oracle calls (%d failed), "
+                 "%d recovery plans, %.1fs", report.recovery_rollouts, report.recovery_rollout_failures,
+                 report.recovery_calls, report.recovery_failed_calls, len(generator.recovery),
+                 time.perf_counter() - t0)
     return generator, report
 
 
@@ -283,7 +334,8 @@ def run(ctx):
     feedback = feedback_param_indices(ctx.domain, cfg.setting.name) if ctx.spec.feedback else ()
     coverage = cfg.algo.get("coverage", "sequential")
     generator, report = train_toil(ctx.domain, ctx.ledger, ctx.spec, cfg.detector, ctx.train_tasks, ctx.val_tasks,
-                                   cfg.max_steps, cfg.algo.max_passes, feedback, coverage, adaptive_options(cfg))
+                                   cfg.max_steps, cfg.algo.max_passes, feedback, coverage, adaptive_options(cfg),
+                                   RecoveryOptions.from_config(cfg), cfg.seed)
     metrics = {"training_time_s": time.perf_counter() - t0, "oracle_calls": ctx.ledger.calls,
                "oracle_failures": ctx.ledger.failures, "oracle_solve_time_s": ctx.ledger.solve_time_s,
                "n_controllers": len(generator), "bandwidth": report.bandwidth,
@@ -291,6 +343,11 @@ def run(ctx):
                "coverage_passes": report.passes, "coverage_oracle_calls": report.coverage_calls,
                "given_up_states": report.given_up_states, "hit_max_passes": report.hit_max_passes,
                "initial_oracle_failures": report.initial_failures, **report.adaptive}
+    if report.recovery_rollouts:  # phase 4 ran (toil/recovery.py)
+        metrics.update(recovery_plans=len(generator.recovery), recovery_oracle_calls=report.recovery_calls,
+                       recovery_oracle_failures=report.recovery_failed_calls,
+                       recovery_rollouts=report.recovery_rollouts,
+                       recovery_rollout_failures=report.recovery_rollout_failures)
     if cfg.save_generator:
         generator.save(ctx.run_dir / "generator.npz")
     rollouts = evaluate_generator(generator, ctx.test_tasks, cfg.max_steps)
