@@ -133,13 +133,7 @@ class HandStartRegistration:
         offset = x[OBJ_XY] - home[OBJ_XY]
         if not (hand_home and upright and at_rest) or not (np.any(offset) or q[3] != 0.0):
             return None
-        g = np.asarray(self.goal, float)
-        there, here = x[OBJ_XY] - g, home[OBJ_XY] - g
-        angle = math.remainder(math.atan2(there[1], there[0]) - math.atan2(here[1], here[0]), 2 * math.pi)
-        scale = float(np.linalg.norm(there) / np.linalg.norm(here))
-        yaw = _yaw(q)
-        return GoalFrame(goal=g, angle=angle, scale=scale, body_turn=math.remainder(yaw - angle, 2 * math.pi),
-                         low=self._ctrl_low, high=self._ctrl_high)
+        return self.restart_frame(x, home)  # home: the plans' own start, upright at yaw 0
 
     def restart_frame(self, state, start):
         """The goal frame in which mid-episode `state` looks like `start` (a recovery plan's first
