@@ -28,9 +28,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from omegaconf import DictConfig, OmegaConf
 
 from toil.domain import RestartRegistration, RunTimeDisturbances
-from toil.errors import ConfigError
+from toil.errors import ConfigError, check_keys, check_number
 
 RECOVERY_STREAM = 11  # [seed, 11, draw, task]: the recovery phase's disturbed training rollouts
 
@@ -47,9 +48,7 @@ class RecoveryOptions:
         for key, value, lo in (("draws", self.draws, 0), ("max_calls", self.max_calls, 1)):
             if isinstance(value, bool) or not isinstance(value, int) or value < lo:
                 raise ConfigError(f"algo.recovery.{key}", value, f"expected an integer >= {lo}")
-        ok = isinstance(self.level, (int, float)) and not isinstance(self.level, bool) and 0 < self.level <= 100
-        if not ok:
-            raise ConfigError("algo.recovery.level", self.level, "expected a number in (0, 100]")
+        check_number("algo.recovery.level", self.level, 0.0, 100.0, low_open=True)
 
     @property
     def on(self) -> bool:
@@ -61,11 +60,8 @@ class RecoveryOptions:
         node = cfg.algo.get("recovery", None) if cfg.algo is not None else None
         if node is None:
             return RecoveryOptions()
-        unknown = sorted(set(node) - set(RecoveryOptions.__dataclass_fields__))
-        if unknown:
-            raise ConfigError(f"algo.recovery.{unknown[0]}", node[unknown[0]],
-                              f"expected one of {', '.join(RecoveryOptions.__dataclass_fields__)}")
-        return RecoveryOptions(**{k: node[k] for k in node})
+        node = OmegaConf.to_container(node) if isinstance(node, DictConfig) else node
+        return RecoveryOptions(**check_keys("algo.recovery", node, RecoveryOptions.__dataclass_fields__))
 
     def check_domain(self, domain, rule) -> None:
         """What recovery needs of the domain and the rule, before any oracle call."""
