@@ -164,3 +164,32 @@ def test_cli_bad_adaptive_keys_exit_2_in_one_line(tmp_path, override, key):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and key in lines[0] and "Traceback" not in res.stderr
     assert not (tmp_path / "oracle").exists()
+
+
+def test_a_generator_a_later_phase_changed_is_certified_again(airplane, oracle, tmp_path):
+    """With a start rating after the loop, the reported certificate is a new one, of the final
+    generator (its tasks rolled out again with it give its successes), after the loop's own."""
+    from toil.algorithms.toil import train_toil
+    from toil.generator import ControllerSpec
+    from toil.oracle_store import OracleLedger
+    from toil.rollout import generator_policy, rollout
+    from toil.start_rating import StartRatingOptions
+
+    opts = options(target_success=0.6)
+    ledger = OracleLedger(oracle, tmp_path / "oracle")
+    spec = ControllerSpec(name="tvlqr", regressor=None, feedback=True)
+    detector = OmegaConf.create({"_target_": "toil.detectors.GaussianMMD", "name": "mmd", "bandwidth": 0.4,
+                                 "sticky": True})
+    tasks = airplane.sample_tasks(3, np.random.default_rng([0, 0]))
+    val = airplane.sample_tasks(4, np.random.default_rng([0, 1]))
+    rating = StartRatingOptions(tasks=3, seed=0, setting=OBSERVABLE)
+    generator, report = train_toil(airplane, ledger, spec, detector, tasks, val, 40, 5,
+                                   tuple(airplane.observed_param_indices), "adaptive", opts, start_rating=rating)
+    a = report.adaptive
+    assert generator.start_rating is not None and a["certificate_after_phases"] == ["start_rating"]
+    k = len(a["certificates"])
+    assert k >= 2 and a["certificate_stream"] == [0, CERTIFY_STREAM, k]  # the loop's, then the final one
+    assert a["certificate_level"] == pytest.approx(1 - 0.05 / 2 ** k)
+    tasks = draw_fresh(airplane, opts, CERTIFY_STREAM, k, a["certificate_n_tasks"])
+    policy = generator_policy(generator)
+    assert sum(rollout(airplane, policy, t, 40).success for t in tasks) == a["certificate_n_success"]

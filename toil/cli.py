@@ -237,7 +237,10 @@ def check_algo_group(cfg):
             options.check_budget(cfg.n_train)
         from toil.recovery import RecoveryOptions
 
-        RecoveryOptions.from_config(cfg)  # phase 4's keys (its domain needs: in train_toil)
+        RecoveryOptions.from_config(cfg)  # phases 4-5's keys (their domain needs: in train_toil)
+        from toil.start_rating import StartRatingOptions
+
+        StartRatingOptions.from_config(cfg)
     elif name == "dagger":
         _int_at_least(cfg, "algo.iterations", 1)
         _number_in(cfg, "algo.beta0", 0.0, 1.0)

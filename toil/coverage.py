@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
-from toil.errors import ConfigError
+from toil.errors import ConfigError, check_int
 from toil.generator import ControllerSpec, TrajectoryGenerator, build_local_controller
 from toil.oracle_store import OracleLedger
 from toil.progress import Progress
@@ -74,11 +74,11 @@ class AdaptiveOptions:
     def __post_init__(self):
         _check_fraction("algo.target_success", self.target_success)
         _check_fraction("algo.confidence", self.confidence)
-        _check_int("algo.max_oracle_calls", self.max_oracle_calls, 1)
-        _check_int("algo.fresh_per_pass", self.fresh_per_pass, 0)
+        check_int("algo.max_oracle_calls", self.max_oracle_calls, 1)
+        check_int("algo.fresh_per_pass", self.fresh_per_pass, 0)
         if self.n_certify is not None:
-            _check_int("algo.n_certify", self.n_certify, 1, "or null (planned from the latest fresh rollouts)")
-        _check_int("algo.max_certify", self.max_certify, 1)
+            check_int("algo.n_certify", self.n_certify, 1, "or null (planned from the latest fresh rollouts)")
+        check_int("algo.max_certify", self.max_certify, 1)
         if self.call_from not in CALL_FROM:
             raise ConfigError("algo.call_from", self.call_from, f"valid options are {', '.join(CALL_FROM)}")
         if not isinstance(self.call_uncovered, bool):
@@ -141,11 +141,6 @@ def _check_fraction(key, value):
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < 1
     if not ok:
         raise ConfigError(key, value, "expected a number strictly between 0 and 1")
-
-
-def _check_int(key, value, lo, extra=""):
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        raise ConfigError(key, value, f"expected an integer >= {lo}" + (f" {extra}" if extra else ""))
 
 
 @dataclass(frozen=True)
@@ -329,10 +324,18 @@ def adaptive_coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger,
     if current is None:  # the generator changed after the last certificate: certify the final one
         current, _, _ = certify(generator, options, state, ledger, max_steps)
     report.passes = state.passes
+    report.adaptive_state = state
     report.coverage_calls = sum(state.calls.values())
     report.given_up_states = len(state.given_up)
     report.adaptive = adaptive_metrics(options, state, current, ledger)
     return generator
+
+
+def certify_again(generator, options: AdaptiveOptions, state: AdaptiveState, ledger, max_steps, phases) -> dict:
+    """The metrics of a new certificate (the next in the sequence, never-seen tasks) of a
+    generator that later training `phases` (their names) changed: the loop certified another one."""
+    cert, _, _ = certify(generator, options, state, ledger, max_steps)
+    return {**adaptive_metrics(options, state, cert, ledger), "certificate_after_phases": list(phases)}
 
 
 def adaptive_metrics(options: AdaptiveOptions, state: AdaptiveState, cert: Certificate, ledger) -> dict:

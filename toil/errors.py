@@ -33,6 +33,14 @@ def check_number(key: str, value, low: float = -math.inf, high: float = math.inf
     return number
 
 
+def check_int(key: str, value, low: int, extra: str = "") -> int:
+    """`value` when it is an integer >= `low` (a bool is not), else ConfigError(key, value, the
+    bound, then `extra`)."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ConfigError(key, value, f"expected an integer >= {low}" + (f" {extra}" if extra else ""))
+    return value
+
+
 def check_keys(key: str, node, valid) -> dict:
     """`node` when it is a mapping whose keys are all in `valid`, else ConfigError naming the
     mapping or the unknown key, with the valid keys."""

@@ -65,6 +65,9 @@ def export_problems(generator) -> list[str]:
     if generator.recovery:
         problems.append(f"the generator has {len(generator.recovery)} recovery plans (toil/recovery.py), "
                         "which run per episode outside the per-step graph")
+    if generator.start_rating is not None:
+        problems.append(f"the generator has a start rating of {len(generator.start_rating.candidates)} plans "
+                        "(toil/start_rating.py), which chooses each episode's plan outside the per-step graph")
     kind = generator.selector.kind  # every stacked detector names its kind (toil/detectors contract)
     if kind not in ("mmd", "knn"):
         problems.append(f"detector {type(generator.detector).__name__} (kind {kind!r}): only mmd and knn are exported")

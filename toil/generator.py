@@ -40,12 +40,14 @@ class TrajectoryGenerator:
 
     def __init__(self, domain, scaler: FeatureScaler, bandwidth: float | None, spec: ControllerSpec,
                  feedback_params=(), detector=None, compiled: bool = True, rule: SelectionRule | None = None,
-                 controller_set: ControllerSet | None = None, recovery=()):
+                 controller_set: ControllerSet | None = None, recovery=(), start_rating=None):
         self.controller_set = controller_set or ControllerSet(domain, scaler, spec, feedback_params, detector,
                                                               bandwidth)
         self.rule = rule or SelectionRule()
         # recovery plans (toil/recovery.py): whole plans for where a kept plan runs out, never selected by a step
         self.recovery = tuple(recovery)
+        # which plan an episode starts on, by measured success (toil/start_rating.py); None: the rule's own pick
+        self.start_rating = start_rating
         self.compiled = compiled
         self._path, self._path_version, self._last_path_name = None, -1, None
         self._ref = None
@@ -78,11 +80,19 @@ class TrajectoryGenerator:
         """Selection state for one rollout (only a stateful `rule` reads it)."""
         return SelectionMemory()
 
+    def episode_start(self, condition, start: int | None = None) -> int | None:
+        """The controller an episode with `condition` (as the rule sees it) starts on: `start`,
+        else the start rating's choice, else None (the rule's own first pick)."""
+        if start is None and self.start_rating is not None:
+            return self.start_rating.choose(condition)
+        return start
+
     # -- variants ----------------------------------------------------------------------------------
     def _copy(self, bandwidth=None, compiled=None, rule=None) -> "TrajectoryGenerator":
         return TrajectoryGenerator(None, None, None, None, compiled=self.compiled if compiled is None else compiled,
                                    rule=self.rule if rule is None else rule,
-                                   controller_set=self.controller_set.copy(bandwidth), recovery=self.recovery)
+                                   controller_set=self.controller_set.copy(bandwidth), recovery=self.recovery,
+                                   start_rating=self.start_rating)
 
     def with_bandwidth(self, bandwidth: float) -> "TrajectoryGenerator":
         if not self.tunes_bandwidth:
@@ -145,6 +155,20 @@ class TrajectoryGenerator:
         `memory`: the rollout's `SelectionMemory`, read and updated when the rule is stateful."""
         return self.path.act(state, condition, with_scores, memory)
 
+    def act_on(self, index: int, state, condition, memory: SelectionMemory, with_scores: bool = False,
+               knot: int | None = None):
+        """A step on controller `index` (`episode_start`), whatever covers the state, at `knot`
+        (None: its first, or with `progress` off its nearest); `memory` is committed to it, so
+        the rule's later steps go on from there."""
+        return self.path.act_on(index, state, condition, memory, with_scores, knot)
+
+    def commits_start(self, start: int | None = None, commit: bool | None = None) -> bool:
+        """Whether an episode keeps the plan it starts on to its last knot: `commit` where given
+        (the rating phase), else the start rating's (False without one or a given `start`)."""
+        if commit is not None:
+            return bool(commit)
+        return start is None and self.start_rating is not None and self.start_rating.commit
+
     def act_batch(self, states, conditions, memories=None):
         """B steps at once: (controls (B, du), durations (B,), BatchSelection); each row equals
         `act` on it (one kernel call for the batch on the compiled path). `memories`: one
@@ -173,7 +197,7 @@ class TrajectoryGenerator:
     def save(self, path):
         from toil.persistence import save_controller_set
 
-        save_controller_set(self.controller_set, self.rule, path, self.recovery)
+        save_controller_set(self.controller_set, self.rule, path, self.recovery, self.start_rating)
 
     @staticmethod
     def load(path, domain) -> "TrajectoryGenerator":
@@ -182,5 +206,5 @@ class TrajectoryGenerator:
 
         saved = load_controller_set(path, domain)
         generator = TrajectoryGenerator(None, None, None, None, rule=saved.rule, controller_set=saved.controller_set,
-                                        recovery=saved.recovery)
+                                        recovery=saved.recovery, start_rating=saved.start_rating)
         return generator.prepare()

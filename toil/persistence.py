@@ -8,8 +8,9 @@ Regressors are stored as their arrays: a forest's flattened trees, an MLP ensemb
 weights; so are the ensemble detector's fitted members (`c{k}_detector_*`). Version 1 files
 (MMD only, no MLP) still load.
 
-What is saved is a generator's data: its `ControllerSet`, its `SelectionRule` and its
-recovery plans (toil/recovery.py; whole `Trajectory` arrays `r{j}_*`)
+What is saved is a generator's data: its `ControllerSet`, its `SelectionRule`, its
+recovery plans (toil/recovery.py; whole `Trajectory` arrays `r{j}_*`) and its start rating
+(toil/start_rating.py; arrays `start_rating_*`)
 (`TrajectoryGenerator.save` / `.load` call `save_controller_set` / `load_controller_set`);
 this module imports those two and never the generator, whose policy path is chosen again on load.
 """
@@ -31,6 +32,7 @@ from toil.learners.forest import RandomForest
 from toil.learners.mlp import MLPEnsemble
 from toil.oracle_store import _jsonable, arrays_digest, atomic_write_bytes
 from toil.selection import SelectionRule
+from toil.start_rating import StartRating
 from toil.types import Trajectory
 
 FORMAT = "toil-generator"
@@ -41,7 +43,10 @@ IDENTIFY_VERSION = 3
 # version 4: a file with recovery plans (`r{j}_*`, toil/recovery.py); a reader of versions 1-3
 # would fly it without them, so it must refuse the file instead
 RECOVERY_VERSION = 4
-READABLE_VERSIONS = (1, 2, 3, 4)
+# version 5: a file with a start rating (`start_rating_*`, toil/start_rating.py); a reader of
+# versions 1-4 would start every episode on its rule's own pick, so it must refuse the file instead
+START_RATING_VERSION = 5
+READABLE_VERSIONS = (1, 2, 3, 4, 5)
 _TRAJECTORY_FIELDS = ("states", "controls", "durations", "params", "condition")
 _FOREST_KEYS = ("feature", "threshold", "left", "right", "value", "depth")
 REGRESSORS = {"random_forest": RandomForest, "mlp_ensemble": MLPEnsemble}
@@ -84,18 +89,23 @@ def _rebuild_regressor(cm, arrays, k):
 
 
 class SavedGenerator(NamedTuple):
-    """What a generator file holds: the controller set, the selection rule, the recovery plans."""
+    """What a generator file holds: the controller set, the selection rule, the recovery plans,
+    the start rating (None: none)."""
 
     controller_set: ControllerSet
     rule: SelectionRule
     recovery: tuple
+    start_rating: StartRating | None = None
 
 
-def save_controller_set(cset: ControllerSet, rule: SelectionRule, path, recovery=()):
+def save_controller_set(cset: ControllerSet, rule: SelectionRule, path, recovery=(),
+                        start_rating: StartRating | None = None):
     arrays = {"scaler_mean": cset.scaler.mean_, "scaler_scale": cset.scaler.scale_}
     for j, plan in enumerate(recovery):
         for name in _TRAJECTORY_FIELDS:
             arrays[f"r{j}_{name}"] = getattr(plan, name)
+    if start_rating is not None:
+        arrays.update({f"start_rating_{k}": a for k, a in start_rating.to_arrays().items()})
     # a detector with fitted state of its own per controller (the ensemble's members)
     detector_arrays = cset.selector.member_arrays if cset.controllers and isinstance(
         cset.selector, StackedEnsemble) else None
@@ -116,7 +126,8 @@ def save_controller_set(cset: ControllerSet, rule: SelectionRule, path, recovery
         controllers.append({"regressor": _regressor_meta(c.regressor), "has_gains": c.gains is not None,
                             "feedback_params": list(c.feedback_params), "origin": c.origin})
     spec = cset.spec
-    version = RECOVERY_VERSION if recovery else FORMAT_VERSION if rule.identify == "none" else IDENTIFY_VERSION
+    version = START_RATING_VERSION if start_rating is not None else RECOVERY_VERSION if recovery else \
+        FORMAT_VERSION if rule.identify == "none" else IDENTIFY_VERSION
     meta = {"format": FORMAT, "version": version, "domain": cset.domain.name, "recovery_plans": len(recovery),
             "bandwidth": cset.bandwidth, "feedback_params": list(cset.feedback_params),
             "detector": {"kind": detector_kind(cset.detector), "params": cset.detector.get_params()},
@@ -126,6 +137,8 @@ def save_controller_set(cset: ControllerSet, rule: SelectionRule, path, recovery
                      "regressor": None if spec.regressor is None else
                      {"kind": _regressor_kind(spec.regressor), "params": spec.regressor.get_params()}},
             "controllers": controllers, "sha256": arrays_digest(arrays)}
+    if start_rating is not None:
+        meta["start_rating"] = start_rating.meta()
     buf = io.BytesIO()
     np.savez_compressed(buf, meta=np.array(json.dumps(_jsonable(meta))), **arrays)
     atomic_write_bytes(Path(path), buf.getvalue())
@@ -199,4 +212,10 @@ def _rebuild(meta, arrays, domain) -> SavedGenerator:
             feedback_params=tuple(cm["feedback_params"]), origin=cm["origin"]))
     recovery = tuple(Trajectory(**{n: arrays[f"r{j}_{n}"] for n in _TRAJECTORY_FIELDS})
                      for j in range(int(meta.get("recovery_plans", 0))))  # absent (older files): none
-    return SavedGenerator(cset, rule, recovery)
+    rating_meta = meta.get("start_rating")  # absent (older files): none
+    rating = None if rating_meta is None else StartRating.from_arrays(
+        {k: arrays[f"start_rating_{k}"] for k in ("candidates", "conditions", "success", "plan_conditions")},
+        rating_meta)
+    if rating is not None and (rating.candidates.min() < 0 or rating.candidates.max() >= len(cset.controllers)):
+        raise ValueError(f"start rating names controllers {rating.candidates.tolist()} of {len(cset.controllers)}")
+    return SavedGenerator(cset, rule, recovery, rating)

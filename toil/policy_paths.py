@@ -41,6 +41,7 @@ class ReferencePath:
 
     name = "reference"
     selection_method = "reference"
+    kernels = None  # the row kernels' compiled feed-forward, on that path
 
     def __init__(self, controller_set, rule, reason: str = ""):
         self.cset, self.rule = controller_set, rule
@@ -94,6 +95,20 @@ class ReferencePath:
             self.selection.remember(memory, selection, state, u, dt)
         if memory is not None:
             memory.commit(selection)
+        return u, dt, selection
+
+    def act_on(self, index: int, state, condition, memory, with_scores: bool = False, knot: int | None = None):
+        """A step on controller `index` (a start rating's choice) whatever else covers the state:
+        at `knot`, else its first knot (`progress`) or its knot nearest the state; the memory
+        committed to it, so the rule goes on from there."""
+        row = self.cset.feature_row(state, condition)
+        controller = self.cset.controllers[index]
+        if knot is None:
+            knot = 0 if self.rule.progress else int(np.argmin(((controller.features - row) ** 2).sum(-1)))
+        scores = self.selection.select_paper(row, True).scores if with_scores else None
+        selection = Selection(int(index), self.selection.covers(index, row), knot, scores)
+        u, dt = self.control(selection, state, condition, row, memory, self.kernels)
+        memory.commit(selection)
         return u, dt, selection
 
     def _identifies(self, memory) -> bool:

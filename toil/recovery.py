@@ -31,7 +31,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from toil.domain import RestartRegistration, RunTimeDisturbances
-from toil.errors import ConfigError, check_keys, check_number
+from toil.errors import ConfigError, check_int, check_keys, check_number
 
 RECOVERY_STREAM = 11  # [seed, 11, draw, task]: the recovery phase's disturbed training rollouts
 
@@ -45,9 +45,8 @@ class RecoveryOptions:
     max_calls: int = 50
 
     def __post_init__(self):
-        for key, value, lo in (("draws", self.draws, 0), ("max_calls", self.max_calls, 1)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-                raise ConfigError(f"algo.recovery.{key}", value, f"expected an integer >= {lo}")
+        check_int("algo.recovery.draws", self.draws, 0)
+        check_int("algo.recovery.max_calls", self.max_calls, 1)
         check_number("algo.recovery.level", self.level, 0.0, 100.0, low_open=True)
 
     @property

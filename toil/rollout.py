@@ -35,6 +35,7 @@ from dataclasses import replace
 from toil.domain import BatchedStep, RunTimeDisturbances, StartRegistration, Task
 from toil.errors import ConfigError
 from toil.recovery import recovers, with_recovery
+from toil.selection import BatchSelection
 from toil.types import Rollout
 
 DISTURBANCE_STREAM = 8  # [test_seed, 8, instance]: the run-time disturbance of each test instance
@@ -144,9 +145,31 @@ def _applied(shocks, H: int, n_steps: int):
     return out
 
 
+def _first_steps(generator, seen, conditions, memories, firsts):
+    """Step 0 of a batch whose episodes start on given plans (`episode_start`), one by one; an
+    episode with no given plan takes the rule's own first pick."""
+    steps = [generator.act(x, c, memory=m) if f is None else generator.act_on(f, x, c, m)
+             for x, c, m, f in zip(seen, conditions, memories, firsts)]
+    U = np.array([np.asarray(s[0], float).reshape(-1) for s in steps])
+    DT = np.array([s[1] for s in steps], dtype=float)
+    return U, DT, BatchSelection(np.array([s[2].index for s in steps], np.int64),
+                                 np.array([s[2].covered for s in steps], bool),
+                                 np.array([s[2].knot for s in steps], np.int64))
+
+
 def registers_start(domain) -> bool:
     """Whether this domain runs plans in the frame of each episode's start (`StartRegistration`, on)."""
     return isinstance(domain, StartRegistration) and domain.registers_start
+
+
+def seen_condition(domain, task: Task) -> np.ndarray:
+    """A task's condition as the generator sees it at step 0: in its start's frame where the
+    domain registers starts (`in_start_frame`), else as it is."""
+    condition = np.asarray(task.condition, float)
+    if not registers_start(domain):
+        return condition
+    frame = domain.start_frame(start_state(domain, task))
+    return condition if frame is None else np.asarray(frame.plan_condition(condition), float)
 
 
 def in_start_frame(domain, policy: Policy) -> Policy:
@@ -168,14 +191,18 @@ def in_start_frame(domain, policy: Policy) -> Policy:
     return registered
 
 
-def generator_policy(generator, record_scores: bool = False, ran_out: list | None = None) -> Policy:
+def generator_policy(generator, record_scores: bool = False, ran_out: list | None = None,
+                     start: int | None = None, commit: bool | None = None) -> Policy:
     """The generator as a policy. With a stateful selection rule (sticky / progress) the policy
-    holds one rollout's `SelectionMemory`, reset at step 0: a new rollout starts afresh. Where the
-    domain registers starts, in each episode's start frame (`in_start_frame`). With recovery
-    plans, those where a kept plan has run out (`toil.recovery.with_recovery`; `ran_out`, for
-    the recovery phase: a list that gets each (step, state) where a plan ran out)."""
+    holds one rollout's `SelectionMemory`, reset at step 0: a new rollout starts afresh, on the
+    start rating's plan where the generator has one (toil/start_rating.py), or on controller
+    `start` where given (the rating phase); where the start commits (`generator.commits_start`,
+    or `commit`), on that plan's knots to its last before the rule picks again. Where the domain
+    registers starts, in each episode's start frame (`in_start_frame`). With recovery plans,
+    those where a kept plan has run out (`toil.recovery.with_recovery`; `ran_out`, for the
+    recovery phase: a list that gets each (step, state) where a plan ran out)."""
     memory = generator.new_memory() if generator.rule.stateful else None
-    policy = _generator_policy(generator, record_scores, memory)
+    policy = _generator_policy(generator, record_scores, memory, start, commit)
     if registers_start(generator.domain):
         policy = in_start_frame(generator.domain, policy)
     if recovers(generator) or (ran_out is not None and memory is not None):
@@ -183,13 +210,19 @@ def generator_policy(generator, record_scores: bool = False, ran_out: list | Non
     return policy
 
 
-def _generator_policy(generator, record_scores: bool, memory) -> Policy:
+def _generator_policy(generator, record_scores: bool, memory, start: int | None = None,
+                      commit: bool | None = None) -> Policy:
     generator.prepare()  # compile the hot path here, not inside the first timed step
     act = generator.act
+    if memory is not None and generator.commits_start(start, commit):
+        return _committed_policy(generator, record_scores, memory, start)
     if memory is not None:
         def stateful_policy(state, condition, step):
             if step == 0:
                 memory.reset()
+                first = generator.episode_start(condition, start)
+                if first is not None:
+                    return generator.act_on(first, state, condition, memory, with_scores=record_scores)
             return act(state, condition, with_scores=record_scores, memory=memory)
         return stateful_policy
     if record_scores:
@@ -199,16 +232,41 @@ def _generator_policy(generator, record_scores: bool, memory) -> Policy:
     return lambda state, condition, step: act(state, condition)
 
 
-def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None) -> list[Rollout]:
+def _committed_policy(generator, record_scores: bool, memory, start: int | None) -> Policy:
+    """The stateful policy of an episode that flies the plan it starts on (`episode_start`) knot
+    by knot to its last before the rule picks again; the rule's own from step 0 where no plan is given."""
+    episode = {"committed": False}
+
+    def committed_policy(state, condition, step):
+        if step == 0:
+            memory.reset()
+            first = generator.episode_start(condition, start)
+            episode["committed"] = first is not None
+            if first is not None:
+                return generator.act_on(first, state, condition, memory, with_scores=record_scores)
+        if episode["committed"]:
+            last = len(generator.controllers[memory.index].features) - 1
+            if memory.knot < last:
+                return generator.act_on(memory.index, state, condition, memory, record_scores, memory.knot + 1)
+            episode["committed"] = False  # its plan has run out: the rule (or recovery) from here
+        return generator.act(state, condition, with_scores=record_scores, memory=memory)
+    return committed_policy
+
+
+def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None,
+                  start: int | None = None, commit: bool | None = None) -> list[Rollout]:
     """Roll out every task at once: per step, one `generator.act_batch` for the active ones.
 
     The simulation is the domain's own `step`, per instance (so verdicts are exactly the
     single-instance simulator's), or `domain.step_many` where a domain offers a batched one (`BatchedStep`).
     Each rollout's `control_time_s` is its share (1 / active) of each batched call. A generator
-    with recovery plans runs each task alone (`rollout`): its recovery is per episode.
+    with recovery plans, or whose episodes commit to the plan they start on, runs each task alone
+    (`rollout`): its recovery, its commitment are per episode. Each episode starts as
+    `generator_policy`'s would (`start`, else the generator's start rating).
     """
-    if recovers(generator):
-        return [rollout(domain, generator_policy(generator), t, max_steps, x0) for t in tasks]
+    if recovers(generator) or (generator.rule.stateful and generator.commits_start(start, commit)):
+        return [rollout(domain, generator_policy(generator, start=start, commit=commit), t, max_steps, x0)
+                for t in tasks]
     generator.prepare()
     B, H, du = len(tasks), int(max_steps), domain.control_dim
     if x0 is None:
@@ -228,6 +286,7 @@ def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None)
     frames = [domain.start_frame(x[i]) for i in range(B)] if registers_start(domain) else [None] * B
     framed = any(f is not None for f in frames)
     plan_conds = conds if not framed else np.stack([c if f is None else f.plan_condition(c) for c, f in zip(conds, frames)])
+    firsts = [generator.episode_start(plan_conds[i], start) for i in range(B)] if memories is not None else [None] * B
     for t in range(H):
         if not len(active):
             break
@@ -235,6 +294,8 @@ def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None)
         seen = np.stack([x[i] if frames[i] is None else frames[i].to_plan(x[i]) for i in active]) if framed else x[active]
         if memories is None:
             U, DT, sel = generator.act_batch(seen, plan_conds[active])
+        elif t == 0 and any(f is not None for f in firsts):  # episodes started on a given plan (act_on)
+            U, DT, sel = _first_steps(generator, seen, plan_conds, memories, firsts)
         else:  # each instance's own selection state
             U, DT, sel = generator.act_batch(seen, plan_conds[active], [memories[i] for i in active])
         if framed:

@@ -13,7 +13,14 @@ n_certify: null        # certification tasks (stream [seed, 6, k]); null: planne
 max_certify: 400       # the most tasks a planned certificate rolls out (rollouts only, no oracle call)
 call_from: first_uncovered   # a failing rollout is repaired from: x0 | first_uncovered (x0 if none) | before_failure (3 steps before it ended)
 call_uncovered: false  # also call from the first uncovered state of a rollout that succeeds
-# phase 4, recovery plans (toil/recovery.py; needs a domain with run-time disturbances and
+# phase 4, start rating (toil/start_rating.py; needs a sticky selection rule, and for level > 0 a
+# domain with run-time disturbances): which whole plan an episode starts on, by measured success
+start_rating:
+  tasks: 0        # fresh rating tasks (stream [seed, 12], disturbances [seed, 13, task]), each flown once per plan; 0: no phase 4
+  level: 0.0      # the domain.disturbance level of those rollouts (0: the hidden parameter only)
+  neighbours: 20  # the rating tasks nearest an episode's condition that estimate each plan's success
+  commit: true    # the episode flies its started plan to the last knot before the rule picks again (false: the rule from step 1)
+# phase 5, recovery plans (toil/recovery.py; needs a domain with run-time disturbances and
 # RestartRegistration, and a selection rule with progress): where a kept plan runs out short of the goal
 recovery:
   draws: 0        # disturbed rollouts of each training task (stream [seed, 11, draw, task]); 0: no phase 4

@@ -11,9 +11,15 @@ Phases, as in the paper's pseudocode:
      collects each task's first uncovered state per pass and solves them concurrently.
      `coverage=adaptive` (toil/coverage.py) also explores fresh tasks, repairs where rollouts
      fail, and stops on a certified lower bound on success (`algo.target_success`).
-  4. Recovery (`algo.recovery.draws` > 0, toil/recovery.py): execute Pi on every training
+  4. Start rating (`algo.start_rating.tasks` > 0, toil/start_rating.py): execute Pi on fresh
+     tasks (under run-time disturbances at `algo.start_rating.level`), each episode started on
+     each whole plan in turn; online, step 0 starts on the plan that reached the goal most often
+     on the rating tasks nearest the episode's condition. No oracle call.
+  5. Recovery (`algo.recovery.draws` > 0, toil/recovery.py): execute Pi on every training
      task under run-time disturbances; where a kept plan ran out and the episode then failed,
      Optimize from where it ran out and keep that plan as a recovery plan.
+  With `coverage=adaptive`, a generator that phases 4-5 changed is certified again (rollouts of
+  never-seen fresh tasks, no oracle call after it), so the certificate is the final generator's.
 """
 
 from __future__ import annotations
@@ -28,15 +34,17 @@ import numpy as np
 from toil.detectors import detector_from_config
 from toil.detectors.mmd import median_heuristic
 from toil.domain import BandwidthCandidates, SelectionDefaults, bandwidth_candidate  # noqa: F401 (re-exported)
-from toil.coverage import adaptive_coverage_loop, add_plan
+from toil.coverage import adaptive_coverage_loop, add_plan, certify_again
 from toil.errors import ConfigError
 from toil.generator import (ControllerSpec, FeatureScaler, SelectionRule, TrajectoryGenerator,
                             build_local_controller)
 from toil.oracle_store import CallSpec, OracleLedger
 from toil.progress import Progress
 from toil.recovery import RECOVERY_STREAM, RecoveryOptions
-from toil.rollout import disturb_tasks, generator_policy, rollout, start_state
-from toil.settings import local_trajectories  # a robust plan: one local trajectory per sample
+from toil.rollout import disturb_tasks, disturbance_on, generator_policy, rollout, rollout_batch, seen_condition, start_state
+from toil.settings import local_trajectories, sample_tasks  # a robust plan: one local trajectory per sample
+from toil.start_rating import (RATING_DISTURBANCE_STREAM, RATING_STREAM, StartRating, StartRatingOptions,
+                               start_candidates)
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +60,9 @@ class ToilReport:
     bandwidth_validation: list = field(default_factory=list)
     median_bandwidth: float = 0.0
     adaptive: dict = field(default_factory=dict)  # coverage=adaptive: its certificate (toil/coverage.py)
-    recovery_calls: int = 0  # phase 4 (toil/recovery.py): oracle calls from where a plan ran out
+    adaptive_state: object = None  # coverage=adaptive: the loop's state (toil/coverage.py), to certify again
+    start_rating_rollouts: int = 0  # phase 4 (toil/start_rating.py)
+    recovery_calls: int = 0  # phase 5 (toil/recovery.py): oracle calls from where a plan ran out
     recovery_failed_calls: int = 0
     recovery_rollouts: int = 0
     recovery_rollout_failures: int = 0
@@ -225,9 +235,33 @@ def _near(row, points, radius) -> bool:
     return any(np.linalg.norm(row - p) < radius for p in points)
 
 
+def start_rating_phase(generator: TrajectoryGenerator, max_steps: int, options: StartRatingOptions,
+                       report: ToilReport) -> StartRating:
+    """Phase 4: `options.tasks` fresh tasks (stream [seed, RATING_STREAM], their disturbances at
+    `options.level` from [seed, RATING_DISTURBANCE_STREAM, task]), each rolled out once per
+    candidate plan with the episode started on it; the measured successes, as a `StartRating`."""
+    domain = generator.domain
+    if options.level > 0 or disturbance_on(domain):
+        domain = domain.at_disturbance_level(options.level)
+    tasks = sample_tasks(domain, options.setting, options.tasks, np.random.default_rng([options.seed, RATING_STREAM]))
+    tasks = disturb_tasks(domain, tasks, options.seed, max_steps, RATING_DISTURBANCE_STREAM)
+    candidates = start_candidates(generator)
+    if not len(candidates):
+        raise RuntimeError("start rating: no controller's plan starts at the domain's x0")
+    success = np.zeros((len(tasks), len(candidates)), bool)
+    for j, k in enumerate(Progress("start rating (plans)", total=len(candidates)).iterate(candidates)):
+        success[:, j] = [r.success for r in rollout_batch(domain, generator, tasks, max_steps, start=int(k),
+                                                          commit=options.commit)]
+    report.start_rating_rollouts = success.size
+    return StartRating(candidates=candidates, conditions=np.stack([seen_condition(domain, t) for t in tasks]),
+                       success=success, neighbours=options.neighbours, level=options.level, commit=options.commit,
+                       plan_conditions=np.stack([np.asarray(generator.controllers[k].trajectory.condition, float)
+                                                 for k in candidates]))
+
+
 def recovery_phase(generator: TrajectoryGenerator, ledger: OracleLedger, tasks, max_steps: int,
                    options: RecoveryOptions, seed: int, report: ToilReport):
-    """Phase 4: `options.draws` disturbed rollouts of every training task (stream [seed,
+    """Phase 5: `options.draws` disturbed rollouts of every training task (stream [seed,
     RECOVERY_STREAM, draw, task], at `options.level`), each with the recovery plans found so far;
     where a plan ran out and the episode failed, Optimize from the first state where one ran
     out and keep the plan (a state near one the oracle failed from is skipped)."""
@@ -268,10 +302,12 @@ def loop_adds_whole_plans(coverage: str, max_passes: int, adaptive) -> bool:
 
 def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg, train_tasks,
                val_tasks, max_steps: int, max_passes: int, feedback_params=(), coverage: str = "sequential",
-               adaptive=None, recovery: RecoveryOptions | None = None, seed: int = 0):
+               adaptive=None, recovery: RecoveryOptions | None = None, seed: int = 0,
+               start_rating: StartRatingOptions | None = None):
     """Algorithm 1. Returns the generator Pi and a report of what the loop did. `adaptive`: the
-    AdaptiveOptions of `coverage=adaptive` (toil/coverage.py); `recovery`: phase 4's options
-    (toil/recovery.py; None or draws 0: no phase 4), its rollouts' streams keyed on `seed`."""
+    AdaptiveOptions of `coverage=adaptive` (toil/coverage.py); `start_rating`: phase 4's options
+    (toil/start_rating.py; None or tasks 0: no phase 4); `recovery`: phase 5's (toil/recovery.py;
+    None or draws 0: no phase 5), its rollouts' streams keyed on `seed`."""
     if max_passes < 0:
         raise ConfigError("algo.max_passes", max_passes, "expected a non-negative integer")
     report = ToilReport()
@@ -279,6 +315,8 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
     rule = SelectionRule.from_config(variant)
     recovery = recovery or RecoveryOptions()
     recovery.check_domain(domain, rule)  # before any oracle call
+    start_rating = start_rating or StartRatingOptions()
+    start_rating.check_domain(domain, rule)
     if rule.identify != "none" and not loop_adds_whole_plans(coverage, max_passes, adaptive):
         # a rollout identifies among the plans whose first knot it could start on, so a plan the
         # loop makes from a mid-rollout state would never be flown and the loop would call again
@@ -313,6 +351,13 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
     generator = loop(generator, ledger, spec, train_tasks, max_steps, max_passes, report) or generator
     log.info("coverage loop: %d passes, %d oracle calls, %d states given up, %.1fs",
              report.passes, report.coverage_calls, report.given_up_states, time.perf_counter() - t0)
+    if start_rating.on:
+        t0 = time.perf_counter()
+        generator.start_rating = start_rating_phase(generator, max_steps, start_rating, report)
+        log.info("start rating: %d plans on %d fresh tasks at level %g (mean success %.3f, best plan %.3f), %.1fs",
+                 len(generator.start_rating.candidates), start_rating.tasks, start_rating.level,
+                 generator.start_rating.success.mean(), generator.start_rating.success.mean(0).max(),
+                 time.perf_counter() - t0)
     if recovery.on:
         t0 = time.perf_counter()
         recovery_phase(generator, ledger, train_tasks, max_steps, recovery, seed, report)
@@ -320,6 +365,9 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
                  "%d recovery plans, %.1fs", report.recovery_rollouts, report.recovery_rollout_failures,
                  report.recovery_calls, report.recovery_failed_calls, len(generator.recovery),
                  time.perf_counter() - t0)
+    later = [name for name, on in (("start_rating", start_rating.on), ("recovery", recovery.on)) if on]
+    if report.adaptive and later:  # the certificate must be the final generator's
+        report.adaptive = certify_again(generator, adaptive, report.adaptive_state, ledger, max_steps, later)
     return generator, report
 
 
@@ -335,7 +383,7 @@ def run(ctx):
     coverage = cfg.algo.get("coverage", "sequential")
     generator, report = train_toil(ctx.domain, ctx.ledger, ctx.spec, cfg.detector, ctx.train_tasks, ctx.val_tasks,
                                    cfg.max_steps, cfg.algo.max_passes, feedback, coverage, adaptive_options(cfg),
-                                   RecoveryOptions.from_config(cfg), cfg.seed)
+                                   RecoveryOptions.from_config(cfg), cfg.seed, StartRatingOptions.from_config(cfg))
     metrics = {"training_time_s": time.perf_counter() - t0, "oracle_calls": ctx.ledger.calls,
                "oracle_failures": ctx.ledger.failures, "oracle_solve_time_s": ctx.ledger.solve_time_s,
                "n_controllers": len(generator), "bandwidth": report.bandwidth,
@@ -343,7 +391,13 @@ def run(ctx):
                "coverage_passes": report.passes, "coverage_oracle_calls": report.coverage_calls,
                "given_up_states": report.given_up_states, "hit_max_passes": report.hit_max_passes,
                "initial_oracle_failures": report.initial_failures, **report.adaptive}
-    if report.recovery_rollouts:  # phase 4 ran (toil/recovery.py)
+    if generator.start_rating is not None:  # phase 4 ran (toil/start_rating.py)
+        rating = generator.start_rating
+        metrics.update(start_rating_tasks=len(rating.conditions), start_rating_plans=len(rating.candidates),
+                       start_rating_rollouts=report.start_rating_rollouts, start_rating_level=rating.level,
+                       start_rating_mean_success=float(rating.success.mean()),
+                       start_rating_best_plan_success=float(rating.success.mean(0).max()))
+    if report.recovery_rollouts:  # phase 5 ran (toil/recovery.py)
         metrics.update(recovery_plans=len(generator.recovery), recovery_oracle_calls=report.recovery_calls,
                        recovery_oracle_failures=report.recovery_failed_calls,
                        recovery_rollouts=report.recovery_rollouts,
