@@ -173,8 +173,11 @@ def test_a_start_rating_is_saved_with_the_generator(domain, two_plans, tmp_path)
 
 # -- phase 4 in a tiny run ---------------------------------------------------------------------
 def test_the_rating_phase_rates_every_whole_plan_and_test_episodes_start_on_its_choice(tmp_path):
+    """Disturbed test episodes in the start's frame: each starts on the rating's choice for its
+    condition as step 0 sees it (turned into the frame of its own start)."""
     out = run_script("train.py", "experiment=manip_ci", "algo.start_rating.tasks=4", "algo.start_rating.level=2.0",
-                     "algo.start_rating.neighbours=2", f"hydra.run.dir={tmp_path}", timeout=600)
+                     "algo.start_rating.neighbours=2", "domain.register_start=true", "domain.disturbance.level=1.0",
+                     f"hydra.run.dir={tmp_path}", timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     gen = TrajectoryGenerator.load(tmp_path / "generator.npz", ManipDomain())
@@ -184,5 +187,8 @@ def test_the_rating_phase_rates_every_whole_plan_and_test_episodes_start_on_its_
     np.testing.assert_array_equal(r.candidates, start_candidates(gen))
     assert metrics["start_rating_mean_success"] == pytest.approx(r.success.mean())
     runs = np.load(tmp_path / "rollouts.npz")
-    for condition, selected in zip(runs["condition"], runs["selected"]):
-        assert selected[0] == r.choose(condition)  # undisturbed test: the condition as it is
+    domain = ManipDomain(register_start=True)
+    for start, condition, selected in zip(runs["states"][:, 0], runs["condition"], runs["selected"]):
+        assert not np.allclose(start, domain.x0)  # a disturbed start
+        seen = domain.start_frame(start).plan_condition(condition)
+        assert selected[0] == r.choose(seen)
