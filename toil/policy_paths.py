@@ -117,15 +117,19 @@ class ReferencePath:
     def act_batch(self, X, C, memories=None):
         stateful = memories is not None and self.rule.stateful
         memories = memories if stateful else [None] * len(X)
-        steps = [self.act(x, c, False, m) for x, c, m in zip(X, C, memories)]
-        U = np.array([np.asarray(s[0], float).reshape(-1) for s in steps]).reshape(len(X), -1)
-        DT = np.array([s[1] for s in steps], dtype=float)
-        return U, DT, BatchSelection(np.array([s[2].index for s in steps], np.int64),
-                                     np.array([s[2].covered for s in steps], bool),
-                                     np.array([s[2].knot for s in steps], np.int64))
+        return stack_steps([self.act(x, c, False, m) for x, c, m in zip(X, C, memories)])
 
     def warm(self):
         """Compile whatever the path compiles, so no timed step pays for it."""
+
+
+def stack_steps(steps) -> tuple:
+    """(controls (B, du), durations (B,), BatchSelection) of B single steps' (u, dt, Selection)."""
+    U = np.array([np.asarray(s[0], float).reshape(-1) for s in steps]).reshape(len(steps), -1)
+    DT = np.array([s[1] for s in steps], dtype=float)
+    return U, DT, BatchSelection(np.array([s[2].index for s in steps], np.int64),
+                                 np.array([s[2].covered for s in steps], bool),
+                                 np.array([s[2].knot for s in steps], np.int64))
 
 
 class RowKernelPath(ReferencePath):

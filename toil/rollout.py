@@ -35,7 +35,7 @@ from dataclasses import replace
 from toil.domain import BatchedStep, RunTimeDisturbances, StartRegistration, Task
 from toil.errors import ConfigError
 from toil.recovery import recovers, with_recovery
-from toil.selection import BatchSelection
+from toil.policy_paths import stack_steps
 from toil.types import Rollout
 
 DISTURBANCE_STREAM = 8  # [test_seed, 8, instance]: the run-time disturbance of each test instance
@@ -148,13 +148,8 @@ def _applied(shocks, H: int, n_steps: int):
 def _first_steps(generator, seen, conditions, memories, firsts):
     """Step 0 of a batch whose episodes start on given plans (`episode_start`), one by one; an
     episode with no given plan takes the rule's own first pick."""
-    steps = [generator.act(x, c, memory=m) if f is None else generator.act_on(f, x, c, m)
-             for x, c, m, f in zip(seen, conditions, memories, firsts)]
-    U = np.array([np.asarray(s[0], float).reshape(-1) for s in steps])
-    DT = np.array([s[1] for s in steps], dtype=float)
-    return U, DT, BatchSelection(np.array([s[2].index for s in steps], np.int64),
-                                 np.array([s[2].covered for s in steps], bool),
-                                 np.array([s[2].knot for s in steps], np.int64))
+    return stack_steps([generator.act(x, c, memory=m) if f is None else generator.act_on(f, x, c, m)
+                        for x, c, m, f in zip(seen, conditions, memories, firsts)])
 
 
 def registers_start(domain) -> bool:

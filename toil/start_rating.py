@@ -119,19 +119,23 @@ class StartRating:
         object.__setattr__(self, "_rated", (self.conditions - mean) / self._scale)
         object.__setattr__(self, "_plans", (self.plan_conditions - mean) / self._scale)
 
+    def _standardized(self, condition) -> np.ndarray:
+        return (np.asarray(condition, float).reshape(-1) - self._mean) / self._scale
+
     def estimate(self, condition) -> np.ndarray:
         """(J,) each candidate's success fraction over the rating tasks nearest `condition`."""
-        q = (np.asarray(condition, float).reshape(-1) - self._mean) / self._scale
+        return self._estimate(self._standardized(condition))
+
+    def _estimate(self, q) -> np.ndarray:
         d2 = ((self._rated - q) ** 2).sum(-1)
-        k = min(self.neighbours, len(d2))
-        nearest = np.argsort(d2, kind="stable")[:k]
+        nearest = np.argsort(d2, kind="stable")[:min(self.neighbours, len(d2))]
         return self.success[nearest].mean(0)
 
     def choose(self, condition) -> int:
         """The controller index an episode with `condition` starts on."""
-        est = self.estimate(condition)
+        q = self._standardized(condition)
+        est = self._estimate(q)
         best = np.flatnonzero(est >= est.max() - 1e-12)
-        q = (np.asarray(condition, float).reshape(-1) - self._mean) / self._scale
         tie = best[int(np.argmin(((self._plans[best] - q) ** 2).sum(-1)))]
         return int(self.candidates[tie])
 

@@ -61,7 +61,6 @@ class ToilReport:
     median_bandwidth: float = 0.0
     adaptive: dict = field(default_factory=dict)  # coverage=adaptive: its certificate (toil/coverage.py)
     adaptive_state: object = None  # coverage=adaptive: the loop's state (toil/coverage.py), to certify again
-    start_rating_rollouts: int = 0  # phase 4 (toil/start_rating.py)
     recovery_calls: int = 0  # phase 5 (toil/recovery.py): oracle calls from where a plan ran out
     recovery_failed_calls: int = 0
     recovery_rollouts: int = 0
@@ -235,8 +234,7 @@ def _near(row, points, radius) -> bool:
     return any(np.linalg.norm(row - p) < radius for p in points)
 
 
-def start_rating_phase(generator: TrajectoryGenerator, max_steps: int, options: StartRatingOptions,
-                       report: ToilReport) -> StartRating:
+def start_rating_phase(generator: TrajectoryGenerator, max_steps: int, options: StartRatingOptions) -> StartRating:
     """Phase 4: `options.tasks` fresh tasks (stream [seed, RATING_STREAM], their disturbances at
     `options.level` from [seed, RATING_DISTURBANCE_STREAM, task]), each rolled out once per
     candidate plan with the episode started on it; the measured successes, as a `StartRating`."""
@@ -252,7 +250,6 @@ def start_rating_phase(generator: TrajectoryGenerator, max_steps: int, options: 
     for j, k in enumerate(Progress("start rating (plans)", total=len(candidates)).iterate(candidates)):
         success[:, j] = [r.success for r in rollout_batch(domain, generator, tasks, max_steps, start=int(k),
                                                           commit=options.commit)]
-    report.start_rating_rollouts = success.size
     return StartRating(candidates=candidates, conditions=np.stack([seen_condition(domain, t) for t in tasks]),
                        success=success, neighbours=options.neighbours, level=options.level, commit=options.commit,
                        plan_conditions=np.stack([np.asarray(generator.controllers[k].trajectory.condition, float)
@@ -353,7 +350,7 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
              report.passes, report.coverage_calls, report.given_up_states, time.perf_counter() - t0)
     if start_rating.on:
         t0 = time.perf_counter()
-        generator.start_rating = start_rating_phase(generator, max_steps, start_rating, report)
+        generator.start_rating = start_rating_phase(generator, max_steps, start_rating)
         log.info("start rating: %d plans on %d fresh tasks at level %g (mean success %.3f, best plan %.3f), %.1fs",
                  len(generator.start_rating.candidates), start_rating.tasks, start_rating.level,
                  generator.start_rating.success.mean(), generator.start_rating.success.mean(0).max(),
@@ -394,7 +391,7 @@ def run(ctx):
     if generator.start_rating is not None:  # phase 4 ran (toil/start_rating.py)
         rating = generator.start_rating
         metrics.update(start_rating_tasks=len(rating.conditions), start_rating_plans=len(rating.candidates),
-                       start_rating_rollouts=report.start_rating_rollouts, start_rating_level=rating.level,
+                       start_rating_rollouts=int(rating.success.size), start_rating_level=rating.level,
                        start_rating_mean_success=float(rating.success.mean()),
                        start_rating_best_plan_success=float(rating.success.mean(0).max()))
     if report.recovery_rollouts:  # phase 5 ran (toil/recovery.py)
