@@ -17,12 +17,13 @@ about the same condition differ widely in how often they survive what they did n
     at run time, step 0
         the `neighbours` rating tasks nearest the episode's condition (standardized columns)
         estimate each candidate's success as the fraction of them it reached the goal on; the
-        episode starts on the best candidate (ties: the one whose plan's condition is nearest),
-        and the rule goes on from there as it would have from its own pick
+        episode starts on the best candidate (ties: the one whose plan's condition is nearest);
+        with `commit` (the default) it flies that plan knot by knot to its last, as the rating's
+        own rollouts did, and the rule picks from there; without it the rule picks from step 1
+        (a controller that covers a later state wins that step)
 
-Nothing else changes: a covering controller still wins later steps, and level 0 rates plans under
-the hidden parameter alone. The rating tasks are drawn from their own streams, never the test
-stream or the adaptive loop's. Module graph: this imports the domain protocols and the errors only;
+Level 0 rates plans under the hidden parameter alone. The rating tasks are drawn from their own
+streams, never the test stream or the adaptive loop's. Module graph: this imports the domain protocols and the errors only;
 the training phase lives in toil/algorithms/toil.py beside the coverage loop.
 """
 
