@@ -16,6 +16,20 @@ DEFAULT_OBSTACLES = [[1.5, 20.0, 4.0], [-4.0, 42.0, 4.0], [3.5, 62.0, 4.0], [-2.
 HAS_HAND = all(importlib.util.find_spec(m) is not None for m in ("mujoco", "cma"))
 needs_hand = pytest.mark.skipif(not HAS_HAND, reason="the hand needs the manip extra (mujoco, cma)")
 
+def replaying_generator(domain, trajectories, rule, bandwidth=0.5, **generator_keys):
+    """A generator of plain replaying controllers (no regressor, no feedback) over `trajectories`,
+    with `rule`; `generator_keys` (recovery plans, a start rating) go to TrajectoryGenerator."""
+    from toil.controllers import ControllerSpec
+    from toil.generator import FeatureScaler, TrajectoryGenerator, build_local_controller
+
+    spec = ControllerSpec("plain", None, False)
+    scaler = FeatureScaler().fit(np.vstack([domain.features(t.states, t.condition) for t in trajectories]))
+    gen = TrajectoryGenerator(domain, scaler, bandwidth, spec, (), rule=rule, **generator_keys)
+    for t in trajectories:
+        gen.add(build_local_controller(domain, t, scaler, spec, ()))
+    return gen
+
+
 CHECKER = ROOT / "scripts" / "check_rollouts.py"
 # runs the checker in a Python whose import system refuses the project's packages
 NO_PROJECT = """

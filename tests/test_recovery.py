@@ -10,14 +10,13 @@ import pytest
 mujoco = pytest.importorskip("mujoco")
 pytest.importorskip("cma")
 
-from conftest import one_error_line, run_script  # noqa: E402
+from conftest import one_error_line, replaying_generator, run_script  # noqa: E402
 from domains.manip import plans  # noqa: E402
 from domains.manip.domain import ManipDomain  # noqa: E402
 from domains.manip.model import CTRL, OBJ_POS, OBJ_QUAT  # noqa: E402
-from toil.controllers import ControllerSpec  # noqa: E402
 from toil.domain import Task  # noqa: E402
 from toil.errors import ConfigError  # noqa: E402
-from toil.generator import FeatureScaler, SelectionRule, TrajectoryGenerator, build_local_controller  # noqa: E402
+from toil.generator import SelectionRule, TrajectoryGenerator  # noqa: E402
 from toil.recovery import RecoveryOptions, choose_recovery  # noqa: E402
 from toil.rollout import generator_policy, rollout  # noqa: E402
 from toil.types import Trajectory  # noqa: E402
@@ -51,12 +50,7 @@ def verified_plan(domain, start, knots=None):
 
 
 def generator_of(domain, trajectories, recovery=()):
-    spec = ControllerSpec("plain", None, False)
-    scaler = FeatureScaler().fit(np.vstack([domain.features(t.states, t.condition) for t in trajectories]))
-    gen = TrajectoryGenerator(domain, scaler, 0.5, spec, (), rule=RULE, recovery=recovery)
-    for t in trajectories:
-        gen.add(build_local_controller(domain, t, scaler, spec, ()))
-    return gen
+    return replaying_generator(domain, trajectories, RULE, recovery=recovery)
 
 
 # -- options --------------------------------------------------------------------------------

@@ -10,13 +10,12 @@ from omegaconf import OmegaConf
 pytest.importorskip("mujoco")
 pytest.importorskip("cma")
 
-from conftest import one_error_line, run_script  # noqa: E402
+from conftest import one_error_line, replaying_generator, run_script  # noqa: E402
 from domains.manip import plans  # noqa: E402
 from domains.manip.domain import ManipDomain  # noqa: E402
-from toil.controllers import ControllerSpec  # noqa: E402
 from toil.domain import Task  # noqa: E402
 from toil.errors import ConfigError  # noqa: E402
-from toil.generator import FeatureScaler, SelectionRule, TrajectoryGenerator, build_local_controller  # noqa: E402
+from toil.generator import SelectionRule, TrajectoryGenerator  # noqa: E402
 from toil.policy_paths import ReferencePath  # noqa: E402
 from toil.rollout import generator_policy, rollout, rollout_batch  # noqa: E402
 from toil.start_rating import StartRating, StartRatingOptions, start_candidates  # noqa: E402
@@ -110,12 +109,7 @@ def two_plans(domain):
 
 
 def generator_of(domain, trajectories, start_rating=None):
-    spec = ControllerSpec("plain", None, False)
-    scaler = FeatureScaler().fit(np.vstack([domain.features(t.states, t.condition) for t in trajectories]))
-    gen = TrajectoryGenerator(domain, scaler, 0.5, spec, (), rule=RULE, start_rating=start_rating)
-    for t in trajectories:
-        gen.add(build_local_controller(domain, t, scaler, spec, ()))
-    return gen
+    return replaying_generator(domain, trajectories, RULE, start_rating=start_rating)
 
 
 def test_start_candidates_are_the_whole_plans_once_each(domain, two_plans):
