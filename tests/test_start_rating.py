@@ -146,6 +146,10 @@ def test_an_episode_starts_on_the_rated_plan_on_either_path(domain, two_plans, r
     np.testing.assert_array_equal(forced.selected, run.selected)
     loose = rollout(domain, generator_policy(plain, start=rated, commit=False), task, 6)
     assert loose.selected[0] == rated  # not committed: from step 1 the rule's own picks
+    loose_batch = rollout_batch(domain, plain, [task, task], 6, start=rated, commit=False)  # batched steps
+    for b in loose_batch:
+        np.testing.assert_array_equal(b.selected, loose.selected)
+        np.testing.assert_allclose(b.controls, loose.controls, atol=1e-12)
     if chosen != rated:  # the rule's first pick differs: the start is the rating's all the same
         assert run.selected[0] != chosen
 

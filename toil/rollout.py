@@ -281,15 +281,15 @@ def rollout_batch(domain, generator, tasks: list[Task], max_steps: int, x0=None,
     frames = [domain.start_frame(x[i]) for i in range(B)] if registers_start(domain) else [None] * B
     framed = any(f is not None for f in frames)
     plan_conds = conds if not framed else np.stack([c if f is None else f.plan_condition(c) for c, f in zip(conds, frames)])
-    firsts = [generator.episode_start(plan_conds[i], start) for i in range(B)] if memories is not None else [None] * B
     for t in range(H):
         if not len(active):
             break
         t0 = time.perf_counter()
         seen = np.stack([x[i] if frames[i] is None else frames[i].to_plan(x[i]) for i in active]) if framed else x[active]
+        firsts = [generator.episode_start(plan_conds[i], start) for i in range(B)] if t == 0 and memories else ()
         if memories is None:
             U, DT, sel = generator.act_batch(seen, plan_conds[active])
-        elif t == 0 and any(f is not None for f in firsts):  # episodes started on a given plan (act_on)
+        elif any(f is not None for f in firsts):  # step 0 of episodes started on a given plan (act_on), timed
             U, DT, sel = _first_steps(generator, seen, plan_conds, memories, firsts)
         else:  # each instance's own selection state
             U, DT, sel = generator.act_batch(seen, plan_conds[active], [memories[i] for i in active])
