@@ -41,6 +41,16 @@ def check_int(key: str, value, low: int, extra: str = "") -> int:
     return value
 
 
+def checked_mapping(key: str, node, valid) -> dict:
+    """An optional config mapping as a plain dict whose keys are all in `valid` (`check_keys`);
+    absent (None): empty. An OmegaConf node is converted first."""
+    if node is None:
+        return {}
+    from omegaconf import DictConfig, OmegaConf
+
+    return check_keys(key, OmegaConf.to_container(node) if isinstance(node, DictConfig) else node, valid)
+
+
 def check_keys(key: str, node, valid) -> dict:
     """`node` when it is a mapping whose keys are all in `valid`, else ConfigError naming the
     mapping or the unknown key, with the valid keys."""

@@ -28,10 +28,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
 
 from toil.domain import RestartRegistration, RunTimeDisturbances
-from toil.errors import ConfigError, check_int, check_keys, check_number
+from toil.errors import ConfigError, check_int, check_number, checked_mapping
 
 RECOVERY_STREAM = 11  # [seed, 11, draw, task]: the recovery phase's disturbed training rollouts
 
@@ -57,10 +56,7 @@ class RecoveryOptions:
     def from_config(cfg) -> "RecoveryOptions":
         """From a run's whole config (`algo.recovery`, absent: off)."""
         node = cfg.algo.get("recovery", None) if cfg.algo is not None else None
-        if node is None:
-            return RecoveryOptions()
-        node = OmegaConf.to_container(node) if isinstance(node, DictConfig) else node
-        return RecoveryOptions(**check_keys("algo.recovery", node, RecoveryOptions.__dataclass_fields__))
+        return RecoveryOptions(**checked_mapping("algo.recovery", node, RecoveryOptions.__dataclass_fields__))
 
     def check_domain(self, domain, rule) -> None:
         """What recovery needs of the domain and the rule, before any oracle call."""

@@ -32,10 +32,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
 
 from toil.domain import RunTimeDisturbances
-from toil.errors import ConfigError, check_int, check_keys, check_number
+from toil.errors import ConfigError, check_int, check_number, checked_mapping
 
 RATING_STREAM = 12  # [seed, 12]: the rating phase's fresh tasks
 RATING_DISTURBANCE_STREAM = 13  # [seed, 13, task]: their run-time disturbances
@@ -68,11 +67,8 @@ class StartRatingOptions:
     def from_config(cfg) -> "StartRatingOptions":
         """From a run's whole config (`algo.start_rating`, absent: off)."""
         node = cfg.algo.get("start_rating", None) if cfg.algo is not None else None
-        run = {"seed": cfg.seed, "setting": cfg.setting}
-        if node is None:
-            return StartRatingOptions(**run)
-        node = OmegaConf.to_container(node) if isinstance(node, DictConfig) else node
-        return StartRatingOptions(**check_keys("algo.start_rating", node, USER_KEYS), **run)
+        return StartRatingOptions(**checked_mapping("algo.start_rating", node, USER_KEYS), seed=cfg.seed,
+                                  setting=cfg.setting)
 
     def check_domain(self, domain, rule) -> None:
         """What the rating needs of the domain and the rule, before any oracle call."""
