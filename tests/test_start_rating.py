@@ -81,6 +81,29 @@ def test_ties_go_to_the_candidate_whose_plan_condition_is_nearest():
     assert r.choose([0.1]) == 4 and r.choose([0.9]) == 7  # candidate indices are controller indices
 
 
+def test_the_cross_validated_success_chooses_each_task_from_the_others():
+    # each task's nearest other task is its pair: a plan that succeeded there is chosen for it
+    conds = [[0.0], [0.1], [5.0], [5.1]]
+    r = rating([[1, 0], [1, 0], [0, 1], [0, 1]], conds, [[0.0], [5.0]], neighbours=1)
+    np.testing.assert_array_equal(r.cross_validated(), [True] * 4)
+    # in sample the best plan reaches the goal on half the tasks; chosen from the pair it never does
+    r = rating([[1, 0], [0, 1], [1, 0], [0, 1]], conds, [[0.0], [5.0]], neighbours=1)
+    assert r.success.mean(0).max() == 0.5
+    np.testing.assert_array_equal(r.cross_validated(), [False] * 4)
+
+
+def test_the_cross_validated_success_is_the_choice_of_a_rating_without_the_task():
+    rng = np.random.default_rng(3)
+    conds, success = rng.uniform(size=(30, 1)), rng.uniform(size=(30, 4)) < 0.6
+    r = rating(success, conds, rng.uniform(size=(4, 1)), candidates=[2, 5, 6, 9], neighbours=5)
+    # one column: standardizing the other 29 instead of all 30 orders distances the same way
+    expected = [success[i, [2, 5, 6, 9].index(rating(np.delete(success, i, 0), np.delete(conds, i, 0),
+                                                         r.plan_conditions, candidates=[2, 5, 6, 9],
+                                                         neighbours=5).choose(conds[i]))]
+                for i in range(30)]
+    np.testing.assert_array_equal(r.cross_validated(), expected)
+
+
 def test_a_rating_whose_shapes_disagree_is_refused():
     with pytest.raises(ValueError, match="shapes disagree"):
         rating([[1, 0]], [[0.0], [1.0]], [[0.0], [1.0]])
@@ -184,6 +207,9 @@ def test_the_rating_phase_rates_every_whole_plan_and_test_episodes_start_on_its_
     assert metrics["start_rating_rollouts"] == 4 * len(r.candidates) and metrics["start_rating_level"] == 2.0
     np.testing.assert_array_equal(r.candidates, start_candidates(gen))
     assert metrics["start_rating_mean_success"] == pytest.approx(r.success.mean())
+    assert metrics["start_rating_cross_validated_success"] == pytest.approx(r.cross_validated().mean())
+    lo, hi = metrics["start_rating_cross_validated_ci"]
+    assert 0.0 <= lo <= metrics["start_rating_cross_validated_success"] <= hi <= 1.0
     runs = np.load(tmp_path / "rollouts.npz")
     domain = ManipDomain(register_start=True)
     for start, condition, selected in zip(runs["states"][:, 0], runs["condition"], runs["selected"]):

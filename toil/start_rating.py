@@ -123,18 +123,34 @@ class StartRating:
         """(J,) each candidate's success fraction over the rating tasks nearest `condition`."""
         return self._estimate(self._standardized(condition))
 
-    def _estimate(self, q) -> np.ndarray:
-        d2 = ((self._rated - q) ** 2).sum(-1)
+    def _estimate(self, q, rated=None, success=None) -> np.ndarray:
+        rated = self._rated if rated is None else rated
+        success = self.success if success is None else success
+        d2 = ((rated - q) ** 2).sum(-1)
         nearest = np.argsort(d2, kind="stable")[:min(self.neighbours, len(d2))]
-        return self.success[nearest].mean(0)
+        return success[nearest].mean(0)
+
+    def _column(self, q, rated=None, success=None) -> int:
+        """The candidate column the rule takes for the standardized condition `q`, rated on
+        `rated`/`success` (default: every rating task)."""
+        est = self._estimate(q, rated, success)
+        best = np.flatnonzero(est >= est.max() - 1e-12)
+        return int(best[int(np.argmin(((self._plans[best] - q) ** 2).sum(-1)))])
 
     def choose(self, condition) -> int:
         """The controller index an episode with `condition` starts on."""
-        q = self._standardized(condition)
-        est = self._estimate(q)
-        best = np.flatnonzero(est >= est.max() - 1e-12)
-        tie = best[int(np.argmin(((self._plans[best] - q) ** 2).sum(-1)))]
-        return int(self.candidates[tie])
+        return int(self.candidates[self._column(self._standardized(condition))])
+
+    def cross_validated(self) -> np.ndarray:
+        """(N,) whether the rated start reached the goal on each rating task, the plan chosen from
+        the other N - 1 tasks (leave-one-out): an estimate of the rated start's success on fresh
+        tasks at the rating's level, which the best plan's in-sample fraction overstates. (The
+        columns' standardization is the whole set's; it does not depend on any success.)"""
+        out = np.zeros(len(self.conditions), bool)
+        for i in range(len(out)):
+            others = np.arange(len(out)) != i
+            out[i] = self.success[i, self._column(self._rated[i], self._rated[others], self.success[others])]
+        return out
 
     def to_arrays(self) -> dict:
         return {"candidates": self.candidates, "conditions": self.conditions, "success": self.success,

@@ -45,6 +45,7 @@ from toil.rollout import disturb_tasks, disturbance_on, generator_policy, rollou
 from toil.settings import local_trajectories, sample_tasks  # a robust plan: one local trajectory per sample
 from toil.start_rating import (RATING_DISTURBANCE_STREAM, RATING_STREAM, StartRating, StartRatingOptions,
                                start_candidates)
+from toil.stats import format_rate, success_summary
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +66,7 @@ class ToilReport:
     recovery_failed_calls: int = 0
     recovery_rollouts: int = 0
     recovery_rollout_failures: int = 0
+    start_rating_cross_validated: np.ndarray | None = None  # phase 4: StartRating.cross_validated()
 
 
 def initial_controllers(domain, ledger: OracleLedger, spec: ControllerSpec, tasks, feedback_params,
@@ -350,11 +352,12 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
              report.passes, report.coverage_calls, report.given_up_states, time.perf_counter() - t0)
     if start_rating.on:
         t0 = time.perf_counter()
-        generator.start_rating = start_rating_phase(generator, max_steps, start_rating)
-        log.info("start rating: %d plans on %d fresh tasks at level %g (mean success %.3f, best plan %.3f), %.1fs",
-                 len(generator.start_rating.candidates), start_rating.tasks, start_rating.level,
-                 generator.start_rating.success.mean(), generator.start_rating.success.mean(0).max(),
-                 time.perf_counter() - t0)
+        rating = generator.start_rating = start_rating_phase(generator, max_steps, start_rating)
+        cross_validated = report.start_rating_cross_validated = rating.cross_validated()
+        log.info("start rating: %d plans on %d fresh tasks at level %g (mean success %.3f, best plan %.3f; "
+                 "the rated start, leave-one-out: %s), %.1fs", len(rating.candidates), start_rating.tasks,
+                 start_rating.level, rating.success.mean(), rating.success.mean(0).max(),
+                 format_rate(int(cross_validated.sum()), len(cross_validated)), time.perf_counter() - t0)
     if recovery.on:
         t0 = time.perf_counter()
         recovery_phase(generator, ledger, train_tasks, max_steps, recovery, seed, report)
@@ -394,6 +397,9 @@ def run(ctx):
                        start_rating_rollouts=int(rating.success.size), start_rating_level=rating.level,
                        start_rating_mean_success=float(rating.success.mean()),
                        start_rating_best_plan_success=float(rating.success.mean(0).max()))
+        cross_validated = success_summary(report.start_rating_cross_validated)
+        metrics.update(start_rating_cross_validated_success=cross_validated["success_rate"],
+                       start_rating_cross_validated_ci=cross_validated["success_ci"])
     if report.recovery_rollouts:  # phase 5 ran (toil/recovery.py)
         metrics.update(recovery_plans=len(generator.recovery), recovery_oracle_calls=report.recovery_calls,
                        recovery_oracle_failures=report.recovery_failed_calls,
