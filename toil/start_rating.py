@@ -22,6 +22,11 @@ about the same condition differ widely in how often they survive what they did n
         own rollouts did, and the rule picks from there; without it the rule picks from step 1
         (a controller that covers a later state wins that step)
 
+The rating also says what it is worth: `cross_validated` chooses a plan for each rating task from
+the other tasks and keeps whether it reached the goal there (metrics.json
+`start_rating_cross_validated_success`): an estimate of the rated start's success on fresh
+tasks, which the best plan's in-sample fraction overstates.
+
 Level 0 rates plans under the hidden parameter alone. The rating tasks are drawn from their own
 streams, never the test stream or the adaptive loop's. Module graph: this imports the domain protocols and the errors only;
 the training phase lives in toil/algorithms/toil.py beside the coverage loop.
