@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from toil.domain import RestartRegistration, RunTimeDisturbances
-from toil.errors import ConfigError, check_int, check_number, checked_mapping
+from toil.errors import ConfigError, check_int, check_number, checked_algo_options
 
 RECOVERY_STREAM = 11  # [seed, 11, draw, task]: the recovery phase's disturbed training rollouts
 
@@ -55,8 +55,7 @@ class RecoveryOptions:
     @staticmethod
     def from_config(cfg) -> "RecoveryOptions":
         """From a run's whole config (`algo.recovery`, absent: off)."""
-        node = cfg.algo.get("recovery", None) if cfg.algo is not None else None
-        return RecoveryOptions(**checked_mapping("algo.recovery", node, RecoveryOptions.__dataclass_fields__))
+        return RecoveryOptions(**checked_algo_options(cfg, "recovery", RecoveryOptions.__dataclass_fields__))
 
     def check_domain(self, domain, rule) -> None:
         """What recovery needs of the domain and the rule, before any oracle call."""

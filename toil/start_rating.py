@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from toil.domain import RunTimeDisturbances
-from toil.errors import ConfigError, check_int, check_number, checked_mapping
+from toil.errors import ConfigError, check_int, check_number, checked_algo_options
 
 RATING_STREAM = 12  # [seed, 12]: the rating phase's fresh tasks
 RATING_DISTURBANCE_STREAM = 13  # [seed, 13, task]: their run-time disturbances
@@ -71,8 +71,7 @@ class StartRatingOptions:
     @staticmethod
     def from_config(cfg) -> "StartRatingOptions":
         """From a run's whole config (`algo.start_rating`, absent: off)."""
-        node = cfg.algo.get("start_rating", None) if cfg.algo is not None else None
-        return StartRatingOptions(**checked_mapping("algo.start_rating", node, USER_KEYS), seed=cfg.seed,
+        return StartRatingOptions(**checked_algo_options(cfg, "start_rating", USER_KEYS), seed=cfg.seed,
                                   setting=cfg.setting)
 
     def check_domain(self, domain, rule) -> None:
