@@ -24,7 +24,7 @@ On the airplane (observable, default layout and seeds) it prints:
      (DIR/bench_policy_scale.json; --only-scale runs this section alone; with --instances final
      the states are those of the final test tasks, and `python scripts/report.py collect DIR`
      publishes the file).
-     The large libraries are real plans: 10,000 tasks (`default_rng([seed, 7])`, speeds uniform
+     The large libraries are real plans: 10,000 tasks (`Stream.LARGE_LIBRARY` [seed, 7], speeds uniform
      over the domain's range) each solved by the warm-started oracle (`oracle=casadi_warm`,
      the same NLP and verification as the cold one, started from the nearest solution it has
      found); the first K make the K-controller library. Solved once, cached under DIR/cache;
@@ -47,6 +47,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # runnable from
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+
+from toil.streams import Stream, rng  # noqa: E402
 
 LEARNERS = ("tvlqr", "rf", "mlp")
 BANDWIDTH = 0.1
@@ -81,10 +83,10 @@ def cached_trajectories(directory: Path, oracle, domain, tasks) -> list:
 
 
 def warm_library(directory: Path, domain, n: int, seed: int, start=()) -> list:
-    """n real plans for a large library: tasks `default_rng([seed, 7])`, each solved by the
+    """n real plans for a large library: tasks `Stream.LARGE_LIBRARY` [seed, 7], each solved by the
     warm-started oracle (`oracle=casadi_warm`, seeded with `start`, remembering each solution
     it finds) and verified like any oracle answer; cached as NNNN.npz under `directory`."""
-    tasks = domain.sample_tasks(n, np.random.default_rng([seed, 7]))
+    tasks = domain.sample_tasks(n, rng(seed, Stream.LARGE_LIBRARY))
     directory.mkdir(parents=True, exist_ok=True)
     if all((directory / f"{i:04d}.npz").is_file() or (directory / f"{i:04d}.failed").is_file() for i in range(n)):
         from toil.oracle_store import load_trajectory
@@ -407,7 +409,7 @@ def main(argv=None) -> int:
                                       "speedup_vs_casadi_warm": float(warm_med / med)})
 
     # 2. per-step latency vs K -----------------------------------------------------------------------
-    many_tasks = domain.sample_tasks(max(ks), np.random.default_rng([cfg.seed, 7]))
+    many_tasks = domain.sample_tasks(max(ks), rng(cfg.seed, Stream.LARGE_LIBRARY))
     many = cached_trajectories(args.out / "cache" / f"k{max(ks)}_seed{cfg.seed}", cold, domain, many_tasks)
     print(f"\n## Per-step latency (µs, one thread), states visited on the {len(test_tasks)} test rollouts")
     print("| K | learner | selection median | selection p99 | regression median | regression p99 "

@@ -43,6 +43,7 @@ from omegaconf import DictConfig, OmegaConf  # noqa: E402
 from toil.benchmarking import comparison_main, recorded_command, script_options  # noqa: E402
 from toil.cli import CONF_DIR, fail  # noqa: E402
 from toil.errors import ConfigError  # noqa: E402
+from toil.streams import FixedStream, fixed_rng  # noqa: E402
 
 ALGOS = ("toil", "nearest", "dagger")
 DEFAULTS = {"params": ["speed", "gain", "wind_x", "wind_y", "drag"], "ks": None, "algos": list(ALGOS)}
@@ -110,7 +111,7 @@ def check_every_k(overrides: list[str], params: list[str], ks: list[int]):
             check_setting(domain, cfg.setting)
             weight = OmegaConf.select(cfg, "detector.condition_weight")
             if weight is not None:  # null: the domain's own weights, one per column at every k
-                task = sample_tasks(domain, cfg.setting, 1, np.random.default_rng(0))[0]
+                task = sample_tasks(domain, cfg.setting, 1, fixed_rng(FixedStream.CONFIG_PROBE))[0]
                 FeatureScaler(weight, len(task.condition))
         except ConfigError as exc:
             fail(str(exc))

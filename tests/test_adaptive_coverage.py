@@ -8,7 +8,8 @@ import pytest
 from omegaconf import OmegaConf
 
 from conftest import run_script
-from toil.coverage import CERTIFY_STREAM, EXPLORE_STREAM, AdaptiveOptions, draw_fresh
+from toil.coverage import AdaptiveOptions, draw_fresh
+from toil.streams import Stream
 from toil.errors import ConfigError
 from toil.stats import clopper_pearson_lower
 
@@ -47,11 +48,11 @@ def test_reaches_the_target_stops_and_reports_an_honest_bound(airplane, oracle, 
         clopper_pearson_lower(a["certificate_n_success"], a["certificate_n_tasks"], a["certificate_level"]))
     k = len(a["certificates"])
     assert a["certificate_level"] == pytest.approx(1 - 0.05 / 2 ** k)
-    assert a["certificate_stream"] == [0, CERTIFY_STREAM, k]
+    assert a["certificate_stream"] == [0, Stream.CERTIFY, k]
     assert a["certificate_oracle_calls"] == ledger.calls  # no oracle call after the certificate
     assert ledger.calls <= opts.max_oracle_calls
     # the certificate is the final generator's: its tasks rolled out again give the same successes
-    tasks = draw_fresh(airplane, opts, CERTIFY_STREAM, k, a["certificate_n_tasks"])
+    tasks = draw_fresh(airplane, opts, Stream.CERTIFY, k, a["certificate_n_tasks"])
     policy = generator_policy(generator)
     wins = sum(rollout(airplane, policy, t, 40).success for t in tasks)
     assert wins == a["certificate_n_success"]
@@ -77,21 +78,21 @@ def test_fresh_streams_are_their_own(airplane):
     opts = options(seed=1)
     test = sample_tasks(airplane, OBSERVABLE, 50, np.random.default_rng([1, 2]))
     val = sample_tasks(airplane, OBSERVABLE, 50, np.random.default_rng([1, 1]))
-    explore = draw_fresh(airplane, opts, EXPLORE_STREAM, 0, 50)
-    certify = draw_fresh(airplane, opts, CERTIFY_STREAM, 1, 50)
+    explore = draw_fresh(airplane, opts, Stream.EXPLORE, 0, 50)
+    certify = draw_fresh(airplane, opts, Stream.CERTIFY, 1, 50)
     sets = [np.array([t.condition for t in ts]) for ts in (test, val, explore, certify)]
     for i in range(len(sets)):
         for j in range(i + 1, len(sets)):
             assert not np.isin(sets[i], sets[j]).any()
-    again = draw_fresh(airplane, options(seed=1), EXPLORE_STREAM, 0, 50)
+    again = draw_fresh(airplane, options(seed=1), Stream.EXPLORE, 0, 50)
     assert np.array_equal(sets[2], np.array([t.condition for t in again]))  # reproducible from seed alone
-    other = draw_fresh(airplane, options(seed=2), EXPLORE_STREAM, 0, 50)
+    other = draw_fresh(airplane, options(seed=2), Stream.EXPLORE, 0, 50)
     assert not np.isin(sets[2], np.array([t.condition for t in other])).any()
 
 
 def test_partial_fresh_tasks_carry_posterior_samples(airplane):
     partial = OmegaConf.create({"name": "partial", "n_samples": 3})
-    tasks = draw_fresh(airplane, options(setting=partial), EXPLORE_STREAM, 0, 5)
+    tasks = draw_fresh(airplane, options(setting=partial), Stream.EXPLORE, 0, 5)
     assert all(t.posterior_samples.shape == (3, len(t.params)) for t in tasks)
     assert all(any(np.array_equal(t.params, s) for s in t.posterior_samples) for t in tasks)
 
@@ -188,8 +189,8 @@ def test_a_generator_a_later_phase_changed_is_certified_again(airplane, oracle, 
     a = report.adaptive
     assert generator.start_rating is not None and a["certificate_after_phases"] == ["start_rating"]
     k = len(a["certificates"])
-    assert k >= 2 and a["certificate_stream"] == [0, CERTIFY_STREAM, k]  # the loop's, then the final one
+    assert k >= 2 and a["certificate_stream"] == [0, Stream.CERTIFY, k]  # the loop's, then the final one
     assert a["certificate_level"] == pytest.approx(1 - 0.05 / 2 ** k)
-    tasks = draw_fresh(airplane, opts, CERTIFY_STREAM, k, a["certificate_n_tasks"])
+    tasks = draw_fresh(airplane, opts, Stream.CERTIFY, k, a["certificate_n_tasks"])
     policy = generator_policy(generator)
     assert sum(rollout(airplane, policy, t, 40).success for t in tasks) == a["certificate_n_success"]

@@ -20,7 +20,8 @@ from toil.domain import Disturbance, RunTimeDisturbances
 from toil.errors import ConfigError
 from toil.evaluation import save_rollouts
 from toil.generator import FeatureScaler, TrajectoryGenerator, build_local_controller
-from toil.rollout import DISTURBANCE_STREAM, disturb_tasks, generator_policy, plan_policy, rollout, rollout_batch
+from toil.streams import Stream
+from toil.rollout import disturb_tasks, generator_policy, plan_policy, rollout, rollout_batch
 
 def tvlqr_generator(domain, trajectories):
     spec = ControllerSpec("tvlqr", None, True)
@@ -52,14 +53,14 @@ def test_same_seed_same_realisation_and_instances_differ(gusty):
     assert not np.array_equal(a[0].disturbance.shocks, a[1].disturbance.shocks)
     other_seed = disturb_tasks(gusty, tasks, 2, 20)
     assert not np.array_equal(a[0].disturbance.shocks, other_seed[0].disturbance.shocks)
-    # instance i's own stream, whatever else was drawn before: [seed, DISTURBANCE_STREAM, i]
-    own = gusty.draw_disturbance(np.random.default_rng([1, DISTURBANCE_STREAM, 2]), 20)
+    # instance i's own stream, whatever else was drawn before: [seed, Stream.TEST_DISTURBANCE, i]
+    own = gusty.draw_disturbance(np.random.default_rng([1, Stream.TEST_DISTURBANCE, 2]), 20)
     np.testing.assert_array_equal(own.shocks, a[2].disturbance.shocks)
     assert a[0].disturbance.shocks.shape == (20, gusty.shock_dim)
 
 
 def test_levels_share_their_random_numbers(airplane):
-    rng = lambda: np.random.default_rng([1, DISTURBANCE_STREAM, 0])  # noqa: E731
+    rng = lambda: np.random.default_rng([1, Stream.TEST_DISTURBANCE, 0])  # noqa: E731
     one = airplane.at_disturbance_level(1.0).draw_disturbance(rng(), 10).shocks
     half = airplane.at_disturbance_level(0.5).draw_disturbance(rng(), 10).shocks
     np.testing.assert_allclose(half, 0.5 * one, rtol=1e-12, atol=1e-15)
@@ -351,7 +352,7 @@ def test_training_meets_disturbances_only_when_asked(tmp_path):
     from hydra import compose, initialize_config_dir
 
     from toil.cli import CONF_DIR, build_domain, make_tasks
-    from toil.rollout import TRAIN_DISTURBANCE_STREAM, VAL_DISTURBANCE_STREAM, check_train_disturbance
+    from toil.rollout import check_train_disturbance
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("config", overrides=["train_disturbance_level=2.0", "n_train=2", "n_val=2", "n_test=2"])
@@ -360,7 +361,7 @@ def test_training_meets_disturbances_only_when_asked(tmp_path):
     train, val, test = make_tasks(domain, cfg)
     assert all(t.disturbance is None for t in test)  # the test level is domain.disturbance.level
     trained = domain.at_disturbance_level(2.0)
-    for tasks, stream, seed in ((train, TRAIN_DISTURBANCE_STREAM, cfg.seed), (val, VAL_DISTURBANCE_STREAM, cfg.seed)):
+    for tasks, stream, seed in ((train, Stream.TRAIN_DISTURBANCE, cfg.seed), (val, Stream.VAL_DISTURBANCE, cfg.seed)):
         for i, t in enumerate(tasks):
             own = trained.draw_disturbance(np.random.default_rng([seed, stream, i]), cfg.max_steps)
             np.testing.assert_array_equal(t.disturbance.shocks, own.shocks)

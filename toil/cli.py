@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from toil import streams
 from toil.errors import ConfigError, GeneratorFileError, fail  # noqa: F401 (fail: scripts import it from here)
 from toil.settings import SETTINGS, check_setting, sample_tasks
 
@@ -305,7 +306,7 @@ def check_estimator(key: str, prototype, domain):
         return
     from sklearn.base import clone
 
-    rng = np.random.default_rng(0)
+    rng = streams.fixed_rng(streams.FixedStream.CONFIG_PROBE)
     n_features = domain.features(domain.x0[None], domain.sample_tasks(1, rng)[0].condition).shape[1]
     X, y = rng.normal(size=(8, n_features)), rng.normal(size=(8, domain.control_dim + 1))
     try:
@@ -321,16 +322,16 @@ def build_domain(cfg: DictConfig):
 
 def make_tasks(domain, cfg: DictConfig):
     """Training, validation and test tasks for the setting (partial: o plus M posterior samples)."""
-    train = sample_tasks(domain, cfg.setting, cfg.n_train, np.random.default_rng([cfg.seed, 0]))
-    val = sample_tasks(domain, cfg.setting, cfg.n_val, np.random.default_rng([cfg.seed, 1]))
-    test = sample_tasks(domain, cfg.setting, cfg.n_test, np.random.default_rng([cfg.test_seed, 2]))
-    from toil.rollout import TRAIN_DISTURBANCE_STREAM, VAL_DISTURBANCE_STREAM, disturb_tasks
+    train = sample_tasks(domain, cfg.setting, cfg.n_train, streams.rng(cfg.seed, streams.Stream.TRAIN))
+    val = sample_tasks(domain, cfg.setting, cfg.n_val, streams.rng(cfg.seed, streams.Stream.VALIDATION))
+    test = sample_tasks(domain, cfg.setting, cfg.n_test, streams.rng(cfg.test_seed, streams.Stream.TEST))
+    from toil.rollout import disturb_tasks
 
     train_level = OmegaConf.select(cfg, "train_disturbance_level", default=0.0) or 0.0
     if train_level > 0:  # training meets run-time disturbances too (at its own level and streams)
         trained = domain.at_disturbance_level(float(train_level))
-        train = disturb_tasks(trained, train, cfg.seed, cfg.max_steps, TRAIN_DISTURBANCE_STREAM)
-        val = disturb_tasks(trained, val, cfg.seed, cfg.max_steps, VAL_DISTURBANCE_STREAM)
+        train = disturb_tasks(trained, train, cfg.seed, cfg.max_steps, streams.Stream.TRAIN_DISTURBANCE)
+        val = disturb_tasks(trained, val, cfg.seed, cfg.max_steps, streams.Stream.VAL_DISTURBANCE)
     return train, val, disturb_tasks(domain, test, cfg.test_seed, cfg.max_steps)
 
 
@@ -515,7 +516,7 @@ def evaluate_main(argv: list[str]) -> dict:
         fail(str(exc))
     n_test = args.get("n_test", cfg.n_test)
     seed = args.get("seed", cfg.test_seed)
-    tasks = sample_tasks(domain, cfg.setting, n_test, np.random.default_rng([seed, 2]))
+    tasks = sample_tasks(domain, cfg.setting, n_test, streams.rng(seed, streams.Stream.TEST))
     from toil.rollout import disturb_tasks
 
     tasks = disturb_tasks(domain, tasks, seed, cfg.max_steps)

@@ -18,6 +18,7 @@ from sklearn.base import clone
 from toil.detectors.mmd import GaussianMMD
 from toil.errors import ConfigError
 from toil.learners.tvlqr import tvlqr_gains
+from toil.streams import FixedStream, fixed_rng
 from toil.types import Trajectory
 
 FIT_ON = ("knots", "tube", "sobolev", "sobolev_feedforward")
@@ -165,9 +166,9 @@ def tvlqr_tube(domain, trajectory: Trajectory, scaler: FeatureScaler, gains, fee
                spec: ControllerSpec, rng: np.random.Generator | None = None):
     """(features, [u, dt]) of the TVLQR law at the knots and at states perturbed around them.
 
-    Perturbations are fixed by `rng` (default: seed 0), so a controller is reproducible.
+    Perturbations are fixed by `rng` (default: `FixedStream.TUBE`), so a controller is reproducible.
     """
-    rng = rng or np.random.default_rng(0)
+    rng = rng or fixed_rng(FixedStream.TUBE)
     traj = trajectory
     condition = np.asarray(traj.condition, float)
     state_scale = spec.tube_scale * np.maximum(traj.states.std(axis=0), 1e-3)

@@ -26,9 +26,8 @@ level 1 - (1 - confidence) / 2^k, so that however many certificates the loop tri
 one reaches the target, the one it reports holds at `confidence` overall (the error
 probabilities sum to at most 1 - confidence).
 
-Random streams (numpy SeedSequence keys, apart from training [seed, 0], validation
-[seed, 1], test [test_seed, 2] and DAgger's [seed, 3..4, ...]): exploration tasks of pass p
-are [seed, 5, p], certification tasks of certificate k are [seed, 6, k].
+Random streams (toil/streams.py): exploration tasks of pass p are `Stream.EXPLORE` [seed, 5, p],
+certification tasks of certificate k are `Stream.CERTIFY` [seed, 6, k].
 """
 
 from __future__ import annotations
@@ -46,11 +45,10 @@ from toil.progress import Progress
 from toil.rollout import generator_policy, rollout
 from toil.settings import local_trajectories, sample_tasks
 from toil.stats import clopper_pearson_lower
+from toil.streams import Stream, key, rng
 
 log = logging.getLogger(__name__)
 
-EXPLORE_STREAM = 5  # [seed, 5, pass]: fresh exploration tasks
-CERTIFY_STREAM = 6  # [seed, 6, certificate]: fresh certification tasks
 CALL_FROM = ("x0", "first_uncovered", "before_failure")
 BEFORE_FAILURE_STEPS = 3  # before_failure: this many steps before the rollout ended
 PLAN_PROBABILITY = 0.8  # a planned certificate's chance to reach the target at the estimated rate
@@ -199,7 +197,7 @@ def draw_fresh(domain, options: AdaptiveOptions, stream: int, index: int, n: int
     """`n` fresh tasks from the task distribution, stream [seed, stream, index]."""
     if n <= 0:
         return []
-    return sample_tasks(domain, options.setting, n, np.random.default_rng([options.seed, stream, index]))
+    return sample_tasks(domain, options.setting, n, rng(options.seed, stream, index))
 
 
 def call_target(run, task, options: AdaptiveOptions, source: str, index: int, x0) -> CallTarget | None:
@@ -273,14 +271,14 @@ def certify(generator, options: AdaptiveOptions, state: AdaptiveState, ledger, m
     """Certify phase: a fresh batch no choice has seen, the generator as it is, the bound."""
     k = len(state.certificates) + 1
     n = options.certify_size(k, tuple(state.recent))
-    tasks = draw_fresh(generator.domain, options, CERTIFY_STREAM, k, n)
+    tasks = draw_fresh(generator.domain, options, Stream.CERTIFY, k, n)
     policy = generator_policy(generator)
     runs = [rollout(generator.domain, policy, t, max_steps)
             for t in Progress(f"certificate {k} (fresh rollouts)", total=len(tasks)).iterate(tasks)]
     wins = int(sum(r.success for r in runs))
     level = options.certificate_level(k)
     cert = Certificate(index=k, n_tasks=n, n_success=wins, level=level, lcb=clopper_pearson_lower(wins, n, level),
-                       stream=(options.seed, CERTIFY_STREAM, k), oracle_calls=ledger.calls,
+                       stream=tuple(key(options.seed, Stream.CERTIFY, k)), oracle_calls=ledger.calls,
                        n_controllers=len(generator))
     state.certificates.append(cert)
     log.info("certificate %d: %d/%d fresh tasks, lower bound %.3f at level %.4f (target %.3f)",
@@ -303,7 +301,7 @@ def adaptive_coverage_loop(generator: TrajectoryGenerator, ledger: OracleLedger,
         state.passes += 1
         last = state.certificates[-1] if state.certificates else None  # plans the next certificate's size
         state.recent = [last.n_success, last.n_tasks] if last else [0, 0]
-        fresh = draw_fresh(generator.domain, options, EXPLORE_STREAM, pass_index, options.fresh_per_pass)
+        fresh = draw_fresh(generator.domain, options, Stream.EXPLORE, pass_index, options.fresh_per_pass)
         made = explore_and_repair(generator, ledger, spec, tasks, "train", options, state, pass_index, max_steps)
         if not state.hit_budget:
             made += explore_and_repair(generator, ledger, spec, fresh, "explore", options, state, pass_index, max_steps)
@@ -360,7 +358,7 @@ def adaptive_metrics(options: AdaptiveOptions, state: AdaptiveState, cert: Certi
         "adaptive_failed_calls": state.failed_calls,
         "explored_fresh_tasks": state.explored,
         "explored_fresh_success": state.explored_success,
-        "explore_stream": [options.seed, EXPLORE_STREAM, "pass"],
+        "explore_stream": [options.seed, int(Stream.EXPLORE), "pass"],
         "call_from": options.call_from,
         "call_uncovered": options.call_uncovered,
     }

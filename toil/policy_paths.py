@@ -28,6 +28,7 @@ import numpy as np
 
 from toil.compiled import CompiledPolicy, NotCompilable, RowKernels, find_hot_path_spec
 from toil.selection import BatchSelection, ReferenceSelection, Selection, SelectionMemory
+from toil.streams import FixedStream, fixed_rng
 
 log = logging.getLogger("toil.generator")
 # `tuple.__new__(Selection, fields)` makes the same record as `Selection(*fields)` without the
@@ -237,7 +238,7 @@ def check_selection_index(indexed, brute, rule, n_probes: int = 48) -> str | Non
     tables) on probe rows: on knots, near them, between plans and far from all; exact equality
     of (controller, covered, knot), and of the nearest-knot fallback and the stateful rule step
     where the rule has them. A description of the first mismatch."""
-    rng = np.random.default_rng(54321)
+    rng = fixed_rng(FixedStream.INDEX_PROBE)
     data, sizes = indexed.tables.data, indexed.tables.sizes
     K = len(sizes)
     scale = np.maximum(data.reshape(-1, data.shape[2]).std(axis=0), 1e-12)
@@ -280,7 +281,7 @@ def reference_clip(spec, w, dt, nominal):
 def check_compiled_policy(controller_set, rule, policy, spec, n_probes: int = 16) -> str | None:
     """Compare the kernels' promises and results with the domain's methods and the reference
     path on probe states near the controllers' knots; a description of the first mismatch."""
-    domain, rng = controller_set.domain, np.random.default_rng(12345)
+    domain, rng = controller_set.domain, fixed_rng(FixedStream.PROBE_STATES)
     controllers = controller_set.controllers
     reference = ReferencePath(controller_set, rule)
     du = controllers[0].trajectory.controls.shape[1]
@@ -317,7 +318,7 @@ def check_compiled_policy(controller_set, rule, policy, spec, n_probes: int = 16
 def check_row_kernels(controller_set, rule, kernels, n_probes: int = 16) -> str | None:
     """Compare the row kernels with the reference selection and regressors on probe rows near
     the controllers' knots; a description of the first mismatch."""
-    rng = np.random.default_rng(12345)
+    rng = fixed_rng(FixedStream.PROBE_STATES)
     controllers = controller_set.controllers
     reference = ReferenceSelection(controller_set, rule)
     if kernels.feature_row is not None:  # the domain's compiled feature row

@@ -7,7 +7,7 @@ training phase and a step of Algorithm 3:
 
     recovery phase (training, after the coverage loop)
         for draw d in 1..draws: roll out every training task under the domain's run-time
-            disturbances at `algo.recovery.level` (stream [seed, RECOVERY_STREAM, d, task]);
+            disturbances at `algo.recovery.level` (stream `Stream.RECOVERY` [seed, 11, d, task]);
             where the generator's kept plan ran out and the episode then failed, call the oracle
             from the state where the plan ran out and keep its plan as a recovery plan
     at run time, the first step after a kept plan has run out
@@ -32,7 +32,6 @@ import numpy as np
 from toil.domain import RestartRegistration, RunTimeDisturbances
 from toil.errors import ConfigError, check_int, check_number, checked_algo_options
 
-RECOVERY_STREAM = 11  # [seed, 11, draw, task]: the recovery phase's disturbed training rollouts
 
 
 @dataclass(frozen=True)

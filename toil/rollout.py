@@ -10,13 +10,12 @@ Run-time disturbances (`domain.disturbance`, docs/robustness.md): a task that ca
 that step's shock row, whatever the policy (TOIL, the table, online trajopt, DAgger, supervised:
 they all go through here), and the record keeps the shocks applied (`Rollout.shocks`), so a
 checker can replay the executed, disturbed controls. The realisations are drawn by
-`disturb_tasks` from each test task's own stream, numpy SeedSequence [test_seed,
-DISTURBANCE_STREAM = 8, instance index] (apart from the streams of toil/coverage.py's
-docstring and bench_policy's [seed, 7]), never from a generator an algorithm shares: every
-algorithm meets the same disturbances on the same instance. With `train_disturbance_level` > 0
-the training and validation tasks meet them too, at that level ([seed, 9, i] and [seed, 10, i]):
-a learner's initial calls plan from each task's own start and its coverage loop sees where the
-disturbed rollouts fail. TOIL's recovery phase (toil/recovery.py) draws its own, [seed, 11, draw, i].
+`disturb_tasks` from each test task's own stream (`Stream.TEST_DISTURBANCE`, toil/streams.py),
+never from a generator an algorithm shares: every algorithm meets the same disturbances on the
+same instance. With `train_disturbance_level` > 0 the training and validation tasks meet them
+too, at that level (`Stream.TRAIN_DISTURBANCE`, `Stream.VAL_DISTURBANCE`): a learner's initial
+calls plan from each task's own start and its coverage loop sees where the disturbed rollouts
+fail. TOIL's recovery phase draws its own (`Stream.RECOVERY`).
 
 Start registration (`StartRegistration`, on where the domain's config says so): the generator's
 policy runs in the frame of each episode's start (`in_start_frame`, fixed at step 0), so a plan
@@ -36,11 +35,8 @@ from toil.domain import BatchedStep, RunTimeDisturbances, StartRegistration, Tas
 from toil.errors import ConfigError
 from toil.recovery import recovers, with_recovery
 from toil.policy_paths import stack_steps
+from toil.streams import Stream, rng
 from toil.types import Rollout
-
-DISTURBANCE_STREAM = 8  # [test_seed, 8, instance]: the run-time disturbance of each test instance
-TRAIN_DISTURBANCE_STREAM = 9  # [seed, 9, task]: a training task's (train_disturbance_level > 0)
-VAL_DISTURBANCE_STREAM = 10  # [seed, 10, task]: a validation task's
 
 # policy(state, condition, step) -> (control, duration, selection or None)
 Policy = Callable[[np.ndarray, np.ndarray, int], tuple]
@@ -51,15 +47,15 @@ def disturbance_on(domain) -> bool:
     return isinstance(domain, RunTimeDisturbances) and domain.disturbance_level > 0
 
 
-def disturb_tasks(domain, tasks: list[Task], seed: int, max_steps: int, stream: int = DISTURBANCE_STREAM,
+def disturb_tasks(domain, tasks: list[Task], seed: int, max_steps: int, stream: Stream = Stream.TEST_DISTURBANCE,
                   draw: int | None = None) -> list[Task]:
     """The tasks with their run-time disturbance realisations (instance i from the stream
     [seed, stream, i], or [seed, stream, draw, i] for one of several draws per task); the
     tasks themselves when the domain disturbs nothing."""
     if not disturbance_on(domain):
         return list(tasks)
-    key = [int(seed), int(stream)] + ([] if draw is None else [int(draw)])
-    return [replace(t, disturbance=domain.draw_disturbance(np.random.default_rng(key + [i]), int(max_steps)))
+    draws = () if draw is None else (draw,)
+    return [replace(t, disturbance=domain.draw_disturbance(rng(seed, stream, *draws, i), int(max_steps)))
             for i, t in enumerate(tasks)]
 
 

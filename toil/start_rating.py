@@ -8,8 +8,8 @@ about the same condition differ widely in how often they survive what they did n
 `algo.start_rating.tasks` (default 0: off) adds a training phase and a step-0 rule:
 
     rating phase (training, after the coverage loop, before recovery)
-        draw `tasks` fresh tasks from the task distribution (stream [seed, RATING_STREAM]; their
-        run-time disturbances at `level` from [seed, RATING_DISTURBANCE_STREAM, i]); for every
+        draw `tasks` fresh tasks from the task distribution (stream `Stream.RATING` [seed, 12]; their
+        run-time disturbances at `level` from `Stream.RATING_DISTURBANCE` [seed, 13, i]); for every
         candidate (one controller per distinct plan whose first state is the domain's x0), roll
         out Pi on every task, the episode started on that candidate; keep each success
         (tasks x candidates) and each task's condition as the step-0 rule sees it (in the start's
@@ -41,8 +41,6 @@ import numpy as np
 from toil.domain import RunTimeDisturbances
 from toil.errors import ConfigError, check_int, check_number, checked_algo_options
 
-RATING_STREAM = 12  # [seed, 12]: the rating phase's fresh tasks
-RATING_DISTURBANCE_STREAM = 13  # [seed, 13, task]: their run-time disturbances
 USER_KEYS = ("tasks", "level", "neighbours", "commit")  # `algo.start_rating.*`
 
 

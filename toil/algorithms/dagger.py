@@ -25,6 +25,7 @@ from toil.errors import ConfigError
 from toil.generator import FeatureScaler
 from toil.oracle_store import CallSpec
 from toil.rollout import rollout
+from toil.streams import Stream, rng
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +44,7 @@ def mixture_rollouts(ctx, learner, beta, min_intervals, iteration, task_indices=
     n_intervals = oracle.n_knots - 1 if isinstance(oracle, KnotBudget) else None
     tasks = ctx.train_tasks
     states = [np.asarray(domain.x0, float) for _ in tasks]
-    coins = [np.random.default_rng([cfg.seed, 3, iteration, k]) for k in range(len(tasks))]
+    coins = [rng(cfg.seed, Stream.DAGGER_COINS, iteration, k) for k in range(len(tasks))]
     running = list(range(len(tasks))) if task_indices is None else sorted(int(k) for k in task_indices)
     X, Y = [], []
     for step in range(cfg.max_steps):
@@ -101,7 +102,7 @@ def run(ctx):
         # roll out a random subset of the training tasks (`algo.tasks_per_iteration`)
         subset = None
         if per_iteration is not None and per_iteration < len(ctx.train_tasks):
-            subset = np.random.default_rng([ctx.cfg.seed, 4, i]).choice(len(ctx.train_tasks), per_iteration, replace=False)
+            subset = rng(ctx.cfg.seed, Stream.DAGGER_SUBSET, i).choice(len(ctx.train_tasks), per_iteration, replace=False)
         Xi, Yi = mixture_rollouts(ctx, learner, beta, algo.min_intervals, i, subset)
         if Xi:
             X, Y = np.vstack([X, Xi]), np.vstack([Y, Yi])

@@ -40,12 +40,13 @@ from toil.generator import (ControllerSpec, FeatureScaler, SelectionRule, Trajec
                             build_local_controller)
 from toil.oracle_store import CallSpec, OracleLedger
 from toil.progress import Progress
-from toil.recovery import RECOVERY_STREAM, RecoveryOptions
+from toil.recovery import RecoveryOptions
 from toil.rollout import disturb_tasks, disturbance_on, generator_policy, rollout, rollout_batch, seen_condition, start_state
 from toil.settings import local_trajectories, sample_tasks  # a robust plan: one local trajectory per sample
-from toil.start_rating import (RATING_DISTURBANCE_STREAM, RATING_STREAM, StartRating, StartRatingOptions,
+from toil.start_rating import (StartRating, StartRatingOptions,
                                start_candidates)
 from toil.stats import format_rate, success_summary
+from toil.streams import Stream, rng
 
 log = logging.getLogger(__name__)
 
@@ -237,14 +238,14 @@ def _near(row, points, radius) -> bool:
 
 
 def start_rating_phase(generator: TrajectoryGenerator, max_steps: int, options: StartRatingOptions) -> StartRating:
-    """Phase 4: `options.tasks` fresh tasks (stream [seed, RATING_STREAM], their disturbances at
-    `options.level` from [seed, RATING_DISTURBANCE_STREAM, task]), each rolled out once per
+    """Phase 4: `options.tasks` fresh tasks (stream [seed, Stream.RATING], their disturbances at
+    `options.level` from [seed, Stream.RATING_DISTURBANCE, task]), each rolled out once per
     candidate plan with the episode started on it; the measured successes, as a `StartRating`."""
     domain = generator.domain
     if options.level > 0 or disturbance_on(domain):
         domain = domain.at_disturbance_level(options.level)
-    tasks = sample_tasks(domain, options.setting, options.tasks, np.random.default_rng([options.seed, RATING_STREAM]))
-    tasks = disturb_tasks(domain, tasks, options.seed, max_steps, RATING_DISTURBANCE_STREAM)
+    tasks = sample_tasks(domain, options.setting, options.tasks, rng(options.seed, Stream.RATING))
+    tasks = disturb_tasks(domain, tasks, options.seed, max_steps, Stream.RATING_DISTURBANCE)
     candidates = start_candidates(generator)
     if not len(candidates):
         raise RuntimeError("start rating: no controller's plan starts at the domain's x0")
@@ -261,13 +262,13 @@ def start_rating_phase(generator: TrajectoryGenerator, max_steps: int, options: 
 def recovery_phase(generator: TrajectoryGenerator, ledger: OracleLedger, tasks, max_steps: int,
                    options: RecoveryOptions, seed: int, report: ToilReport):
     """Phase 5: `options.draws` disturbed rollouts of every training task (stream [seed,
-    RECOVERY_STREAM, draw, task], at `options.level`), each with the recovery plans found so far;
+    Stream.RECOVERY, draw, task], at `options.level`), each with the recovery plans found so far;
     where a plan ran out and the episode failed, Optimize from the first state where one ran
     out and keep the plan (a state near one the oracle failed from is skipped)."""
     domain = generator.domain.at_disturbance_level(options.level)
     given_up: list[np.ndarray] = []
     for draw in range(options.draws):
-        disturbed = disturb_tasks(domain, tasks, seed, max_steps, RECOVERY_STREAM, draw)
+        disturbed = disturb_tasks(domain, tasks, seed, max_steps, Stream.RECOVERY, draw)
         for i, task in enumerate(Progress(f"recovery draw {draw + 1}/{options.draws}", total=len(tasks)).iterate(disturbed)):
             ran_out: list = []
             run = rollout(domain, generator_policy(generator, ran_out=ran_out), task, max_steps)

@@ -17,6 +17,7 @@ import torch
 from sklearn.base import BaseEstimator
 
 from toil.errors import ConfigError
+from toil.streams import FixedStream, fixed_rng
 
 _DTYPE = torch.float64
 
@@ -39,7 +40,7 @@ def median_heuristic(X: np.ndarray, max_points: int = 2000, rng: np.random.Gener
     """The median of pairwise Euclidean distances (the classic kernel-bandwidth rule)."""
     X = np.asarray(X, dtype=float)
     if len(X) > max_points:
-        X = X[(rng or np.random.default_rng(0)).choice(len(X), max_points, replace=False)]
+        X = X[(rng or fixed_rng(FixedStream.MEDIAN_SUBSAMPLE)).choice(len(X), max_points, replace=False)]
     diff = X[:, None, :] - X[None, :, :]
     d = np.sqrt(np.sum(diff ** 2, axis=-1))[np.triu_indices(len(X), k=1)]
     d = d[d > 0]
