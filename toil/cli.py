@@ -44,15 +44,35 @@ def check_overrides(argv: list[str], conf_dir: Path = CONF_DIR) -> str | None:
     from hydra import compose, initialize_config_dir
 
     overrides = [a for a in argv if not a.startswith(("hydra.", "hydra/")) or a.startswith("hydra.run.dir=")]
-    try:
-        with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
+    from toil.config_schema import validate_run_config
+
+    with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
+        try:
             cfg = compose("config", overrides=overrides, return_hydra_config=True)
-            return _resolved_run_dir(cfg)
-    except Exception as exc:  # Hydra's own message, folded onto one line
-        text = str(exc) + ("\n" + str(exc.__cause__) if exc.__cause__ else "")
-        lines = [ln.strip() for ln in text.splitlines()
-                 if ln.strip() and not ln.strip().startswith(("full_key", "object_type", "To append", "reference_type"))]
-        fail(f"invalid override: {' '.join(lines)}")
+        except Exception as exc:  # Hydra's own message, folded onto one line
+            cfg = _composed_with_new_keys(compose, overrides)  # a misspelt key: the schema names the nearest
+            if cfg is None:
+                text = str(exc) + ("\n" + str(exc.__cause__) if exc.__cause__ else "")
+                lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.strip().startswith(
+                    ("full_key", "object_type", "To append", "reference_type"))]
+                fail(f"invalid override: {' '.join(lines)}")
+        try:  # every key's type, range and choices, before the run directory and any heavy import
+            validate_run_config(cfg)
+        except ConfigError as exc:
+            fail(str(exc))
+        return _resolved_run_dir(cfg)
+
+
+def _composed_with_new_keys(compose, overrides: list[str]):
+    """The config with every `key=value` override of a key the config lacks taken as `+key=value`,
+    so that the schema's check can name the key and the nearest valid one; None if that does not
+    compose either (the override was wrong in another way)."""
+    added = [f"+{o}" if "=" in o and not o.startswith(("+", "~", "hydra.")) and "." in o.split("=", 1)[0]
+             else o for o in overrides]
+    try:
+        return compose("config", overrides=added, return_hydra_config=True)
+    except Exception:
+        return None
 
 
 def _resolved_run_dir(cfg) -> str | None:
@@ -163,6 +183,9 @@ def charge_reused_calls(metrics: dict, ledger) -> dict:
 
 
 def validate_config(cfg: DictConfig):
+    from toil.config_schema import validate_run_config
+
+    validate_run_config(cfg)  # every key's type, range and choices (the records in toil/config_schema.py)
     for key, lo in (("n_train", 1), ("n_test", 1), ("n_val", 1), ("max_steps", 1), ("seed", 0),
                     ("test_seed", 0)):
         _int_at_least(cfg, key, lo)

@@ -28,7 +28,7 @@ def check_number(key: str, value, low: float = -math.inf, high: float = math.inf
     above = number > low if low_open else number >= low
     below = number < high if high_open else number <= high
     if not (math.isfinite(number) and above and below):
-        raise ConfigError(key, value, f"expected {_number_range(low, high, low_open, high_open)}"
+        raise ConfigError(key, value, f"expected {number_range(low, high, low_open, high_open)}"
                                       + (f" {unit}" if unit else ""))
     return number
 
@@ -70,7 +70,7 @@ def check_keys(key: str, node, valid) -> dict:
     return node
 
 
-def _number_range(low: float, high: float, low_open: bool, high_open: bool) -> str:
+def number_range(low: float, high: float, low_open: bool, high_open: bool) -> str:
     if math.isinf(low) and math.isinf(high):
         return "a finite number"
     if math.isinf(high):
