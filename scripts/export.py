@@ -32,8 +32,6 @@ _bool.__name__ = "true or false"
 
 
 def main(argv) -> int:
-    from omegaconf import OmegaConf
-
     from toil.cli import build_domain, fail, parse_key_values
     from toil.errors import ConfigError, GeneratorFileError
 
@@ -53,8 +51,10 @@ def main(argv) -> int:
     from toil.export import ExportError, export_onnx, onnx_session, parity, rollout_queries
     from toil.generator import TrajectoryGenerator
 
-    cfg = OmegaConf.load(cfg_path)
+    from toil.run_config import load_run_config
+
     try:
+        cfg = load_run_config(cfg_path)  # another's file: only our targets are built (toil/run_config.py)
         domain = build_domain(cfg)
         generator = TrajectoryGenerator.load(run_dir / "generator.npz", domain)
         out = args.get("out", run_dir / "generator.onnx")

@@ -56,6 +56,14 @@ def check_overrides(argv: list[str], conf_dir: Path = CONF_DIR) -> str | None:
                 lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.strip().startswith(
                     ("full_key", "object_type", "To append", "reference_type"))]
                 fail(f"invalid override: {' '.join(lines)}")
+        resume = [a.split("=", 1)[1] for a in argv if a.startswith("resume=") and a != "resume=null"]
+        if resume:  # the overrides were replayed from that run's directory: someone else's input
+            from toil.run_config import check_targets
+
+            try:
+                check_targets(cfg, Path(resume[-1]) / ".hydra" / "overrides.yaml")
+            except ConfigError as exc:
+                fail(str(exc))
         try:  # every key's type, range and choices, before the run directory and any heavy import
             validate_run_config(cfg)
         except ConfigError as exc:
@@ -94,9 +102,12 @@ def claim_run_dir(argv: list[str], run_dir: str | None) -> list[str]:
 
     if run_dir is None:
         return argv
+    from toil.io_faults import exit_on_io_fault
+
     resume = any(a.startswith("resume=") and a != "resume=null" for a in argv)
     try:
-        runlock.claim_run_dir(run_dir, resume)
+        with exit_on_io_fault():  # a folder that cannot be made or written: one line, exit 1
+            runlock.claim_run_dir(run_dir, resume)
     except ConfigError as exc:
         fail(str(exc))
     quoted = run_dir if _PLAIN_PATH.fullmatch(run_dir) else "'" + run_dir.replace("\\", "\\\\").replace("'", "\\'") + "'"
@@ -115,7 +126,16 @@ def resume_argv(argv: list[str]) -> list[str]:
     saved = run_dir / ".hydra" / "overrides.yaml"
     if not saved.is_file():
         fail(f"invalid resume={str(run_dir)!r}: no .hydra/overrides.yaml there (not a train.py run directory)")
-    overrides = [o for o in OmegaConf.load(saved) if not str(o).startswith(("hydra.run.dir=", "resume="))]
+    from toil.run_config import check_replayed_overrides
+
+    try:
+        saved_overrides = OmegaConf.load(saved)
+        overrides = [o for o in check_replayed_overrides(saved_overrides, saved)
+                     if not o.startswith(("hydra.run.dir=", "resume="))]
+    except ConfigError as exc:
+        fail(str(exc))
+    except Exception as exc:  # not YAML, or not a list: someone else's file, one line
+        fail(f"invalid resume={str(run_dir)!r}: {saved} is not a list of overrides ({' '.join(str(exc).split())})")
     return [*map(str, overrides), f"hydra.run.dir={run_dir}", f"resume={run_dir}"]
 
 
@@ -129,9 +149,11 @@ def _int_at_least(cfg, key: str, lo: int):
 def saved_run_config(run: Path):
     """The config a run directory was made with: `.hydra/config.yaml` (train.py) or
     `config.yaml` (an algorithm's sub-directory of a benchmark run); None if neither exists."""
+    from toil.run_config import load_run_config
+
     for candidate in (Path(run) / ".hydra" / "config.yaml", Path(run) / "config.yaml"):
         if candidate.exists():
-            return OmegaConf.load(candidate)
+            return load_run_config(candidate)  # another's file: only our targets (toil/run_config.py)
     return None
 
 
@@ -448,6 +470,16 @@ def oracle_build_times(oracle) -> dict:
 
 
 def train_main(cfg: DictConfig, run_dir: Path) -> dict:
+    """Train and evaluate into `run_dir`; a full disk or an unwritable folder is one line naming
+    the path, exit 1, with what was saved kept and the resume command (toil/io_faults.py)."""
+    from toil.interrupt import resume_command
+    from toil.io_faults import exit_on_io_fault
+
+    with exit_on_io_fault(run_dir, resume_command("scripts/train.py", run_dir)):
+        return _train_main(cfg, run_dir)
+
+
+def _train_main(cfg: DictConfig, run_dir: Path) -> dict:
     from toil import runlock
     from toil.evaluation import rollout_metrics, save_json, save_rollouts
     from toil.oracle_store import ResumeError
@@ -456,6 +488,14 @@ def train_main(cfg: DictConfig, run_dir: Path) -> dict:
         runlock.claim_run_dir(run_dir, resume=OmegaConf.select(cfg, "resume", default=None) is not None)
     except ConfigError as exc:
         fail(str(exc))
+    resume = OmegaConf.select(cfg, "resume", default=None)
+    if resume is not None:  # its overrides were replayed from the run directory (resume_argv)
+        from toil.run_config import check_targets
+
+        try:
+            check_targets(cfg, Path(str(resume)) / ".hydra" / "overrides.yaml")
+        except ConfigError as exc:
+            fail(str(exc))
     from toil.progress import emit
 
     emit(f"{cfg.algo.name}/{cfg.learner.name} ({cfg.setting.name}): checking the config, building the domain "
@@ -516,10 +556,21 @@ def parse_key_values(argv: list[str], allowed: dict) -> dict:
     return out
 
 
-def evaluate_main(argv: list[str]) -> dict:
-    from toil.evaluation import evaluate_generator, rollout_metrics, save_json, save_rollouts
-    from toil.generator import TrajectoryGenerator
+def check_writable(directory: Path):
+    """`directory` can be made and written (a probe file, removed): else one line, exit 1."""
+    import os
+    import tempfile
 
+    from toil.io_faults import exit_on_io_fault
+
+    with exit_on_io_fault():
+        Path(directory).mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=directory, prefix=".write-probe-")
+        os.close(fd)
+        os.unlink(probe)
+
+
+def evaluate_main(argv: list[str]) -> dict:
     args = parse_key_values(argv, {"run_dir": Path, "n_test": int, "seed": int, "out_dir": Path})
     if "run_dir" not in args:
         fail("missing run_dir=DIR (a directory written by scripts/train.py)")
@@ -527,11 +578,19 @@ def evaluate_main(argv: list[str]) -> dict:
     cfg_path = run_dir / ".hydra" / "config.yaml"
     if not cfg_path.is_file():
         fail(f"invalid run_dir={str(run_dir)!r}: no .hydra/config.yaml there (not a train.py run directory)")
-    cfg = OmegaConf.load(cfg_path)
+    from toil.run_config import load_run_config
+
+    try:
+        cfg = load_run_config(cfg_path)  # another's file: only our targets are built
+    except ConfigError as exc:
+        fail(str(exc))
     if cfg.algo.name != "toil":
         fail(f"invalid run_dir={str(run_dir)!r}: algo={cfg.algo.name} saves no generator")
     if args.get("n_test", 1) < 1:
         fail(f"invalid n_test={args['n_test']}: expected an integer >= 1")
+    from toil.evaluation import evaluate_generator, rollout_metrics, save_json, save_rollouts  # the heavy imports
+    from toil.generator import TrajectoryGenerator
+
     try:
         domain = build_domain(cfg)
         generator = TrajectoryGenerator.load(run_dir / "generator.npz", domain)
@@ -539,6 +598,8 @@ def evaluate_main(argv: list[str]) -> dict:
         fail(str(exc))
     n_test = args.get("n_test", cfg.n_test)
     seed = args.get("seed", cfg.test_seed)
+    out_dir = args.get("out_dir", run_dir / f"evaluate-seed{seed}-n{n_test}")
+    check_writable(out_dir)  # before the evaluation, not after it
     tasks = sample_tasks(domain, cfg.setting, n_test, streams.rng(seed, streams.Stream.TEST))
     from toil.rollout import disturb_tasks
 
@@ -548,9 +609,11 @@ def evaluate_main(argv: list[str]) -> dict:
                "learner": cfg.learner.name, "test_seed": seed, "n_controllers": len(generator),
                "policy_path": generator.policy_path,
                "training_time_s": float("nan"), "oracle_calls": 0, **rollout_metrics(rollouts)}
-    out_dir = args.get("out_dir", run_dir / f"evaluate-seed{seed}-n{n_test}")
-    save_rollouts(out_dir / "rollouts.npz", domain, rollouts, cfg.setting.name)
-    save_json(out_dir / "metrics.json", metrics)
+    from toil.io_faults import exit_on_io_fault
+
+    with exit_on_io_fault(out_dir):  # nothing to resume: the evaluation is run again
+        save_rollouts(out_dir / "rollouts.npz", domain, rollouts, cfg.setting.name)
+        save_json(out_dir / "metrics.json", metrics)
     print(f"success {metrics['n_success']}/{n_test} = {metrics['success_rate']:.2f}, generation "
           f"{1e3 * metrics['generation_time_s']:.2f} ms/trajectory -> {out_dir}")
     return metrics

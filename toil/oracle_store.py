@@ -38,6 +38,8 @@ from toil.types import OracleError, OracleFailure, Trajectory
 
 FATAL_FIRST_ERRORS = 3  # a run stops when each of its first this-many computed calls raised
 
+from toil.io_faults import guarded_write
+
 log = logging.getLogger(__name__)
 
 
@@ -59,14 +61,51 @@ def atomic_write_bytes(path: Path, data: bytes):
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
+            guarded_write(path)  # the fault hook (toil/io_faults.py)
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError):
+            raise _naming(path) from None
         raise
+
+
+def append_line(path: Path, line: str):
+    """One fsynced line at the end of `path`; a write that fails (a full disk) is cut back off,
+    so the file never ends in half a line this run wrote."""
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        start = os.fstat(fd).st_size
+        try:
+            guarded_write(path)
+            data = (line + "\n").encode()
+            while data:
+                data = data[os.write(fd, data):]
+            os.fsync(fd)
+        except OSError:
+            try:
+                os.ftruncate(fd, start)
+            except OSError:
+                pass  # a cut last line is read as an unfinished call on resume (solved again)
+            raise _naming(path)
+    finally:
+        os.close(fd)
+
+
+def _naming(path: Path):
+    """The exception being handled, as an OSError naming `path` (a failed write names no file)."""
+    import sys
+
+    exc = sys.exc_info()[1]
+    if isinstance(exc, OSError) and exc.filename is None:
+        named = OSError(exc.errno, exc.strerror, str(path))
+        named.__cause__ = exc
+        return named
+    return exc
 
 
 def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
@@ -392,10 +431,7 @@ class OracleLedger:
             save_trajectory(self.directory / f"{index:04d}.npz", result, {"event": event})
         else:
             self.directory.mkdir(parents=True, exist_ok=True)
-            with open(self.directory / "failures.jsonl", "a") as f:
-                f.write(json.dumps(event) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
+            append_line(self.directory / "failures.jsonl", json.dumps(event))
 
     def close(self):
         """Shut the backend down; after a stop signal its workers are ended, not waited for."""

@@ -563,30 +563,39 @@ def _no_display() -> bool:
     return sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def _open_stream(rr, run_dir: Path, path: Path, blueprint, spawn: bool):
-    """A stream to the .rrd file, and also to a freshly spawned viewer when asked."""
+def _open_stream(rr, run_dir: Path, blueprint):
+    """A recording held in memory until it is complete; the file is written from it in one
+    atomic write (a full disk leaves no half recording that looks whole)."""
     rec = rr.RecordingStream("toil", recording_id=str(run_dir.resolve()))
-    if spawn and _no_display():
-        log.warning("log.spawn=true: no display here (DISPLAY/WAYLAND_DISPLAY unset); writing %s only, "
-                    "open it with `rerun %s`", path, path)
-        spawn = False
-    if spawn:
-        try:
-            rr.spawn(connect=False, executable_path=_viewer_executable(), recording=rec)
-            rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(path)))
-            rec.send_blueprint(blueprint)
-        except RuntimeError as exc:  # no viewer here (e.g. headless): the file is still written
-            log.warning("log.spawn=true: could not start a rerun viewer (%s); writing %s only",
-                        str(exc).splitlines()[0], path)
-            spawn = False
-    if not spawn:
-        rec.save(str(path), default_blueprint=blueprint)
+    stream = rec.binary_stream()
+    rec.send_blueprint(blueprint, make_active=False, make_default=True)
     rec.send_recording_name(run_dir.name)
-    return rec
+    return rec, stream
+
+
+def _show(path: Path):
+    """log.spawn=true: a rerun viewer on the finished file (never on a half one)."""
+    import subprocess
+
+    if _no_display():
+        log.warning("log.spawn=true: no display here (DISPLAY/WAYLAND_DISPLAY unset); wrote %s only, "
+                    "open it with `rerun %s`", path, path)
+        return
+    viewer = _viewer_executable()
+    if viewer is None:
+        log.warning("log.spawn=true: no rerun viewer found; wrote %s only", path)
+        return
+    try:
+        subprocess.Popen([viewer, str(path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         start_new_session=True)
+    except OSError as exc:
+        log.warning("log.spawn=true: could not start a rerun viewer (%s); wrote %s only", exc, path)
 
 
 def record_run(log_cfg, ctx, rollouts, generator) -> Path:
-    """Write RUN_DIR/<log.file> (and stream to a spawned viewer with log.spawn=true)."""
+    """Write RUN_DIR/<log.file> (and open it in a rerun viewer with log.spawn=true)."""
+    from toil.oracle_store import atomic_write_bytes
+
     t0 = time.perf_counter()
     rr = _import_rerun()
     import rerun.blueprint as rrb
@@ -601,18 +610,19 @@ def record_run(log_cfg, ctx, rollouts, generator) -> Path:
     world_3d = list(domain.world_3d()) if isinstance(scene, Scene3D) else None
     blueprint = _blueprint(rrb, len(rollouts), scene is not None, generator is not None, world_3d)
 
-    rec = _open_stream(rr, run_dir, path, blueprint, spawn=bool(log_cfg.get("spawn", False)))
+    rec, stream = _open_stream(rr, run_dir, blueprint)
     if scene is not None:
         scene.log_world(rec, rr)
     for i, r in enumerate(rollouts):
         log_rollout(rec, rr, i, r, decisions[i], scene, colors, references[i], replays[i])
     log_training(rec, rr, ctx.ledger, generator, scene, colors)
-    try:
-        rec.flush(timeout_sec=10.0)  # bounded: a viewer that went away must not hang the run
-    except RuntimeError as exc:
-        log.warning("rerun: %s (the viewer did not take everything; %s is complete)", exc, path)
+    data = stream.read(flush=True) or b""
     rec.disconnect()
-    log.info("rerun recording -> %s (%.2f MB, %.1f s)", path, path.stat().st_size / 1e6, time.perf_counter() - t0)
+    data += stream.read(flush=True) or b""
+    atomic_write_bytes(path, data)  # an OSError (full disk) names the path: one line, exit 1, no file
+    log.info("rerun recording -> %s (%.2f MB, %.1f s)", path, len(data) / 1e6, time.perf_counter() - t0)
+    if log_cfg.get("spawn", False):
+        _show(path)
     return path
 
 
