@@ -82,53 +82,66 @@ def stepped(domain, x0, controls, durations, params):
 @pytest.mark.parametrize("name", DOMAIN_NAMES)
 def test_domain_conforms(name):
     domain = built(name)
-    assert isinstance(domain, Domain)
+    assert isinstance(domain, Domain), f"{name} lacks members of toil.domain.Domain"
     dx, du, dp = domain.state_dim, domain.control_dim, len(domain.param_names)
-    assert isinstance(domain.name, str) and domain.name
-    assert np.asarray(domain.x0).shape == (dx,) and np.all(np.isfinite(domain.x0))
+    assert isinstance(domain.name, str) and domain.name, f"{name}: `name` must be a non-empty string"
+    assert np.asarray(domain.x0).shape == (dx,) and np.all(np.isfinite(domain.x0)), (
+        f"{name}: x0 must be {dx} finite numbers (state_dim), got shape {np.shape(domain.x0)}")
     idx = tuple(domain.observed_param_indices)
-    assert idx and all(isinstance(i, int) and 0 <= i < dp for i in idx) and len(set(idx)) == len(idx)
+    assert idx and all(isinstance(i, int) and 0 <= i < dp for i in idx) and len(set(idx)) == len(idx), (
+        f"{name}: observed_param_indices {idx} must be distinct ints indexing param_names ({dp})")
 
     tasks = domain.sample_tasks(3, np.random.default_rng(0))
-    assert len(tasks) == 3 and all(isinstance(t, Task) for t in tasks)
+    assert len(tasks) == 3 and all(isinstance(t, Task) for t in tasks), f"{name}: sample_tasks(3) must give 3 Tasks"
     again = domain.sample_tasks(3, np.random.default_rng(0))
     for t, a in zip(tasks, again):  # randomness is passed in
         np.testing.assert_array_equal(t.params, a.params)
-        assert t.params.shape == (dp,) and np.all(np.isfinite(t.params))
-        np.testing.assert_array_equal(t.condition, t.params[list(idx)])  # observable: the condition is alpha[idx]
+        assert t.params.shape == (dp,) and np.all(np.isfinite(t.params)), f"{name}: a task's params must be {dp} finite numbers"
+        np.testing.assert_array_equal(t.condition, t.params[list(idx)],
+                                      err_msg=f"{name}: observable, the condition must be params[observed_param_indices]")
 
     rng = np.random.default_rng(1)
     states = domain.x0 + 1e-3 * rng.normal(size=(4, dx))
     feats = domain.features(states, tasks[0].condition)
     dc = len(tasks[0].condition)
-    assert feats.ndim == 2 and feats.shape[0] == 4 and np.all(np.isfinite(feats))
-    np.testing.assert_array_equal(feats[:, -dc:], np.broadcast_to(tasks[0].condition, (4, dc)))
-    assert domain.features(states[:1], tasks[1].condition).shape == (1, feats.shape[1])
+    assert feats.ndim == 2 and feats.shape[0] == 4 and np.all(np.isfinite(feats)), (
+        f"{name}: features of 4 states must be (4, d) finite, got {feats.shape}")
+    np.testing.assert_array_equal(feats[:, -dc:], np.broadcast_to(tasks[0].condition, (4, dc)),
+                                  err_msg=f"{name}: the last dc feature columns must be the condition")
+    assert domain.features(states[:1], tasks[1].condition).shape == (1, feats.shape[1]), (
+        f"{name}: features must have the same width for every call")
     diff = domain.state_difference(states, domain.x0)
-    assert diff.shape == (4, dx)
-    np.testing.assert_allclose(domain.state_difference(domain.x0[None], domain.x0), 0.0, atol=1e-12)
+    assert diff.shape == (4, dx), f"{name}: state_difference of (4, dx) states must be (4, dx), got {diff.shape}"
+    np.testing.assert_allclose(domain.state_difference(domain.x0[None], domain.x0), 0.0, atol=1e-12,
+                               err_msg=f"{name}: a state minus itself must be 0")
 
-    assert all(isinstance(domain.n_substeps(dt), int) and domain.n_substeps(dt) >= 1 for dt in (0.01, 0.2, 1.0))
+    assert all(isinstance(domain.n_substeps(dt), int) and domain.n_substeps(dt) >= 1 for dt in (0.01, 0.2, 1.0)), (
+        f"{name}: n_substeps must be an int >= 1")
     for _ in range(3):
         u, dt = probe_control(domain, rng)
-        assert np.asarray(u).shape == (du,) and isinstance(dt, float) and dt > 0
+        assert np.asarray(u).shape == (du,) and isinstance(dt, float) and dt > 0, (
+            f"{name}: clip_control must return (u ({du},), a float dt > 0)")
         u2, dt2 = domain.clip_control(u, dt, dt)  # idempotent
-        np.testing.assert_array_equal(u2, u)
-        assert dt2 == dt
+        np.testing.assert_array_equal(u2, u, err_msg=f"{name}: clip_control must be idempotent")
+        assert dt2 == dt, f"{name}: clip_control must be idempotent in the duration ({dt} -> {dt2})"
         result = domain.step(domain.x0, u, dt, tasks[0].params)
-        assert isinstance(result, StepResult) and result.status != "invalid"  # a clipped control is accepted
-        assert result.next_state.shape == (dx,) and np.all(np.isfinite(result.next_state))
-        assert result.status is None or isinstance(result.status, str)
+        assert isinstance(result, StepResult) and result.status != "invalid", (
+            f"{name}: step must accept a control clip_control returned (got {getattr(result, 'status', result)})")
+        assert result.next_state.shape == (dx,) and np.all(np.isfinite(result.next_state)), (
+            f"{name}: step's next_state must be {dx} finite numbers")
+        assert result.status is None or isinstance(result.status, str), f"{name}: a status is None or a string"
         batch = domain.step_batch(np.stack([domain.x0] * 2), np.stack([u] * 2), np.array([dt, dt]),
                                   np.stack([tasks[0].params] * 2), domain.n_substeps(dt))
-        assert batch.shape == (2, dx)
-        np.testing.assert_allclose(batch[0], result.next_state, rtol=1e-9, atol=1e-9)
+        assert batch.shape == (2, dx), f"{name}: step_batch of 2 rows must be (2, dx), got {batch.shape}"
+        np.testing.assert_allclose(batch[0], result.next_state, rtol=1e-9, atol=1e-9,
+                                   err_msg=f"{name}: step_batch at n_substeps(dt) must equal step's next_state")
     bad = domain.step(domain.x0, np.full(du, np.nan), 0.2, tasks[0].params)
-    assert bad.status == "invalid"  # a control it cannot take is a verdict, never an exception
+    assert bad.status == "invalid", f"{name}: a NaN control must be the verdict 'invalid', got {bad.status!r}"
 
     w = domain.lqr_weights()
-    assert np.shape(w["Q"]) == (dx,) and np.shape(w["R"]) == (du + 1,) and np.shape(w["Qf"]) == (dx,)
-    assert all(np.all(np.asarray(w[k]) >= 0) for k in ("Q", "R", "Qf"))
+    assert np.shape(w["Q"]) == (dx,) and np.shape(w["R"]) == (du + 1,) and np.shape(w["Qf"]) == (dx,), (
+        f"{name}: lqr_weights must be Q ({dx},), R ({du + 1},), Qf ({dx},)")
+    assert all(np.all(np.asarray(w[k]) >= 0) for k in ("Q", "R", "Qf")), f"{name}: LQR weights must be >= 0"
 
 
 @pytest.mark.parametrize("name", DOMAIN_NAMES)
@@ -165,57 +178,90 @@ def check_PartiallyObservableDomain(domain):
     assert np.all(np.isfinite(result.next_state))
 
 
+def judged_like_stepped(domain, x0, controls, durations, params, what="a probe plan"):
+    """`judge_plan` and stepping the same controls with `step` agree: status, where it ends, knots."""
+    status, fine, knots = domain.judge_plan(x0, controls, durations, params)
+    assert status is None or isinstance(status, str), f"judge_plan's status must be None or a string, got {status!r}"
+    assert fine.ndim == 2 and fine.shape[1] == domain.state_dim, f"judge_plan's fine path must be (T, dx), got {fine.shape}"
+    assert knots.ndim == 2 and knots.shape[1] == domain.state_dim and 1 <= len(knots) <= len(controls) + 1, (
+        f"judge_plan's knots must be (m <= n + 1, dx), got {knots.shape} for {len(controls)} controls")
+    np.testing.assert_array_equal(knots[0], x0, err_msg="judge_plan's knots[0] must be x0")
+    states, final = stepped(domain, x0, controls, durations, params)
+    assert status == final, f"on {what}, judge_plan says {status!r}, stepping says {final!r}"
+    assert len(knots) == len(states), (f"on {what}, judge_plan ends after {len(knots) - 1} controls, stepping after "
+                                       f"{len(states) - 1}: it must end where step ends")
+    np.testing.assert_allclose(knots, states, rtol=1e-7, atol=1e-7,
+                               err_msg=f"on {what}, judge_plan's knots differ from stepping's")
+    return status
+
+
 def check_JudgesPlans(domain):
     rng = np.random.default_rng(3)
     task = domain.sample_tasks(1, rng)[0]
     for _ in range(2):
         controls, durations = short_plan(domain, task, rng)
-        status, fine, knots = domain.judge_plan(domain.x0, controls, durations, task.params)
-        assert status is None or isinstance(status, str)
-        assert fine.ndim == 2 and fine.shape[1] == domain.state_dim
-        assert knots.ndim == 2 and knots.shape[1] == domain.state_dim and 1 <= len(knots) <= len(controls) + 1
-        np.testing.assert_array_equal(knots[0], domain.x0)
-        states, final = stepped(domain, domain.x0, controls, durations, task.params)
-        assert status == final, f"judge_plan says {status}, stepping says {final}"
-        assert len(knots) == len(states)
-        np.testing.assert_allclose(knots, states, rtol=1e-7, atol=1e-7)
+        judged_like_stepped(domain, domain.x0, controls, durations, task.params)
+    # long plans that swing between the control bounds, so an episode may end (goal, collision, bounds)
+    # before the plan does; the oracle-plan test below checks a plan that surely reaches the goal
+    for _ in range(2):
+        controls, durations = short_plan(domain, task, rng, n=30)
+        judged_like_stepped(domain, domain.x0, controls, durations, task.params, "a long probe plan")
 
 
 def check_BatchedStep(domain):
     rng = np.random.default_rng(4)
     tasks = domain.sample_tasks(3, rng)
-    controls, durations = short_plan(domain, tasks[0], rng)
+    # a distinct duration per row (where the domain takes more than one), so a batched step that used
+    # one row's duration for all would differ
+    wanted = (0.1, 0.2, 0.35)
+    rows = [probe_control(domain, rng) for _ in wanted]
+    rows = [domain.clip_control(u, dt, dt) for (u, _), dt in zip(rows, wanted)]
+    controls = np.array([u for u, _ in rows], float).reshape(3, domain.control_dim)
+    durations = np.array([dt for _, dt in rows], float)
     states = np.stack([domain.x0] * 3)
     results = domain.step_many(states, controls, durations, [t.params for t in tasks])
-    assert len(results) == 3
+    assert len(results) == 3, f"step_many of 3 rows must give 3 results, got {len(results)}"
     for i, r in enumerate(results):
         one = domain.step(states[i], controls[i], durations[i], tasks[i].params)
-        assert isinstance(r, StepResult) and r.status == one.status
-        np.testing.assert_allclose(r.next_state, one.next_state, rtol=1e-12, atol=1e-12)
+        assert isinstance(r, StepResult) and r.status == one.status, (
+            f"step_many's row {i} (dt {durations[i]:g}) says {getattr(r, 'status', r)!r}, step says {one.status!r}")
+        np.testing.assert_allclose(r.next_state, one.next_state, rtol=1e-12, atol=1e-12,
+                                   err_msg=f"step_many's row {i} (dt {durations[i]:g}) differs from step")
 
 
 def check_HotPath(domain):
     spec = domain.hot_path_spec()
-    assert isinstance(spec, HotPathSpec)
+    if spec is None:  # "not for this configuration": the reference path serves
+        return
+    assert isinstance(spec, HotPathSpec), f"hot_path_spec() must be a HotPathSpec or None, got {type(spec).__name__}"
     du, dx = domain.control_dim, domain.state_dim
-    assert len(spec.control_low) == len(spec.control_high) == du
-    assert all(0 <= c < dx for c in spec.wrap_columns)
+    assert len(spec.control_low) == len(spec.control_high) == du, f"the spec's control box must have {du} entries"
+    assert all(0 <= c < dx for c in spec.wrap_columns), f"wrap_columns {spec.wrap_columns} must index the state ({dx})"
     rng = np.random.default_rng(5)
     cond = domain.sample_tasks(1, rng)[0].condition
     x = domain.x0 + rng.normal(size=(6, dx))
-    np.testing.assert_array_equal(domain.features(x, cond), np.hstack([x, np.broadcast_to(cond, (6, len(cond)))]))
+    np.testing.assert_array_equal(domain.features(x, cond), np.hstack([x, np.broadcast_to(cond, (6, len(cond)))]),
+                                  err_msg="HotPath promises features(x, c) == [x, c]")
     ref = domain.x0 + 4.0 * rng.normal(size=dx)
     want = x - ref
     for c in spec.wrap_columns:
         want[:, c] = (want[:, c] + np.pi) % (2 * np.pi) - np.pi
-    np.testing.assert_allclose(domain.state_difference(x, ref), want, atol=1e-12)
+    np.testing.assert_allclose(domain.state_difference(x, ref), want, atol=1e-12,
+                               err_msg="HotPath promises state_difference = x - r with wrap_columns wrapped")
     low, high = np.array(spec.control_low), np.array(spec.control_high)
+    # probe magnitudes from the finite bounds (a pure norm ball has an infinite box)
+    bound = np.where(np.isfinite(high), np.abs(high), spec.control_norm_bound or 1.0)
     for nominal in (0.1, 0.7):
         for _ in range(4):
-            u, dt = 3 * rng.normal(size=du) * np.maximum(np.abs(high), 1.0), nominal * rng.uniform(0.1, 3.0)
+            u, dt = 3 * rng.normal(size=du) * np.maximum(bound, 1.0), nominal * rng.uniform(0.1, 3.0)
             got_u, got_dt = domain.clip_control(u, dt, nominal)
-            np.testing.assert_allclose(got_u, np.clip(u, low, high), atol=1e-12)
-            assert got_dt == pytest.approx(np.clip(dt, spec.duration_clip[0] * nominal, spec.duration_clip[1] * nominal))
+            want_u = np.clip(u, low, high)
+            if spec.control_norm_bound is not None:
+                want_u = want_u * min(1.0, spec.control_norm_bound / max(np.linalg.norm(want_u), 1e-300))
+            np.testing.assert_allclose(got_u, want_u, atol=1e-12,
+                                       err_msg="HotPath promises clip_control clips u to the spec's box (and ball)")
+            assert got_dt == pytest.approx(np.clip(dt, spec.duration_clip[0] * nominal, spec.duration_clip[1] * nominal)), (
+                f"HotPath promises dt clipped to {spec.duration_clip} x the nominal {nominal}")
 
 
 def _trajectory(domain, rng, n=3) -> Trajectory:
@@ -445,8 +491,32 @@ def check_ReportsBuildTime(name, cfg, oracle):
 @pytest.mark.parametrize("name", DOMAIN_NAMES)
 def test_default_oracle_keeps_its_promises(name):
     cfg, oracle = default_oracle(name)
-    assert isinstance(oracle, Oracle)
-    offers = [c for c in ORACLE_CAPABILITIES if isinstance(oracle, c)]
-    assert seam.ServesDomains in offers, f"{name}'s oracle does not say which domains it serves"
-    for capability in offers:
-        globals()[f"check_{capability.__name__}"](name, cfg, oracle)
+    assert isinstance(oracle, Oracle), f"{name}'s default oracle has no solve(x0, task, rng)"
+    for capability in ORACLE_CAPABILITIES:  # ServesDomains too is optional; what is offered keeps its promise
+        if isinstance(oracle, capability):
+            globals()[f"check_{capability.__name__}"](name, cfg, oracle)
+
+
+@pytest.mark.parametrize("name", DOMAIN_NAMES)
+@pytest.mark.parametrize("capability", ORACLE_CAPABILITIES, ids=lambda c: c.__name__)
+def test_an_oracle_capability_is_offered_whole_or_not_at_all(name, capability):
+    _, oracle = default_oracle(name)
+    members = capability_members(capability)
+    present = [m for m in members if hasattr(oracle, m)]
+    assert present in ([], list(members)) or isinstance(oracle, capability), (
+        f"{name}'s oracle has {present} of {capability.__name__}'s {list(members)}: the capability is off")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [n for n in DOMAIN_NAMES if isinstance(built(n), seam.JudgesPlans)])
+def test_an_oracle_plan_is_judged_as_stepping_it(name):
+    """The JudgesPlans promise on a plan that reaches the goal (random probes rarely end an
+    episode): the default oracle's plan for one task, judged and stepped, ends in "goal" at the
+    same knot both ways."""
+    domain = built(name)
+    _, oracle = default_oracle(name)
+    task = domain.sample_tasks(1, np.random.default_rng(11))[0]
+    plan = oracle.solve(domain.x0, task, np.random.default_rng(0))
+    assert plan, f"{name}'s oracle found no plan for the probe task: {getattr(plan, 'reason', plan)}"
+    status = judged_like_stepped(domain, domain.x0, plan.controls, plan.durations, task.params, "the oracle's plan")
+    assert status == "goal", f"{name}'s oracle plan, judged, ends {status!r}, not 'goal'"

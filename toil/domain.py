@@ -189,15 +189,17 @@ class BatchedStep(Protocol):
 
 @runtime_checkable
 class HotPath(Protocol):
-    """The full compiled per-step path (toil/compiled.py): `hot_path_spec()` -> `HotPathSpec`.
+    """The full compiled per-step path (toil/compiled.py): `hot_path_spec()` -> `HotPathSpec`, or
+    None (not for this configuration: e.g. a config that adds features beyond `[x, c]`; the
+    generator then runs the reference path, as for a domain without the capability).
 
-    It promises `features(x, c) == [x, c]`, `state_difference` is a difference with the spec's
+    A spec promises `features(x, c) == [x, c]`, `state_difference` is a difference with the spec's
     columns wrapped to [-pi, pi), and `clip_control` is the spec's box and duration clip; the
     generator checks these on probes before use and falls back to the reference path otherwise.
     """
 
-    def hot_path_spec(self) -> HotPathSpec:
-        """What the compiled kernels may assume about this domain's per-step methods."""
+    def hot_path_spec(self) -> HotPathSpec | None:
+        """What the compiled kernels may assume about this domain's per-step methods, or None."""
 
 
 @runtime_checkable
@@ -423,6 +425,7 @@ class Oracle(Protocol):
 @runtime_checkable
 class ServesDomains(Protocol):
     """An oracle class that says which domains it can solve for (checked before any call).
+    Optional like every capability: an oracle without it is tried on whatever domain it is given.
 
     `domain_type`: a class or a capability protocol; the oracle serves `domain` exactly when
     `isinstance(domain, domain_type)`. A class attribute, so a config can be checked against its
@@ -458,7 +461,7 @@ class KnotBudget(Protocol):
 class ReportsBuildTime(Protocol):
     """`build_time_s`: seconds spent building the oracle's problem before its first solve;
     `robust_build_time_s`: the same for its robust (M-sample) problem, None when not built.
-    metrics.json reports them beside the solve times."""
+    metrics.json reports them beside the solve times. Both or neither (conformance checks it)."""
 
     build_time_s: float
     robust_build_time_s: float | None

@@ -278,6 +278,8 @@ def scene_for(domain, fps: float = 25.0):
         return Scene3D(domain, fps)
     if isinstance(domain, Draws2D):
         return Scene2D(domain)
+    log.info("recording: %s offers neither Draws2D nor Draws3D (toil/domain.py), so only the scalar "
+             "series are recorded, no scene", domain.name)
     return None
 
 

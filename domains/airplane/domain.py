@@ -374,5 +374,9 @@ class AirplaneDomain(AirplaneDisturbances):
             return "invalid", fine, knots
         n_sub = np.array([self.n_substeps(dt) for dt in durations])
         h = np.repeat(np.asarray(durations, dtype=float) / n_sub, n_sub)  # one per fine interval
-        status, _ = self.judge_points(np.vstack([fine[:1, :2], self.dense_positions(fine, params[0], h, wind)]))
+        status, i = self.judge_points(np.vstack([fine[:1, :2], self.dense_positions(fine, params[0], h, wind)]))
+        if status is not None:  # the episode ends in control k's interval: stop where `step` stops
+            ends = np.cumsum(n_sub)
+            k = min(int(np.searchsorted(ends, max(i - 1, 0) // self.JUDGE_REFINE, side="right")), len(ends) - 1)
+            fine, knots = fine[:ends[k] + 1], knots[:k + 2]
         return status, fine, knots
