@@ -20,7 +20,8 @@ from toil.errors import ConfigError
 
 GROUPS = {p.name: sorted(q.stem for q in p.glob("*.yaml")) for p in Path(CONF_DIR).iterdir() if p.is_dir()}
 # every option of every group, and each oracle with the domain it serves
-OPTIONS = [[f"{g}={o}"] for g, opts in sorted(GROUPS.items()) for o in opts if g not in ("oracle", "domain")]
+OPTIONS = [[f"{g}={o}"] for g, opts in sorted(GROUPS.items()) for o in opts if g not in ("oracle", "domain", "task")]
+OPTIONS += [["domain=mjcf", f"task={t}"] for t in GROUPS.get("task", [])]  # domain=mjcf's task files
 OPTIONS += [[f"domain={d}", f"oracle={o}"] for d, o in (("airplane", "airplane"), ("airplane", "casadi"),
                                                          ("airplane", "casadi_warm"), ("manip", "manip"),
                                                          ("manip", "cma"), ("quadrotor", "quadrotor"))]
@@ -34,7 +35,8 @@ def composed(*overrides):
 
 
 def test_every_group_is_declared():
-    assert set(RUN_GROUPS) == {g for g in GROUPS if g not in ("experiment", "instances")}  # those two set keys
+    # experiment and instances set keys; task is domain=mjcf's (its record checks it)
+    assert set(RUN_GROUPS) == {g for g in GROUPS if g not in ("experiment", "instances", "task")}
 
 
 @pytest.mark.parametrize("overrides", OPTIONS, ids=[" ".join(o) for o in OPTIONS])

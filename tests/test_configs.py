@@ -45,7 +45,7 @@ def served_domains(option: str) -> list[str]:
 
 @pytest.mark.parametrize("group, option", CASES, ids=[f"{g}={o}" for g, o in CASES])
 def test_every_option_composes_and_instantiates(group, option):
-    cfg = composed(f"{group}={option}")
+    cfg = composed(*(["domain=mjcf"] if group == "task" else []), f"{group}={option}")  # task: domain=mjcf's
     validate_config(cfg)
     domain = build_domain(cfg)
     spec = instantiate_checked(cfg.learner)

@@ -12,8 +12,9 @@ import yaml
 
 import test_domain_conformance as conformance
 from conftest import ROOT, run_script
-from domains.mjcf.domain import TASK_DIR, MjcfDomain
+from domains.mjcf.domain import MjcfDomain
 from domains.mjcf.oracle import MjcfOracle
+from domains.mjcf.task import TASK_DIR
 from toil.domain import DOMAIN_CAPABILITIES, Task
 from toil.errors import ConfigError
 

@@ -316,6 +316,7 @@ class RunConfig(Schema):
     budget_algos: list[str] = None
     budget_dagger_max_n_train: Optional[PositiveInt] = None
     ablation_rows: list[str] = None
+    task: dict = None  # domain=mjcf's task file (conf/task/<name>.yaml), checked by its record (domains/mjcf/schema.py)
 
 
 # -- setting ------------------------------------------------------------------------------------

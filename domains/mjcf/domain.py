@@ -15,12 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from domains.mjcf.model import Simulator
-from domains.mjcf.task import parse_task
+from domains.mjcf.task import TASK_DIR, parse_task
 from toil.domain import StepResult, Task
 from toil.errors import ConfigError
 from toil.types import HotPathSpec, Trajectory
-
-TASK_DIR = Path(__file__).resolve().parents[2] / "conf" / "task"
 
 
 class MjcfDomain:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from toil.errors import ConfigError
 
+TASK_DIR = Path(__file__).resolve().parents[2] / "conf" / "task"  # where task=<name> files live
 TERMS = ("joint_pos", "joint_vel", "site_pos", "body_pos", "ctrl")
 FIELDS = ("body_mass", "body_inertia", "geom_friction", "dof_damping", "actuator_gain")
 TASK_KEYS = ("name", "model", "knot_duration", "horizon", "initial", "goal", "goal_range", "failure", "params",
