@@ -78,7 +78,7 @@ def test_every_shipped_task_keeps_every_promise(name):
 ])
 def test_a_bad_task_key_is_one_error_naming_it(change, key):
     with pytest.raises(ConfigError) as info:
-        MjcfDomain(sled_task(**change))
+        MjcfDomain(sled_task(**({"partial": None, **change} if "params" in change else change)))
     assert info.value.key == key, str(info.value)
 
 
