@@ -9,7 +9,7 @@ For every library size in `quality_n_train` (initial controllers of that many tr
 no coverage call, so every detector sees the same library) and every detector setting:
   - mmd: the bandwidths `quality_bandwidths` (numbers or 'F*median');
   - knn: `n_neighbors` in `quality_neighbors`;
-  - ensemble: `margin` in `quality_margins`;
+  - ensemble: every bandwidth of `quality_bandwidths` with every `margin` in `quality_margins`;
 it rolls out the `n_test` development instances (`test_seed`; `instances=final` is refused:
 nothing is chosen on those) and reports
   - success: the rate with its Wilson 95% interval (a detector's threshold changes selection too);
@@ -68,7 +68,8 @@ def variants(own, median: float):
         elif name == "knn":
             rows += [("knn", "n_neighbors", k, {"n_neighbors": int(k)}) for k in own["quality_neighbors"]]
         elif name == "ensemble":
-            rows += [("ensemble", "margin", m, {"margin": float(m)}) for m in own["quality_margins"]]
+            rows += [("ensemble", "bandwidth,margin", f"{b},{m}", {"bandwidth": b, "margin": float(m)})
+                     for b in own["quality_bandwidths"] for m in own["quality_margins"]]
         else:
             from toil.cli import fail
 
@@ -82,7 +83,10 @@ def generator_for(ctx, dcfg, scaler, controllers, feedback):
     from toil.generator import SelectionRule, TrajectoryGenerator
 
     variant = selection_config(dcfg, ctx.domain)
-    gen = TrajectoryGenerator(ctx.domain, scaler, None, ctx.spec, feedback, detector=detector_from_config(dcfg),
+    proto = dcfg.copy()
+    if isinstance(proto.get("bandwidth"), str):  # a rule ('F*median'): set below, once the median is known
+        proto.bandwidth = "median"
+    gen = TrajectoryGenerator(ctx.domain, scaler, None, ctx.spec, feedback, detector=detector_from_config(proto),
                               rule=SelectionRule.from_config(variant))
     for c in controllers:
         gen.add(c)
@@ -119,6 +123,39 @@ def quality(runs) -> dict:
             "covered_step_fraction": float(steps_cov.mean())}
 
 
+def diagnostics(gen, runs, max_states: int = 2000) -> dict:
+    """How the detector ranks and thresholds the plans at the states the rollouts visited,
+    against the plain distance to each plan's nearest knot (in the generator's features):
+    - nearest_agreement: how often the least-score plan is the one with the nearest knot;
+    - rank_correlation: Spearman correlation, per state, of the K scores with the K distances
+      (mean over states): does a higher score mean farther away;
+    - scores over thresholds at those states (median, 90th percentile), and the thresholds'
+      spread over plans (the calibration);
+    - the ensemble's input amplification: each plan's members see its own standardized
+      columns, (x - mean_plan) / std_plan; the smallest std_plan, in the generator's units."""
+    from scipy.stats import spearmanr
+
+    rows = np.vstack([gen.feature_row(r.states[t], r.condition)[None] for r in runs for t in range(r.n_steps)])
+    if len(rows) > max_states:
+        from toil.streams import FixedStream, fixed_rng
+
+        rows = rows[fixed_rng(FixedStream.QUALITY_SUBSAMPLE).choice(len(rows), max_states, replace=False)]
+    scores = np.asarray(gen.selector.score(rows), float)  # (B, K)
+    thr = np.asarray(gen.selector.thresholds, float)
+    near = np.stack([((c.features[None] - rows[:, None]) ** 2).sum(-1).min(1) for c in gen.controllers], axis=1)
+    rho = [spearmanr(s, d).statistic for s, d in zip(scores, near) if np.ptp(s) > 0 and np.ptp(d) > 0]
+    ratio = (scores / np.maximum(thr, 1e-300)[None]).min(axis=1)
+    out = {"n_states": int(len(rows)), "nearest_agreement": float(np.mean(scores.argmin(1) == near.argmin(1))),
+           "rank_correlation": float(np.nanmean(rho)) if rho else None,
+           "least_ratio_median": float(np.median(ratio)), "least_ratio_p90": float(np.quantile(ratio, 0.9)),
+           "threshold_min": float(thr.min()), "threshold_median": float(np.median(thr)), "threshold_max": float(thr.max())}
+    models = getattr(gen.selector, "models", None)
+    if models is not None and hasattr(models[0], "x_scale_"):
+        out["plan_std_min"] = [float(np.min(m.x_scale_)) for m in models]
+        out["plan_std_below_0.01"] = float(np.mean([np.sum(m.x_scale_ < 0.01) for m in models]))
+    return out
+
+
 def fmt(r):
     return "-" if not r["n"] else f"{r['rate']:.2f} ({r['k']}/{r['n']})"
 
@@ -131,7 +168,7 @@ def table(rows) -> str:
         q = row["quality"]
         s = q["success"]
         lines.append(f"| {row['n_train']} | {row['detector']} | {row['parameter']}={row['value']}"
-                     f"{' (h=%.3g)' % row['bandwidth'] if row['detector'] == 'mmd' else ''} | "
+                     f"{' (h=%.3g)' % row['bandwidth'] if row['detector'] != 'knn' else ''} | "
                      f"{s['rate']:.2f} [{s['ci'][0]:.2f}, {s['ci'][1]:.2f}] ({s['k']}/{s['n']}) | "
                      f"{fmt(q['covered_rollouts'])} | {fmt(q['uncovered_rollouts'])} | "
                      f"{'-' if q['recall'] is None else '%.2f' % q['recall']} | "
@@ -171,9 +208,10 @@ def main(argv):
             policy = generator_policy(gen)
             runs = [rollout(ctx.domain, policy, t, base.max_steps) for t in ctx.test_tasks]
             row = {"n_train": int(n_train), "detector": name, "parameter": param, "value": value,
-                   "bandwidth": gen.bandwidth, "quality": quality(runs)}
+                   "bandwidth": gen.bandwidth, "quality": quality(runs), "diagnostics": diagnostics(gen, runs)}
             rows.append(row)
             print(table([row]).splitlines()[-1], flush=True)
+            print("   ", json.dumps(row["diagnostics"], default=float)[:400], flush=True)
     meta = {"overrides": overrides, **{k: own[k] for k in SCRIPT_KEYS}, "test_seed": int(base.test_seed),
             "n_test": int(base.n_test), "domain": str(base.domain.get("name", "")), "setting": base.setting.name}
     out.mkdir(parents=True, exist_ok=True)

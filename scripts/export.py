@@ -3,13 +3,17 @@
 
     python scripts/export.py run_dir=DIR [out=FILE] [check=true|false]
 
-The graph is the stateless selection rule (Algorithm 2) and the control, in float64:
-inputs `state` (B, state_dim), `condition` (B, condition_dim); outputs `control`
-(B, control_dim), `duration` (B,), `controller` (B,) int64. With check=true (the default)
-it is loaded in a fresh onnxruntime session and compared with `TrajectoryGenerator.act` on
-every state the run's test rollouts acted on (rollouts.npz); a difference above 1e-5 exits 1.
-A generator the graph cannot represent (the hand's stateful rule and features, a forest,
-the ensemble detector) is refused with the reason, exit 2. Needs `pip install -e ".[export]"`.
+The graph is the selection rule (Algorithm 2, or the stateful variant) and the control, in
+float64: inputs `state` (B, state_dim), `condition` (B, condition_dim) and, for a stateful rule
+(the hand's sticky / progress / knot_query / nearest-knot fallback), the per-episode state
+`memory_index`, `memory_knot` (B,) int64; outputs `control` (B, control_dim), `duration` (B,),
+`controller`, `knot` (B,) int64 (the next per-episode state) and `covered` (B,) bool. It also
+writes DIR/generator_usage.py, a short example that runs the file with onnxruntime alone.
+With check=true (the default) the file is loaded in a fresh onnxruntime session and stepped
+along every test rollout of the run (rollouts.npz) beside `TrajectoryGenerator.act`; a control
+or duration difference above 1e-6, or any controller or knot mismatch, exits 1. A generator
+the graph cannot represent (identify, recovery plans, a start rating) is refused with the
+reason, exit 2. Needs `pip install -e ".[export]"`.
 """
 
 import sys
@@ -17,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # runnable from a checkout
 
-TOLERANCE = 1e-5
+TOLERANCE = 1e-6
 
 
 def _bool(text: str) -> bool:
@@ -48,7 +52,7 @@ def main(argv) -> int:
         import onnxruntime  # noqa: F401
     except ImportError as exc:
         fail(f"export needs onnx and onnxruntime ({exc}): pip install -e \".[export]\"")
-    from toil.export import ExportError, export_onnx, onnx_session, parity, rollout_queries
+    from toil.export import ExportError, export_onnx, onnx_session, parity, rollout_episodes, write_usage
     from toil.generator import TrajectoryGenerator
 
     from toil.run_config import load_run_config
@@ -61,19 +65,21 @@ def main(argv) -> int:
         export_onnx(generator, out)
     except (ConfigError, GeneratorFileError, ExportError) as exc:
         fail(str(exc))
+    usage = write_usage(generator, out)
     print(f"wrote {out} ({Path(out).stat().st_size / 1e3:.0f} kB): {len(generator)} controllers, "
-          f"learner {generator.spec.name}, detector {generator.selector.kind}")
+          f"learner {generator.spec.name}, detector {generator.selector.kind}"
+          f"{', stateful rule' if generator.rule.stateful else ''}; usage example {usage}")
     if not args.get("check", True):
         return 0
     rollouts = run_dir / "rollouts.npz"
     if not rollouts.is_file():
         print(f"no {rollouts}: parity not checked")
         return 0
-    states, conditions = rollout_queries(rollouts)
-    result = parity(generator, onnx_session(out), states, conditions)  # a fresh session on the file
+    result = parity(generator, onnx_session(out), rollout_episodes(rollouts))  # a fresh session on the file
     worst = max(result["max_abs_control"], result["max_abs_duration"])
     ok = worst <= TOLERANCE and result["controller_mismatches"] == 0
-    print(f"parity on {result['n_states']} test-rollout states: max |control| diff {result['max_abs_control']:.2e}, "
+    print(f"parity on {result['n_states']} steps of {result['n_episodes']} test rollouts: max |control| diff "
+          f"{result['max_abs_control']:.2e}, "
           f"max |duration| diff {result['max_abs_duration']:.2e}, controller mismatches "
           f"{result['controller_mismatches']} -> {'ok' if ok else 'FAILED'} (tolerance {TOLERANCE:g})")
     return 0 if ok else 1

@@ -18,7 +18,8 @@ from omegaconf import OmegaConf  # noqa: E402
 from conftest import run_script  # noqa: E402
 from toil.detectors import EnsembleDisagreement, KNNDistance  # noqa: E402
 from toil.evaluation import evaluate_generator, save_rollouts  # noqa: E402
-from toil.export import ExportError, build_model, export_onnx, onnx_session, parity, rollout_queries  # noqa: E402
+from toil.export import (ExportError, build_model, export_onnx, onnx_session, parity, rollout_episodes,  # noqa: E402
+                         rollout_queries)
 from toil.generator import (ControllerSpec, FeatureScaler, SelectionRule, TrajectoryGenerator,  # noqa: E402
                             build_local_controller)
 from toil.learners.forest import RandomForest  # noqa: E402
@@ -30,7 +31,13 @@ SPECS = {"tvlqr": ControllerSpec("tvlqr", None, True),
          "mlp": ControllerSpec("mlp", MLPEnsemble(3, hidden=8, depth=2, max_iter=60), True),
          "mlp_sobolev": ControllerSpec("mlp", MLPEnsemble(2, hidden=8, depth=1, max_iter=60, activation="relu"), True,
                                        fit_on="sobolev")}
-DETECTORS = {"mmd": None, "knn": KNNDistance(1), "knn3": KNNDistance(3)}
+DETECTORS = {"mmd": None, "knn": KNNDistance(1), "knn3": KNNDistance(3),
+             "ensemble": EnsembleDisagreement(n_members=4, n_features=32, bandwidth=1.0)}
+SPECS["rf"] = ControllerSpec("rf", RandomForest(3, bootstrap=False), True)
+# the hand's rule (sticky, progress, knot_query, nearest-knot fallback) and its parts
+RULES = {"hand": SelectionRule(sticky=True, progress=True, knot_query=True, fallback="nearest_knot"),
+         "sticky": SelectionRule(sticky=True), "progress": SelectionRule(progress=True),
+         "nearest_fallback": SelectionRule(fallback="nearest_knot")}
 
 
 def make_generator(domain, trajectories, spec, detector=None, bandwidth=0.1, feedback=(0,)):
@@ -77,6 +84,37 @@ def test_partial_setting_exports_with_the_observation_as_condition(airplane, sma
     X, C = rollout_states(gen, tmp_path)
     result = parity(gen, onnx_session(build_model(gen)), X, C)
     assert result["controller_mismatches"] == 0 and result["max_abs_control"] <= TOLERANCE
+
+
+def episodes_of(gen, tmp_path, n_tasks=6):
+    """The generator's own test rollouts as episodes, and disturbed copies of them (states off
+    the plans, where the stateful rule keeps, falls back and advances)."""
+    tasks = gen.domain.sample_tasks(n_tasks, np.random.default_rng([1, 2]))
+    save_rollouts(tmp_path / "rollouts.npz", gen.domain, evaluate_generator(gen, tasks, 30))
+    episodes = rollout_episodes(tmp_path / "rollouts.npz")
+    rng = np.random.default_rng(0)
+    shaken = [(s + rng.normal(0.0, [3.0, 3.0, 0.5, 0.2], s.shape) * (rng.random((len(s), 1)) < 0.3), c)
+              for s, c in episodes]
+    return episodes + shaken
+
+
+@pytest.mark.parametrize("rule", sorted(RULES))
+@pytest.mark.parametrize("learner", ["tvlqr", "rf", "mlp"])
+def test_a_stateful_rule_exports_with_its_per_episode_state_as_input_and_output(airplane, small_trajectories,
+                                                                                 tmp_path, learner, rule):
+    gen = make_generator(airplane, small_trajectories, SPECS[learner], None).with_rule(RULES[rule])
+    model = build_model(gen)
+    assert [i.name for i in model.graph.input] == ["state", "condition", "memory_index", "memory_knot"]
+    result = parity(gen, onnx_session(model), episodes_of(gen, tmp_path))
+    assert result["controller_mismatches"] == 0, result
+    assert result["max_abs_control"] <= 1e-9 and result["max_abs_duration"] <= 1e-9, result
+
+
+def test_a_forest_exports_exactly(airplane, small_trajectories, tmp_path):
+    gen = make_generator(airplane, small_trajectories, SPECS["rf"], None)
+    X, C = rollout_states(gen, tmp_path)
+    result = parity(gen, onnx_session(build_model(gen)), X, C)
+    assert result["controller_mismatches"] == 0 and result["max_abs_control"] <= 1e-12, result
 
 
 # a Python whose import system refuses the project's packages: the file must run without them
@@ -126,17 +164,11 @@ class NoSpecAirplane:
         return getattr(self._domain, name)
 
 
-@pytest.mark.parametrize("case, reason", [
-    ("stateful", "stateful"), ("forest", "RandomForest"), ("ensemble", "EnsembleDisagreement"),
-    ("no_spec", "HotPathSpec"), ("identify", "stateful.*identify=plan")])
+@pytest.mark.parametrize("case, reason", [("no_spec", "HotPathSpec.*OnnxFeatures"), ("identify", "identify=plan")])
 def test_what_the_graph_cannot_represent_is_refused_with_the_reason(airplane, small_trajectories, case, reason):
-    spec = ControllerSpec("rf", RandomForest(3, bootstrap=False), True) if case == "forest" else SPECS["tvlqr"]
-    detector = EnsembleDisagreement(n_members=2, hidden=4, depth=1, max_iter=20) if case == "ensemble" else None
     domain = NoSpecAirplane(airplane) if case == "no_spec" else airplane
-    gen = make_generator(domain, small_trajectories, spec, detector)
-    if case == "stateful":  # the hand's rule
-        gen = gen.with_rule(SelectionRule(sticky=True, progress=True, knot_query=True, fallback="nearest_knot"))
-    if case == "identify":  # stateful by identify alone: the message names it
+    gen = make_generator(domain, small_trajectories, SPECS["tvlqr"], None)
+    if case == "identify":  # it simulates every member's dynamics: no graph for that
         gen = gen.with_rule(SelectionRule(identify="plan"))
     with pytest.raises(ExportError, match=reason):
         build_model(gen)
@@ -177,14 +209,15 @@ def test_export_script_writes_the_file_and_checks_parity_on_the_run_rollouts(air
 
     model = onnx.load(run_dir / "generator.onnx")
     assert [i.name for i in model.graph.input] == ["state", "condition"]
-    assert [o.name for o in model.graph.output] == ["control", "duration", "controller"]
+    assert [o.name for o in model.graph.output] == ["control", "duration", "controller", "knot", "covered"]
+    assert (run_dir / "generator_usage.py").is_file()
 
 
-def test_export_script_refuses_a_forest_with_exit_2(airplane, small_trajectories, tmp_path):
-    gen = make_generator(airplane, small_trajectories, ControllerSpec("rf", RandomForest(3, bootstrap=False), True))
-    run_dir = run_dir_with(gen, tmp_path, ["learner=rf"])
+def test_export_script_refuses_identify_with_exit_2(airplane, small_trajectories, tmp_path):
+    gen = make_generator(airplane, small_trajectories, SPECS["tvlqr"]).with_rule(SelectionRule(identify="plan"))
+    run_dir = run_dir_with(gen, tmp_path)
     out = export_cli(f"run_dir={run_dir}")
-    assert out.returncode == 2 and "RandomForest" in out.stderr and "Traceback" not in out.stderr
+    assert out.returncode == 2 and "identify" in out.stderr and "Traceback" not in out.stderr
     assert not (run_dir / "generator.onnx").exists()
     assert export_cli(f"run_dir={tmp_path / 'nowhere'}").returncode == 2
 

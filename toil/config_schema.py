@@ -425,10 +425,10 @@ class KNNDetector(DetectorRecord):
 @register("detector", "toil.detectors.EnsembleDisagreement")
 class EnsembleDetector(DetectorRecord):
     n_members: Annotated[int, Field(ge=2)] = None  # a disagreement needs two
-    hidden: PositiveInt = None
-    depth: PositiveInt = None
-    max_iter: PositiveInt = None
-    learning_rate: Positive = None
+    n_features: PositiveInt = None
+    bandwidth: Bandwidth = None
+    candidates: Optional[list[Candidate]] = None
+    noise: Positive = None
     margin: Positive = None
     relative: bool = None
     random_state: Optional[int] = None

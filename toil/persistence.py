@@ -184,15 +184,12 @@ def _rebuild(meta, arrays, domain) -> SavedGenerator:
     det_meta = meta.get("detector") or {"kind": "mmd", "params": {"bandwidth": meta["bandwidth"]}}  # version 1
     if det_meta["kind"] not in DETECTORS:
         raise ValueError(f"unknown detector kind {det_meta['kind']!r}")
+    unknown = set(det_meta["params"]) - set(DETECTORS[det_meta["kind"]]._get_param_names())
+    if unknown:  # the ensemble detector's MLP members (before its randomized-prior members)
+        raise ValueError(f"detector {det_meta['kind']!r} parameters {sorted(unknown)} are no longer known "
+                         "(a generator saved with an earlier version of it): train it again")
+    # (the ensemble's saved members are for readers of the file: its closed-form fit is redone here)
     detector = DETECTORS[det_meta["kind"]](**det_meta["params"])
-    if det_meta["kind"] == "ensemble":  # its fitted members, so loading does not refit them
-        from toil.detectors.ensemble import remember
-
-        for k in range(len(meta["controllers"])):
-            prefix = f"c{k}_detector_"
-            stored = {key[len(prefix):]: a for key, a in arrays.items() if key.startswith(prefix)}
-            if stored:
-                remember(detector.get_params(), arrays[f"c{k}_features"], stored)
     selection = meta.get("selection") or {}  # absent: the paper's rule
     fallback = str(selection.get("fallback", "least_score"))
     if fallback not in SelectionRule.FALLBACKS:

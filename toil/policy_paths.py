@@ -198,7 +198,7 @@ def choose_policy_path(controller_set, rule, compiled: bool = True) -> Reference
         reasons.append("the selection rule is stateful")
     else:
         try:
-            policy = _checked_index(CompiledPolicy(controller_set, spec), rule)
+            policy = _checked_index(_kernel_classes(controller_set)[0](controller_set, spec), rule)
             problem = check_compiled_policy(controller_set, rule, policy, spec)
         except NotCompilable as exc:
             policy, problem = None, None
@@ -209,7 +209,7 @@ def choose_policy_path(controller_set, rule, compiled: bool = True) -> Reference
         elif policy is not None:
             return CompiledPath(controller_set, rule, policy)
     try:
-        kernels = _checked_index(RowKernels(controller_set, rule), rule)
+        kernels = _checked_index(_kernel_classes(controller_set)[1](controller_set, rule), rule)
         problem = check_row_kernels(controller_set, rule, kernels)
     except NotCompilable as exc:
         return ReferencePath(controller_set, rule, "; ".join(reasons + [str(exc)]))
@@ -217,6 +217,16 @@ def choose_policy_path(controller_set, rule, compiled: bool = True) -> Reference
         log.warning("compiled row kernels disagree with the reference (%s); using the reference path", problem)
         return ReferencePath(controller_set, rule, "; ".join(reasons + [f"row kernels disagree: {problem}"]))
     return RowKernelPath(controller_set, rule, kernels)
+
+
+def _kernel_classes(controller_set):
+    """(full-step policy, row kernels) classes for the set's detector: the ensemble's own
+    (toil/compiled_ensemble.py), else toil.compiled's."""
+    if controller_set.selector.kind == "ensemble":
+        from toil.compiled_ensemble import EnsembleCompiledPolicy, EnsembleRowKernels
+
+        return EnsembleCompiledPolicy, EnsembleRowKernels
+    return CompiledPolicy, RowKernels
 
 
 def _checked_index(kernels, rule):

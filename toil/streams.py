@@ -32,6 +32,7 @@ class Stream(IntEnum):
     RECOVERY = 11           # [seed, 11, draw, task]: the recovery phase's disturbed training rollouts
     RATING = 12             # [seed, 12]: the start rating phase's fresh tasks
     RATING_DISTURBANCE = 13  # [seed, 13, task]: their run-time disturbances
+    ENSEMBLE_FEATURES = 14  # [random_state, 14, d, F, M]: the ensemble detector's random features and priors
 
 
 @unique
@@ -40,6 +41,7 @@ class FixedStream(IntEnum):
     MEDIAN_SUBSAMPLE = 0    # the median heuristic's subsample of a large feature set
     CONFIG_PROBE = 1        # random rows that try a configured estimator before any oracle call
     TUBE = 2                # TVLQR tube perturbations around a plan's knots (fit_on=tube)
+    QUALITY_SUBSAMPLE = 3   # scripts/coverage_quality.py's subsample of visited states (its diagnostics)
     PROBE_STATES = 12345    # probe states a fast policy path is verified on against the reference
     INDEX_PROBE = 54321     # probe rows an indexed selection is verified on against brute force
 

@@ -1,16 +1,17 @@
 # Ensemble disagreement (toil.detectors.EnsembleDisagreement, docs/neural.md): each controller gets
-# its own small MLP ensemble fit to its knots' progress along the plan (0 at the first knot, 1 at
-# the last); a state is covered when the members' standard deviation there is at most `margin` x
-# the largest they show at the plan's own segment midpoints. No bandwidth to choose.
+# an ensemble of randomized-prior regressors on one random Fourier feature map of the features
+# (shared by every plan, length scale `bandwidth`), fit to its knots' progress along the plan; a
+# state is covered when the members' standard deviation there is at most `margin` x the largest
+# leave-one-out one on the plan's own knots (each knot against members fit to the others).
 _target_: toil.detectors.EnsembleDisagreement
 name: ensemble
-n_members: 5
-hidden: 16
-depth: 2
-max_iter: 300
-learning_rate: 0.01
+n_members: 16
+n_features: 128
+bandwidth: auto    # auto (validation rollouts, as the MMD's) | median | a number: the features' length scale
+candidates: [0.5*median, median, 2*median]   # tried by `auto` (its own list, not the domain's MMD list: chosen on development instances, docs/neural.md)
+noise: 0.001       # the members' observation noise (their prior's variance is 1)
 margin: 1.0
-relative: true     # score = disagreement / its largest on the plan itself (false: the raw disagreement)
+relative: true     # score = disagreement / its largest leave-one-out one on the plan itself (false: the raw disagreement)
 random_state: 0
 # selection variants, as in mmd.yaml (null: the domain's choice, else the paper's)
 condition_weight: null

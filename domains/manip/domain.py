@@ -349,6 +349,21 @@ class ManipDomain(HandDisturbances, HandStartRegistration):
 
         return feature_row
 
+    def onnx_features(self, graph, state: str, condition: str) -> str | None:
+        """`features` as ONNX nodes (toil.export's `OnnxFeatures`): the plain columns, the axis's
+        tilt from the quaternion, the cylinder's velocity, the condition; None with fingertip
+        features (forward kinematics)."""
+        if self.fingertip_features:
+            return None
+        take = lambda cols: graph.op("Gather", state, graph.const(np.asarray(cols, np.int64)), axis=1)  # noqa: E731
+        q0, q1, q2, q3 = (take([OBJ_QUAT.start + i]) for i in range(4))
+        mul = lambda a, b: graph.op("Mul", a, b)  # noqa: E731
+        two = graph.const(2.0)
+        tilt_x = graph.op("Mul", two, graph.op("Add", mul(q1, q3), mul(q0, q2)))
+        tilt_y = graph.op("Mul", two, graph.op("Sub", mul(q2, q3), mul(q0, q1)))
+        lin = take(np.arange(OBJ_LINVEL.start, OBJ_LINVEL.stop))
+        return graph.op("Concat", take(PLAIN_FEATURES), tilt_x, tilt_y, lin, condition, axis=1)
+
     def state_difference(self, states: np.ndarray, reference: np.ndarray) -> np.ndarray:
         return np.asarray(states, float) - reference
 
