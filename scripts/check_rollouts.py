@@ -51,6 +51,15 @@ start; the replay applies them as the domains document them, with its own simula
   with finger_friction x exp(column 15) and table_friction x exp(column 16) (constant over the
   rollout: checked).
 A disturbed quadrotor run is not served (exit 2).
+
+- mjcf (any MuJoCo model from a task file): the task file as the run's config holds it; the
+  model loaded from its path or from the package that ships it; the task's params written into
+  their named fields (a body's mass, its inertia scaled with it; an inertia factor; a geom's
+  sliding friction; a joint's damping; an actuator's gain); each knot from a clean MjData with
+  ceil(dt / timestep) plain `mj_step`s of dt / n; after every step (positions and contacts by
+  `mj_fwdPosition`) a non-finite state is invalid, a listed joint or velocity limit left is
+  out_of_bounds, a listed contact is collision, and every goal term with a tolerance within it
+  is goal. Knot states compared with the stored ones (expected 0). A disturbed run is not served.
 """
 
 import sys
@@ -60,7 +69,7 @@ from string import Template
 import numpy as np
 import yaml
 
-SUPPORTED = ("airplane", "manip", "quadrotor")
+SUPPORTED = ("airplane", "manip", "quadrotor", "mjcf")
 
 
 # -- airplane ------------------------------------------------------------------------------------
@@ -476,6 +485,185 @@ def check_quadrotor(run_dir: Path, cfg: dict) -> int:
     return 0 if not problems else 1
 
 
+# -- mjcf: any MuJoCo model from a task file (plain mj_step, the judge read from the task file) ------
+MJCF_OUTCOMES = {"goal", "collision", "out_of_bounds", "invalid", "timeout"}
+
+
+class MjcfChecker:
+    """The task file's model, fields, failures and goal region, read here from the run's config."""
+
+    def __init__(self, task: dict, task_dir: Path):
+        import importlib.util
+
+        import mujoco
+
+        self.mj = mujoco
+        model = task["model"]
+        if "path" in model:
+            path = Path(model["path"]).expanduser()
+            path = next((p for p in (path, task_dir / path, Path.cwd() / path) if p.is_file()), path)
+        else:
+            spec = importlib.util.find_spec(model["package"])
+            path = Path(list(spec.submodule_search_locations)[0]) / model["file"]
+        self.path = path
+        self.model = mujoco.MjModel.from_xml_path(str(path))
+        self.base_model = mujoco.MjModel.from_xml_path(str(path))
+        m = self.model
+        self.data = mujoco.MjData(m)
+        self.base_dt = float(m.opt.timestep)
+        self.params = list((task.get("params") or {}).items())
+        self.terms = task["goal"]
+        failure = task.get("failure") or {}
+        J = mujoco.mjtObj.mjOBJ_JOINT
+        self.limits = [(m.jnt_qposadr[mujoco.mj_name2id(m, J, n)], lo, hi)
+                       for n, (lo, hi) in (failure.get("joint_limits") or {}).items()]
+        self.limits += [(m.nq + m.jnt_dofadr[mujoco.mj_name2id(m, J, n)], lo, hi)
+                        for n, (lo, hi) in (failure.get("velocity_limits") or {}).items()]
+        G = mujoco.mjtObj.mjOBJ_GEOM
+        self.contacts = [(mujoco.mj_name2id(m, G, a), -1 if b == "*" else mujoco.mj_name2id(m, G, b))
+                         for a, b in (failure.get("contacts") or [])]
+        self.unlimited_hinges = {int(m.jnt_qposadr[j]) for j in range(m.njnt)
+                                 if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and not m.jnt_limited[j]}
+        self.goal_center = (task.get("goal_range") or {}).get("center")
+
+    def apply(self, values: dict):
+        mj, m, base = self.mj, self.model, self.base_model
+        for name, p in self.params:
+            v = float(values[name])
+            if p["field"] == "body_mass":
+                i = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, p["element"])
+                m.body_mass[i], m.body_inertia[i] = v, base.body_inertia[i] * (v / base.body_mass[i])
+            elif p["field"] == "body_inertia":
+                i = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, p["element"])
+                m.body_inertia[i] = base.body_inertia[i] * v
+            elif p["field"] == "geom_friction":
+                m.geom_friction[mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, p["element"]), 0] = v
+            elif p["field"] == "dof_damping":
+                m.dof_damping[m.jnt_dofadr[mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, p["element"])]] = v
+            else:  # actuator_gain (and a position servo's matching bias)
+                a = mj.mj_name2id(m, mj.mjtObj.mjOBJ_ACTUATOR, p["element"])
+                servo = (base.actuator_biastype[a] == mj.mjtBias.mjBIAS_AFFINE
+                         and base.actuator_biasprm[a, 1] == -base.actuator_gainprm[a, 0])
+                m.actuator_gainprm[a, 0] = v
+                if servo:
+                    m.actuator_biasprm[a, 1] = -v
+
+    def in_goal(self, x, target) -> bool:
+        mj, m, d = self.mj, self.model, self.data
+        for t in self.terms:
+            if t.get("tolerance") is None:
+                continue
+            kind = t["term"]
+            if kind in ("joint_pos", "joint_vel"):
+                j = mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, t["joint"])
+                col = m.jnt_qposadr[j] if kind == "joint_pos" else m.nq + m.jnt_dofadr[j]
+                r = x[col] - float(t.get("target", 0.0))
+                if kind == "joint_pos" and col in self.unlimited_hinges:
+                    r = (r + np.pi) % (2 * np.pi) - np.pi
+                norm = abs(r)
+            else:
+                if kind == "site_pos":
+                    pos = d.site_xpos[mj.mj_name2id(m, mj.mjtObj.mjOBJ_SITE, t["site"])]
+                else:
+                    pos = d.xpos[mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, t["body"])]
+                goal = target if t["target"] == "goal" else np.asarray(t["target"], float)
+                axes = list(t.get("axes", (0, 1, 2)))
+                norm = float(np.linalg.norm((pos - goal)[axes]))
+            if norm > float(t["tolerance"]):
+                return False
+        return True
+
+    def judge(self, target):
+        mj, m, d = self.mj, self.model, self.data
+        x = np.concatenate([d.qpos, d.qvel, d.act])
+        if not np.all(np.isfinite(x)):
+            return "invalid"
+        mj.mj_fwdPosition(m, d)
+        if any(not lo <= x[col] <= hi for col, lo, hi in self.limits):
+            return "out_of_bounds"
+        for k in range(d.ncon):
+            c = d.contact[k]
+            if c.dist <= 0 and any(a in (c.geom1, c.geom2) and (b < 0 or b in (c.geom1, c.geom2))
+                                   for a, b in self.contacts):
+                return "collision"
+        return "goal" if self.in_goal(x, target) else None
+
+    def replay(self, x0, controls, durations, n_steps, target):
+        mj, m, d = self.mj, self.model, self.data
+        nq, nv = m.nq, m.nv
+        low, high = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
+        x, knots, outcome = np.asarray(x0, float), [np.asarray(x0, float)], "timeout"
+        for k in range(int(n_steps)):
+            u, dt = np.asarray(controls[k], float), float(durations[k])
+            if not (np.isfinite(dt) and dt > 0 and np.all(np.isfinite(u)) and np.all(u >= low - 1e-9)
+                    and np.all(u <= high + 1e-9)):
+                outcome = "invalid"
+                knots.append(x.copy())
+                break
+            n = max(1, int(np.ceil(dt / self.base_dt - 1e-9)))
+            m.opt.timestep = dt / n
+            mj.mj_resetData(m, d)  # every knot from a clean MjData, as the task format defines
+            d.qpos[:], d.qvel[:] = x[:nq], x[nq:nq + nv]
+            if m.na:
+                d.act[:] = x[nq + nv:]
+            d.ctrl[:] = u
+            status = None
+            for _ in range(n):
+                mj.mj_step(m, d)
+                status = self.judge(target)
+                if status is not None:
+                    break
+            x = np.concatenate([d.qpos, d.qvel, d.act])
+            knots.append(x)
+            if status is not None:
+                outcome = status
+                break
+        return outcome, np.array(knots)
+
+
+def check_mjcf(run_dir: Path, cfg: dict) -> int:
+    task = (cfg.get("domain") or {}).get("task")
+    task = task if isinstance(task, dict) else cfg.get("task")
+    if not isinstance(task, dict):
+        print(f"{run_dir}: its config holds no task file (domain.task / task)", file=sys.stderr)
+        return 2
+    task_dir = Path((cfg.get("domain") or {}).get("task_dir") or Path(__file__).resolve().parent.parent / "conf" / "task")
+    data = np.load(run_dir / "rollouts.npz", allow_pickle=False)
+    if "shocks" in data.files:
+        print(f"{run_dir}: a disturbed mjcf run is not served by this checker", file=sys.stderr)
+        return 2
+    checker = MjcfChecker(task, task_dir)
+    n = len(data["success"])
+    stored_ok, stored_outcome = data["success"].astype(bool), data["outcome"].astype(str)
+    problems, gaps, mine = [], [], []
+    for i in range(n):
+        target = np.array(checker.goal_center if checker.goal_center is not None else (0.0, 0.0, 0.0), float)
+        for a, axis in enumerate("xyz"):
+            if f"goal_{axis}" in data.files:
+                target[a] = float(data[f"goal_{axis}"][i])
+        checker.apply({name: data[name][i] for name, _ in checker.params})
+        n_steps = int(data["n_steps"][i])
+        outcome, knots = checker.replay(data["states"][i, 0], data["controls"][i], data["durations"][i], n_steps,
+                                        target)
+        mine.append(outcome)
+        gaps.append(float(np.max(np.abs(knots - data["states"][i, :len(knots)]))))
+        why = []
+        if (outcome == "goal") != stored_ok[i]:
+            why.append(f"success {outcome == 'goal'} vs stored {bool(stored_ok[i])}")
+        if outcome != stored_outcome[i] and stored_outcome[i] in MJCF_OUTCOMES:
+            why.append(f"outcome {outcome} vs stored {stored_outcome[i]}")
+        if len(knots) - 1 != n_steps:
+            why.append(f"episode ends after knot {len(knots) - 1}, stored after {n_steps}")
+        if why:
+            problems.append((i, "; ".join(why)))
+    print(f"{run_dir}: {n - len(problems)}/{n} verdicts agree (mjcf {task.get('name')}, plain mj_step replay of "
+          f"{checker.path.name}; outside check: {sum(o == 'goal' for o in mine)} successes, stored: "
+          f"{int(stored_ok.sum())}); max knot state difference {max(gaps) if gaps else 0.0:.2e}")
+    for i, why in problems:
+        print(f"  instance {i} disagrees: {why}")
+    return 0 if not problems else 1
+
+
 def run_config(run_dir: Path) -> dict:
     """A train.py run's `.hydra/config.yaml`, or a benchmark sub-directory's `config.yaml`."""
     for path in (run_dir / ".hydra" / "config.yaml", run_dir / "config.yaml"):
@@ -505,6 +693,8 @@ def main(argv):
         return check_manip(run_dir, run_config(run_dir))
     if domain == "quadrotor":
         return check_quadrotor(run_dir, run_config(run_dir))
+    if domain == "mjcf":
+        return check_mjcf(run_dir, run_config(run_dir))
     print(f"{run_dir}: domain {domain!r} is not served by this checker (it serves: {', '.join(SUPPORTED)})",
           file=sys.stderr)
     return 2

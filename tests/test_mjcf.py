@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 import test_domain_conformance as conformance
-from conftest import ROOT, run_script
+from conftest import ROOT, check, run_script
 from domains.mjcf.domain import MjcfDomain
 from domains.mjcf.oracle import MjcfOracle
 from domains.mjcf.task import TASK_DIR
@@ -189,3 +189,11 @@ def test_a_task_file_for_an_unshipped_model_trains_and_evaluates(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     metrics = yaml.safe_load((run_dir / "metrics.json").read_text())
     assert metrics["n_test"] == 4 and 0.0 <= metrics["success_rate"] <= 1.0
+    # the outside checker (imports nothing of ours) replays it with plain mj_step and the task file's judge
+    out = check(run_dir)
+    assert out.returncode == 0 and "4/4 verdicts agree" in out.stdout, out.stdout + out.stderr
+    assert "max knot state difference 0.00e+00" in out.stdout, out.stdout
+    data = dict(np.load(run_dir / "rollouts.npz", allow_pickle=False))
+    data["success"] = ~data["success"]  # a stored verdict it cannot reproduce: exit 1
+    np.savez_compressed(run_dir / "rollouts.npz", **data)
+    assert check(run_dir).returncode == 1

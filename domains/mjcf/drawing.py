@@ -73,6 +73,7 @@ def _fixed(model, kind, geoms) -> dict:
 
 def _trace_point(sim, data) -> np.ndarray:
     for term, i, col, _ in sim._terms:
+        i = i[0] if term.relative_to is not None else i
         if term.kind == "site_pos":
             return data.site_xpos[i].copy()
         if term.kind == "body_pos":

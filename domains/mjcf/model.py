@@ -83,7 +83,7 @@ class Simulator:
         for name, value in spec.initial_qvel:
             x0[m.nq + m.jnt_dofadr[_id(m, J, name, f"domain.task.initial.qvel.{name}")]] = value
         self.x0 = x0
-        self._terms = []  # (term, element id, state column or -1)
+        self._terms = []  # (term, element id (or (id, kind, id) with relative_to), state column or -1, wrapped)
         for i, t in enumerate(spec.terms):
             key = f"domain.task.goal[{i}]"
             if t.kind in ("joint_pos", "joint_vel"):
@@ -91,10 +91,14 @@ class Simulator:
                 col = m.jnt_qposadr[j] if t.kind == "joint_pos" else m.nq + m.jnt_dofadr[j]
                 wrap = t.kind == "joint_pos" and int(col) in self.wrap_columns
                 self._terms.append((t, j, int(col), wrap))
-            elif t.kind == "site_pos":
-                self._terms.append((t, _id(m, mujoco.mjtObj.mjOBJ_SITE, t.element, f"{key}.site"), -1, False))
-            elif t.kind == "body_pos":
-                self._terms.append((t, _id(m, mujoco.mjtObj.mjOBJ_BODY, t.element, f"{key}.body"), -1, False))
+            elif t.kind in ("site_pos", "body_pos"):
+                kind = mujoco.mjtObj.mjOBJ_SITE if t.kind == "site_pos" else mujoco.mjtObj.mjOBJ_BODY
+                i = _id(m, kind, t.element, f"{key}.{t.kind[:4]}")
+                if t.relative_to is not None:
+                    rk, rn = t.relative_to
+                    rkind = mujoco.mjtObj.mjOBJ_SITE if rk == "site" else mujoco.mjtObj.mjOBJ_BODY
+                    i = (i, rk, _id(m, rkind, rn, f"{key}.relative_to.{rk}"))
+                self._terms.append((t, i, -1, False))
             else:
                 self._terms.append((t, -1, -1, False))
         self._limits = [(m.jnt_qposadr[_id(m, J, n, f"domain.task.failure.joint_limits.{n}")], lo, hi)
@@ -132,7 +136,11 @@ class Simulator:
             if p.field == "body_mass" and m.body_mass[i] <= 0:
                 raise ConfigError(key, p.element, "has no mass to vary")
             return (p.field, i, float(m.body_mass[i]), m.body_inertia[i].copy())
-        if p.field == "geom_friction":
+        if p.field == "geom_friction":  # a geom by name, or every geom of a body (unnamed geoms)
+            if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, p.element) < 0 and \
+                    mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, p.element) >= 0:
+                b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, p.element)
+                return (p.field, np.flatnonzero(m.geom_bodyid == b), None, None)
             return (p.field, _id(m, mujoco.mjtObj.mjOBJ_GEOM, p.element, key), None, None)
         if p.field == "dof_damping":
             j = _id(m, mujoco.mjtObj.mjOBJ_JOINT, p.element, key)
@@ -257,7 +265,12 @@ class Simulator:
             return np.array([r])
         if term.kind == "ctrl":
             return np.zeros(self.nu) if u is None else np.asarray(u, float)
-        pos = data.site_xpos[i] if term.kind == "site_pos" else data.xpos[i]
+        if term.relative_to is not None:
+            i, rk, j = i
+            pos = (data.site_xpos[i] if term.kind == "site_pos" else data.xpos[i]) - \
+                (data.site_xpos[j] if rk == "site" else data.xpos[j])
+        else:
+            pos = data.site_xpos[i] if term.kind == "site_pos" else data.xpos[i]
         goal = target if term.target == "goal" else np.asarray(term.target)
         return (pos - goal)[list(term.axes)]
 
@@ -282,11 +295,16 @@ class Simulator:
             if col >= 0:
                 J[0, col] = 1.0
             else:
+                own = i[0] if term.relative_to is not None else i
                 if term.kind == "site_pos":
-                    mujoco.mj_jacSite(model, data, jacp, None, i)
+                    mujoco.mj_jacSite(model, data, jacp, None, own)
                 else:
-                    mujoco.mj_jacBody(model, data, jacp, None, i)
+                    mujoco.mj_jacBody(model, data, jacp, None, own)
                 J[:, :self.nv] = jacp[list(term.axes)]  # hinge/slide only: dq columns = qpos columns
+                if term.relative_to is not None:
+                    _, rk, j = i
+                    (mujoco.mj_jacSite if rk == "site" else mujoco.mj_jacBody)(model, data, jacp, None, j)
+                    J[:, :self.nv] -= jacp[list(term.axes)]
             rows.append(r)
             jacs.append(J)
             weights.append(np.full(len(r), term.weight))

@@ -81,8 +81,8 @@ class Term:
     """One residual term: `kind` in TERMS, on `element` (a joint, site or body name; '' for ctrl).
 
     joint_pos / joint_vel: the joint's qpos / qvel minus `target` (a hinge without limits is
-    wrapped to [-pi, pi)); site_pos / body_pos: its world position minus `target` over `axes`
-    ('goal': the task's drawn target); ctrl: the control. The oracle's cost is `weight` x the
+    wrapped to [-pi, pi)); site_pos / body_pos: its world position (minus `relative_to`'s) minus
+    `target` over `axes` ('goal': the task's drawn target); ctrl: the control. The oracle's cost is `weight` x the
     squared norm; with a `tolerance`, the term is part of the goal region (norm <= tolerance)."""
 
     kind: str
@@ -91,6 +91,7 @@ class Term:
     weight: float
     tolerance: float | None
     axes: tuple[int, ...]
+    relative_to: tuple[str, str] | None = None  # ("site" | "body", name): the residual is the difference
 
 
 @dataclass(frozen=True)
@@ -179,7 +180,7 @@ def _terms(goal) -> tuple[Term, ...]:
     for i, raw in enumerate(goal):
         path = f"goal[{i}]"
         node = _mapping(path, raw)
-        _only(path, node, ("term", "joint", "site", "body", "target", "weight", "tolerance", "axes"))
+        _only(path, node, ("term", "joint", "site", "body", "target", "weight", "tolerance", "axes", "relative_to"))
         kind = node.get("term")
         if kind not in TERMS:
             raise ConfigError(_key(f"{path}.term"), kind, f"expected one of {', '.join(TERMS)}")
@@ -195,12 +196,16 @@ def _terms(goal) -> tuple[Term, ...]:
         if kind == "ctrl" and tol is not None:
             raise ConfigError(_key(f"{path}.tolerance"), tol, "a ctrl term is a cost only (no tolerance)")
         axes = (0, 1, 2)
+        relative = None
         if kind in ("site_pos", "body_pos"):
-            target = node.get("target")
-            if target == "goal":
-                pass
-            else:
+            target = node.get("target", (0.0, 0.0, 0.0))
+            if target != "goal":
                 target = _vector(f"{path}.target", target, 3)
+            if node.get("relative_to") is not None:  # the position minus another site's or body's
+                rel = _mapping(f"{path}.relative_to", node["relative_to"])
+                if len(rel) != 1 or next(iter(rel)) not in ("site", "body") or not isinstance(next(iter(rel.values())), str):
+                    raise ConfigError(_key(f"{path}.relative_to"), node["relative_to"], "expected {site: NAME} or {body: NAME}")
+                relative = next(iter(rel.items()))
             axes = tuple(int(a) for a in node.get("axes", (0, 1, 2)))
             if not axes or any(a not in (0, 1, 2) for a in axes) or len(set(axes)) != len(axes):
                 raise ConfigError(_key(f"{path}.axes"), node.get("axes"), "expected distinct axes among 0, 1, 2")
@@ -208,7 +213,9 @@ def _terms(goal) -> tuple[Term, ...]:
             target = ()
         else:
             target = (_number(f"{path}.target", node.get("target", 0.0)),)
-        out.append(Term(kind, element, target, weight, tol, axes))
+        if relative is None and node.get("relative_to") is not None:
+            raise ConfigError(_key(f"{path}.relative_to"), node["relative_to"], "only a site_pos or body_pos term has one")
+        out.append(Term(kind, element, target, weight, tol, axes, relative))
     if not any(t.tolerance is not None for t in out):
         raise ConfigError(_key("goal"), goal, "at least one term needs a tolerance (the goal region)")
     return tuple(out)
