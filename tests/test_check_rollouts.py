@@ -175,7 +175,7 @@ def test_an_unserved_domain_is_named(tmp_path):
     (tmp_path / ".hydra").mkdir()
     (tmp_path / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"domain": {"_target_": "domains.boat.Boat"}}))
     res = check(tmp_path)
-    assert res.returncode == 2 and "'boat' is not served" in res.stderr and "airplane, manip, quadrotor" in res.stderr
+    assert res.returncode == 2 and "'boat' is not served" in res.stderr and "airplane, manip, quadrotor, mjcf" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
 
 
