@@ -4,12 +4,13 @@ defaults:
   - domain: airplane
   - setting: observable
   - algo: toil
-  - learner: tvlqr        # best measured on the airplane, on development instances (test_seed=1; docs/history/readme.md)
+  - learner: ${domain}     # each domain's own: conf/learner/<domain>.yaml names it (airplane, quadrotor: tvlqr; manip: rf)
   - detector: mmd
   - oracle: ${domain}      # each domain's default: conf/oracle/<domain>.yaml (airplane: casadi, manip: cma)
   - parallel: serial     # where oracle calls run: serial | processes | ray
   - log: none           # log=rerun writes RUN_DIR/rollouts.rrd (toil/recording.py)
   - _self_
+  - optional tuned: ${domain}_${setting}   # the best configuration measured on development instances for this domain and setting (conf/tuned/; none: the values above)
   - experiment: null   # e.g. experiment=paper (files in conf/experiment/)
   - instances: dev     # dev: choose on test_seed below; final: report (docs/protocol.md)
 

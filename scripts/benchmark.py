@@ -13,7 +13,10 @@ instance count docs/protocol.md gives for the domain). Algorithms run one after 
 machine and nothing else of ours competes with them. The algorithms share their training
 tasks: an oracle question an earlier algorithm already answered (the initial trajectories)
 is answered from its saved result, still counted as this algorithm's call, and its solve
-time is added to this algorithm's training time (`oracle_calls_reused`).
+time is added to this algorithm's training time (`oracle_calls_reused`). The look-up table and
+the supervised regressor, run after TOIL, are given the oracle answers TOIL had
+(`algo.answers_from`: TOIL's calls, their solve time charged; the table uses the plans solved
+from the start, `oracle_answers_used`).
 """
 
 import sys
@@ -47,10 +50,14 @@ PAPER = {
 }
 
 
-def run_algorithm(algo: str, overrides: list[str], run_dir: Path, reuse_from=()) -> dict:
+GIVEN_TOILS_ANSWERS = ("nearest", "supervised")  # baselines given the oracle answers TOIL had (algo.answers_from)
+
+
+def run_algorithm(algo: str, overrides: list[str], run_dir: Path, reuse_from=(), toil_ran=False) -> dict:
     from toil.benchmarking import Variant, compose_variant, run_variant
 
-    cfg = compose_variant(Variant(algo, algo), overrides, ALGO_OVERRIDES)
+    own = (f"algo.answers_from={run_dir / 'toil'}",) if toil_ran and algo in GIVEN_TOILS_ANSWERS else ()
+    cfg = compose_variant(Variant(algo, algo, own), overrides, ALGO_OVERRIDES)
     metrics = run_variant(cfg, run_dir / algo, algo, reuse_from=reuse_from)
     print(f"  {algo:<11} success {metrics['n_success']}/{metrics['n_test']}  generation "
           f"{1e3 * metrics['generation_time_s']:.3f} ms  training {metrics['training_time_s']:.1f} s  "
@@ -129,7 +136,8 @@ def main(cfg: DictConfig):
     print(f"benchmark -> {run_dir}")
     results = []
     for a in algos:  # later algorithms reuse earlier ones' answers to the same oracle question
-        results.append(run_algorithm(a, overrides, run_dir, reuse_from=[run_dir / r["algo"] / "oracle" for r in results]))
+        results.append(run_algorithm(a, overrides, run_dir, reuse_from=[run_dir / r["algo"] / "oracle" for r in results],
+                                     toil_ran=any(r["algo"] == "toil" for r in results)))
     add_paired_statistics(results)
     for r in results:
         r["command"] = command

@@ -9,10 +9,11 @@ same disturbance realisations (docs/robustness.md).
         domain that registers starts) [robustness.n_online=N] [robustness.n_mpc=M] [robustness.online_levels=[...]]
         [robustness.replan_every=K] [overrides]
 
-TOIL is trained once in RUN_DIR/toil: undisturbed (disturbances meet only the test instances),
-or with `train_disturbance_level=L` its training and validation tasks meet the disturbances at
-level L (each from its own start, its coverage loop repairing where they fail). The table keeps
-the initial oracle plans from the undisturbed start (with L = 0 TOIL's own, reused). Every
+TOIL is trained once in RUN_DIR/toil with the command's configuration: `domain.disturbance.level=L`
+(L > 0) is the switch that turns on what the domain declares for disturbances (conf/tuned/: plans
+scored under noise draws, start ratings, recovery plans); training tasks meet disturbances only
+with `train_disturbance_level`. The table is given the answers TOIL had: every plan its oracle
+solved from the undisturbed start. Every
 level then evaluates both on all `n_test` test instances, each carrying its realisation from its
 own stream [test_seed, 8, instance] (toil/rollout.py), drawn once per level from level-free
 standard normals, so the levels share their random numbers. Online trajopt (`trajopt`: one solve
@@ -123,7 +124,7 @@ class ModelPredictive:
 
 def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str) -> list[dict]:
     from toil.algorithms.nearest import NearestPlanPolicy
-    from toil.algorithms.supervised import initial_trajectories
+    from toil.algorithms.supervised import given_answers
     from toil.algorithms.trajopt import run_trajopt
     from toil.benchmarking import Variant, compose_variant, run_variant
     from toil.cli import build_domain, make_tasks, prepare
@@ -134,11 +135,12 @@ def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str) -> lis
     from toil.rollout import disturb_tasks, generator_policy, in_start_frame, rollout
 
     overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith("domain.disturbance.level=")]
-    at_level = [*overrides, "domain.disturbance.level=0.0"]
     methods, H = options["methods"], int(cfg.max_steps)
 
-    # train once, undisturbed; the table keeps the same initial plans
-    toil_cfg = compose_variant(Variant("toil", "toil"), at_level, ALGO_OVERRIDES)
+    # train once, with the command's own configuration: its domain.disturbance.level is the switch
+    # (conf/tuned/) that turns on what the domain declares for disturbances; TOIL's own test
+    # rollouts in RUN_DIR/toil meet that level
+    toil_cfg = compose_variant(Variant("toil", "toil"), list(HydraConfig.get().overrides.task), ALGO_OVERRIDES)
     if not toil_cfg.save_generator:
         fail("invalid save_generator=false: robustness.py evaluates the saved generator at every level")
     try:
@@ -148,25 +150,28 @@ def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str) -> lis
     if not isinstance(base, RunTimeDisturbances):
         fail(f"invalid domain={base.name}: it has no run-time disturbances (domain.disturbance); "
              "valid: airplane, manip")
+    base = base.at_disturbance_level(0.0)  # the levels below are set on it
     if "nearest_registered" in methods and not isinstance(base, StartRegistration):
         fail(f"invalid robustness.methods={methods}: nearest_registered needs a domain that registers starts "
              "(StartRegistration); valid here: toil, nearest, trajopt, mpc")
     toil_metrics = run_variant(toil_cfg, run_dir / "toil", "toil")
     print(f"toil trained (train_disturbance_level={toil_cfg.get('train_disturbance_level', 0.0)}): "
-          f"{toil_metrics['n_success']}/{toil_metrics['n_test']} undisturbed, "
+          f"{toil_metrics['n_success']}/{toil_metrics['n_test']} at level {toil_cfg.domain.disturbance.level:g}, "
           f"{toil_metrics['oracle_calls']} oracle calls, {toil_metrics['training_time_s']:.0f} s", flush=True)
     generator = TrajectoryGenerator.load(run_dir / "toil" / "generator.npz", base)
     library = None
     if "nearest" in methods or "nearest_registered" in methods:
-        # the table keeps plans from the undisturbed start (it never looks at the state); with
-        # train_disturbance_level 0 they are TOIL's initial answers, reused
-        nearest_cfg = compose_variant(Variant("nearest", "nearest"), [*at_level, "train_disturbance_level=0.0"],
-                                      ALGO_OVERRIDES)
-        ctx = prepare(nearest_cfg, run_dir / "nearest", reuse_from=[run_dir / "toil" / "oracle"])
+        # the table is given the answers TOIL had: every plan its oracle solved from the start (it
+        # never looks at the state, so a mid-rollout plan is of no use to it)
+        nearest_cfg = compose_variant(Variant("nearest", "nearest", (f"algo.answers_from={run_dir / 'toil'}",)),
+                                      [*overrides, "domain.disturbance.level=0.0"], ALGO_OVERRIDES)
+        ctx = prepare(nearest_cfg, run_dir / "nearest")
         try:
-            library = NearestPlanPolicy(initial_trajectories(ctx))
+            trajectories, calls, _ = given_answers(ctx, whole_plans=True)
+            library = NearestPlanPolicy(trajectories)
         finally:
             ctx.ledger.close()
+        table_answers = {"oracle_calls": calls, "oracle_answers_used": len(trajectories)}
     test_tasks = make_tasks(base, toil_cfg)[2]  # undisturbed: level 0
     n_online = len(test_tasks) if options["n_online"] is None else min(options["n_online"], len(test_tasks))
     n_mpc = n_online if options["n_mpc"] is None else min(options["n_mpc"], len(test_tasks))
@@ -211,7 +216,7 @@ def run_rows(cfg: DictConfig, run_dir: Path, options: dict, command: str) -> lis
                 continue
             runs = [rollout(domain, in_start_frame(domain, library.policy()) if method == "nearest_registered"
                             else library.policy(), t, H) for t in tasks]
-            record(method, runs, {"policy_path": "lookup_table"})
+            record(method, runs, {"policy_path": "lookup_table", **table_answers})
         for method in ("trajopt", "mpc"):
             if method not in methods or level not in online_levels:
                 continue

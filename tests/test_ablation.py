@@ -85,7 +85,7 @@ def test_paper_selection_differs_from_toil_only_where_the_domain_has_selection_d
     ablation = load()
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
         for common, skipped in ((["domain=airplane"], True), (["experiment=manip"], False),
-                                (["experiment=airplane_partial"], False)):
+                                (["setting=partial"], False)):
             toil_cfg = compose_variant(ablation.ROWS["toil"], common, [])
             domain = build_domain(toil_cfg)
             paper = compose_variant(ablation.ROWS["paper_selection"], common, [])
@@ -106,7 +106,7 @@ def test_identify_rows_run_only_where_the_command_identifies():
 
     ablation = load()
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
-        for common, identifies in ((["setting=partial"], False), (["experiment=airplane_partial"], True)):
+        for common, identifies in ((["setting=partial", "detector.identify=none"], False), (["setting=partial"], True)):
             toil_cfg = compose_variant(ablation.ROWS["toil"], common, [])
             domain = build_domain(toil_cfg)
             none = compose_variant(ablation.ROWS["no_identify"], common, [])

@@ -187,21 +187,24 @@ def test_com_margin_plan_holds_for_its_neighbours_and_keeps_the_true_states(doma
     assert np.array_equal(plan.params, task.params) and np.array_equal(plan.condition, task.condition)
 
 
-def test_the_margin_experiment_builds_the_adaptive_loop_with_a_margin_oracle():
-    """experiment=manip_adaptive_margin is manip_adaptive plus oracle.com_margin, and the oracle it
-    builds uses it; the hand's default oracle has no margin (its answers stay those of earlier runs)."""
+def test_the_hands_default_is_the_adaptive_loop_with_a_margin_oracle():
+    """`domain=manip` alone is the observable hand's tuned default (conf/tuned/manip_observable.yaml):
+    the adaptive loop with oracle.com_margin, and the oracle it builds uses it; the partial hand's
+    default oracle has no margin, and every key stays the user's to override."""
     from hydra import compose, initialize_config_dir
 
     from toil.cli import CONF_DIR, build_domain, instantiate_checked
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("config", overrides=["experiment=manip_adaptive_margin"])
-        plain = compose("config", overrides=["domain=manip"])
+        cfg = compose("config", overrides=["domain=manip"])
+        partial = compose("config", overrides=["domain=manip", "setting=partial"])
+        mine = compose("config", overrides=["domain=manip", "oracle.com_margin=0.0", "n_train=30", "learner=tvlqr"])
     assert (cfg.algo.coverage, cfg.algo.target_success, cfg.algo.max_oracle_calls, cfg.algo.call_from,
-            cfg.n_train) == ("adaptive", 0.97, 60, "x0", 10)
+            cfg.n_train, cfg.learner.name) == ("adaptive", 0.97, 60, "x0", 10, "rf")
     oracle = instantiate_checked(cfg.oracle, domain=build_domain(cfg))
     assert oracle.com_margin == 0.005
-    assert "com_margin" not in plain.oracle
+    assert "com_margin" not in partial.oracle and partial.algo.coverage == "sequential"
+    assert (mine.oracle.com_margin, mine.n_train, mine.learner.name) == (0.0, 30, "tvlqr")
 
 def test_partial_observation_and_posterior(domain):
     rng = np.random.default_rng(0)

@@ -266,17 +266,26 @@ def test_robustness_refuses_a_registered_table_where_the_domain_cannot_register(
     assert "nearest_registered" in one_error_line(out)
 
 
-def test_the_disturbance_experiment_builds_a_registering_domain_and_a_drawing_oracle():
+@pytest.mark.parametrize("setting, rating, recovery", [("observable", 400, 30), ("partial", 200, 0)])
+def test_the_disturbance_switch_builds_a_registering_domain_and_a_drawing_oracle(setting, rating, recovery):
+    """domain.disturbance.level > 0 alone turns on what the hand declares for disturbances
+    (conf/tuned/): the start's frame, lift-first plans scored under noise draws, the start rating,
+    the observable hand's recovery plans; a key the user sets still wins."""
     from hydra import compose, initialize_config_dir
 
     from toil.cli import CONF_DIR, build_domain, instantiate_checked
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("config", overrides=["experiment=manip_disturbance"])
-        plain = compose("config", overrides=["domain=manip"])
+        cfg = compose("config", overrides=["domain=manip", f"setting={setting}", "domain.disturbance.level=1.5"])
+        plain = compose("config", overrides=["domain=manip", f"setting={setting}"])
+        mine = compose("config", overrides=["domain=manip", f"setting={setting}", "domain.disturbance.level=1",
+                                            "oracle.disturbance_draws=3", "algo.start_rating.tasks=50"])
     dom = build_domain(cfg)
-    assert registers_start(dom) and dom.disturbance_level == 0.0  # the test level is the user's
+    assert registers_start(dom) and dom.disturbance_level == 1.5
     oracle = instantiate_checked(cfg.oracle, domain=dom)
     assert (oracle.disturbance_draws, oracle.disturbance_level, oracle.disturbance_pass, oracle.disturbance_start,
-            oracle.min_generations) == (8, 1.5, 0.75, False, 3)
-    assert "disturbance_draws" not in plain.oracle and not plain.domain.register_start
+            oracle.min_generations, oracle.families) == (8, 1.5, 0.75, False, 3, ["lift", "push"])
+    assert (cfg.algo.start_rating.tasks, cfg.algo.start_rating.level, cfg.algo.recovery.draws) == (rating, 1.5, recovery)
+    assert plain.oracle.disturbance_draws == 0 and not plain.domain.register_start
+    assert (plain.algo.start_rating.tasks, plain.algo.recovery.draws) == (0, 0)
+    assert (mine.oracle.disturbance_draws, mine.algo.start_rating.tasks, mine.domain.register_start) == (3, 50, True)

@@ -149,6 +149,8 @@ def results_table(rows: list[dict]) -> list[str]:
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         calls = (f"{r.get('online_oracle_calls', 0)} online" if r["algo"] == "trajopt" else str(r["oracle_calls"]))
+        if r.get("oracle_answers_used") is not None and r["oracle_answers_used"] != r["oracle_calls"]:
+            calls += f" ({r['oracle_answers_used']} usable plans)"  # a table cannot use a mid-rollout plan
         lines.append(f"| {r['name']}{'/' + r['learner'] if r.get('learner') else ''} | "
                      f"{format_rate(r['n_success'], r['n_test'])} | {format_p(r.get('p_vs_toil'))} | {calls} | "
                      f"{1e3 * r['generation_time_s']:.3f} ms | {1e3 * r['generation_time_median_s']:.3f} ms | "

@@ -18,6 +18,16 @@ log = logging.getLogger("toil")
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 
 
+def when_disturbed(on, off, *, _root_):
+    """`${when_disturbed:ON,OFF}` in a config: ON when domain.disturbance.level > 0, else OFF. The
+    one switch that turns on what a domain declares for run-time disturbances (conf/tuned/)."""
+    level = OmegaConf.select(_root_, "domain.disturbance.level", default=0.0)
+    return on if isinstance(level, (int, float)) and not isinstance(level, bool) and level > 0 else off
+
+
+OmegaConf.register_new_resolver("when_disturbed", when_disturbed, replace=True)
+
+
 # -- validation before anything expensive ---------------------------------------------------
 def check_group_choices(argv: list[str], conf_dir: Path = CONF_DIR):
     """Unknown config group options (`learner=foo`) are named with the valid ones, exit 2."""
@@ -175,6 +185,18 @@ def answer_neutral_keys(cfg: DictConfig) -> frozenset:
     return frozenset(cls.answer_neutral_keys) if isinstance(cls, AnswerNeutralKeys) else frozenset()
 
 
+def oracle_defaults(oracle_cfg: dict) -> dict:
+    """The keyword defaults of the configured oracle class's constructor."""
+    import inspect
+
+    from toil.parallel import oracle_class
+
+    params = inspect.signature(oracle_class(oracle_cfg).__init__).parameters.values()
+    return {p.name: list(p.default) if isinstance(p.default, tuple) else p.default for p in params
+            if p.default is not inspect.Parameter.empty
+            and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+
+
 def check_same_oracle(cfg: DictConfig, run: Path):
     """A saved answer may stand in for a solve only if the same oracle on the same dynamics gave
     it: the other run's `oracle`, `domain` (but keys no answer depends on) and `setting` (a robust
@@ -186,6 +208,9 @@ def check_same_oracle(cfg: DictConfig, run: Path):
     for group in ("oracle", "domain", "setting"):
         mine = OmegaConf.to_container(cfg[group], resolve=True)
         theirs = OmegaConf.to_container(other[group], resolve=True)
+        if group == "oracle":  # a key one config leaves out stands at the oracle's own default
+            defaults = oracle_defaults(mine)
+            mine, theirs = {**defaults, **mine}, {**defaults, **theirs}
         for key in sorted(set(mine) | set(theirs)):
             if f"{group}.{key}" in neutral or f"{group}.{key}" == "domain.disturbance":
                 continue  # run-time disturbances never reach an oracle (toil/domain.py RunTimeDisturbances)

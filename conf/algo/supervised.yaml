@@ -8,3 +8,4 @@ regressor:
   bootstrap: true
   max_features: 1.0
   random_state: 0
+answers_from: null   # a TOIL run directory: fit on every answer TOIL's oracle gave (scripts/benchmark.py gives its TOIL row's); null: one initial call per training task

@@ -1,6 +1,7 @@
 # @package _global_
 # The whole hand path in about a minute on 2 cores (tests/test_manip.py runs it): tiny sizes,
-# median-heuristic bandwidth (no validation sweep), one coverage pass, a short CMA-ES.
+# median-heuristic bandwidth (no validation sweep), one pass of the paper's coverage loop (the
+# hand's default adaptive loop rolls out hundreds of fresh tasks), a short CMA-ES.
 defaults:
   - override /domain: manip
   - override /learner: rf
@@ -11,6 +12,7 @@ max_steps: 14
 detector:
   bandwidth: median
 algo:
+  coverage: sequential
   max_passes: 1
 oracle:
   max_generations: 3

@@ -1,6 +1,7 @@
-"""A look-up-table baseline the paper omits: keep the initial oracle plans and execute, open
-loop, the one whose condition (dynamics parameter, or observation) is nearest the test
-instance's. If TOIL cannot beat this, users need to know.
+"""A look-up-table baseline the paper omits: keep the oracle plans and execute, open loop, the one
+whose condition (dynamics parameter, or observation) is nearest the test instance's. Given
+`algo.answers_from` (a benchmark gives it TOIL's run) it holds every whole plan among TOIL's own
+answers; else the initial ones. If TOIL cannot beat this, users need to know.
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ import time
 
 import numpy as np
 
-from toil.algorithms.supervised import initial_trajectories
+from toil.algorithms.supervised import given_answers
 from toil.progress import Progress
 from toil.rollout import Policy, plan_policy, rollout
 
@@ -42,10 +43,11 @@ class NearestPlanPolicy:
 
 def run(ctx):
     t0 = time.perf_counter()
-    library = NearestPlanPolicy(initial_trajectories(ctx))
-    metrics = {"learner": None, "training_time_s": time.perf_counter() - t0, "oracle_calls": ctx.ledger.calls,
-               "oracle_failures": ctx.ledger.failures, "oracle_solve_time_s": ctx.ledger.solve_time_s,
-               "n_controllers": len(library.trajectories), "policy_path": "lookup_table"}
+    trajs, calls, solve_time = given_answers(ctx, whole_plans=True)
+    library = NearestPlanPolicy(trajs)
+    metrics = {"learner": None, "training_time_s": time.perf_counter() - t0 + solve_time - ctx.ledger.solve_time_s,
+               "oracle_calls": calls, "oracle_answers_used": len(trajs), "oracle_failures": ctx.ledger.failures,
+               "oracle_solve_time_s": solve_time, "n_controllers": len(library.trajectories), "policy_path": "lookup_table"}
     rollouts = []
     for task in Progress("evaluation rollouts", total=len(ctx.test_tasks)).iterate(ctx.test_tasks):
         rollouts.append(rollout(ctx.domain, library.policy(), task, ctx.cfg.max_steps))
