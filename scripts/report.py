@@ -8,18 +8,26 @@ JSON files under `results/` that the measuring scripts wrote.
 
 `collect` copies a run directory's `benchmark.json`, `budget.json`, `ablation.json`,
 `bench_generation.json`, `bench_policy_scale.json`, `robustness.json` or `scaling.json` byte for byte to
-`results/<kind>-<domain>-<setting>.json`, and refuses
-results measured on development instances (docs/protocol.md): only final instances are reported.
-A benchmark whose TOIL row ran the adaptive coverage loop (it carries `certified_success_lcb`)
-is published as kind `adaptive`, beside the paper loop's benchmark rather than over it.
+`results/<kind>-<domain>-<setting>.json`, and refuses results measured on any instances but the
+final ones of `FINAL_TEST_SEED` (docs/protocol.md). Each publication is one line appended to
+`results/ledger.jsonl` (the row, test_seed, the hash of the configuration its TOIL row ran, TOIL's
+and the table's result, the date, the command): docs/results.md shows beside each row how many
+times its final instances were published and whether the configuration changed in between.
+`python scripts/report.py ledger-history` writes the ledger's lines for the publications before it
+existed, from the git history of `results/*.json` (their configuration: the command's hash).
+A benchmark whose command asks for the adaptive coverage loop (`algo.coverage=adaptive`, where the
+domain's default is the paper's loop) is published as kind `adaptive`, beside the default benchmark.
 Nothing in docs/results.md or the README block is typed by hand; edit the generator, not the output.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
+import hashlib
 import json
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -34,7 +42,12 @@ DOCS = ROOT / "docs" / "results.md"
 README = ROOT / "README.md"
 BEGIN, END = "<!-- results:begin (scripts/report.py writes this block) -->", "<!-- results:end -->"
 KINDS = ("benchmark", "budget", "ablation", "bench_generation", "bench_policy_scale", "robustness", "scaling")
-FINAL_TEST_SEED = 1000  # conf/instances/final.yaml
+FINAL_TEST_SEED = 2000  # conf/instances/final.yaml
+EARLIER_FINAL_SEEDS = (1000,)  # final sets of earlier publications (results/ledger.jsonl), never reused
+LEDGER = "ledger.jsonl"  # under results/
+# keys that change no answer and no verdict of a run: left out of its configuration hash
+UNHASHED_KEYS = ("n_test", "test_seed", "resume", "reuse_oracle_from", "save_generator", "benchmark_algos",
+                 "budget_grid", "budget_algos", "budget_dagger_max_n_train", "ablation_rows", "hydra")
 SETTINGS_ORDER = [("airplane", "observable"), ("airplane", "partial"), ("manip", "observable"), ("manip", "partial"),
                   ("quadrotor", "observable"), ("quadrotor", "partial")]
 TITLES = {"airplane": "airplane", "manip": "hand (manip)", "quadrotor": "planar quadrotor"}
@@ -71,15 +84,116 @@ def collect(run_dirs: list[Path], results: Path = RESULTS) -> list[Path]:
                         "robustness": ["robustness.png"], "scaling": ["scaling.png"]}.get(kind, []):
                 if (run / png).is_file():
                     shutil.copyfile(run / png, results / f"{published}-{domain}-{setting}.png")
+            append_ledger(results, published, domain, setting, rows, run, src)
             written.append(dst)
     return written
 
 
+def config_hash(run: Path, rows: list[dict]) -> str:
+    """SHA-256 (first 16 hex digits) of the configuration the publication's TOIL row ran, as its
+    run wrote it (RUN_DIR/toil/config.yaml), without UNHASHED_KEYS; where there is none, of the
+    command (prefixed `command:`)."""
+    from omegaconf import OmegaConf
+
+    config = run / "toil" / "config.yaml"
+    if config.is_file():
+        cfg = OmegaConf.to_container(OmegaConf.load(config), resolve=True)
+        for key in UNHASHED_KEYS:
+            cfg.pop(key, None)
+        return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
+    return "command:" + hashlib.sha256(str(rows[0].get("command", "")).encode()).hexdigest()[:16]
+
+
+def ledger_result(kind: str, rows: list[dict]) -> dict:
+    """What a publication showed: TOIL's and the table's counts (per level, n_train or k where the
+    row has one)."""
+    out = {}
+    for r in rows:
+        name = r.get("name", r.get("method", r.get("algo")))
+        if name not in ("toil", "nearest") or "n_success" not in r:
+            continue
+        at = next((f"{k}={r[k]:g}" for k in ("level", "n_train", "k") if k in r and kind != "benchmark"), None)
+        out[name if at is None else f"{name}@{at}"] = f"{r['n_success']}/{r['n_test']}"
+    return out
+
+
+def append_ledger(results: Path, published: str, domain: str, setting: str, rows: list[dict], run: Path, src: Path):
+    entry = {"row": f"{published}-{domain}-{setting}", "test_seed": rows[0].get("test_seed"),
+             "config_hash": config_hash(run, rows), "result": ledger_result(published, rows),
+             "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+             "command": rows[0].get("command"), "source": "collect"}
+    with open(results / LEDGER, "a") as f:
+        f.write(json.dumps(entry) + "\n")
+
+
+def read_ledger(results: Path) -> list[dict]:
+    path = results / LEDGER
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def ledger_history(results: Path = RESULTS) -> list[dict]:
+    """One ledger line per committed version of each results/*.json before the ledger existed,
+    oldest first: the commit's date, the file's test_seed, TOIL's and the table's counts, the
+    hash of its command (the configuration of those runs is not kept)."""
+    rel = results.relative_to(ROOT)
+    log = subprocess.run(["git", "log", "--reverse", "--format=%H %cI", "--name-only", "--", f"{rel}/*.json"],
+                         cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    entries, commit, date = [], None, None
+    for line in log.splitlines():
+        if not line.strip():
+            continue
+        parts = line.split()
+        if len(parts) == 2 and len(parts[0]) == 40:
+            commit, date = parts
+            continue
+        name = Path(line).name
+        if name == LEDGER or not line.startswith(str(rel)):
+            continue
+        shown = subprocess.run(["git", "show", f"{commit}:{line}"], cwd=ROOT, capture_output=True, text=True)
+        if shown.returncode != 0:
+            continue  # deleted in this commit
+        rows = rows_of(json.loads(shown.stdout))
+        if not rows or "domain" not in rows[0] or "setting" not in rows[0]:
+            continue
+        published = Path(line).stem
+        entries.append({"row": published, "test_seed": rows[0].get("test_seed"),
+                        "config_hash": "command:" + hashlib.sha256(str(rows[0].get("command", "")).encode()).hexdigest()[:16],
+                        "result": ledger_result(published.split("-")[0], rows), "date": date,
+                        "command": rows[0].get("command"), "source": f"git {commit[:7]}"})
+    return entries
+
+
+def looks(results: Path, row: str, test_seed) -> tuple[int, bool]:
+    """How many publications the row's final instances (test_seed) had, and whether its
+    configuration hash changed between them."""
+    mine = [e for e in read_ledger(results) if e["row"] == row and e["test_seed"] == test_seed]
+    return len(mine), len({e["config_hash"] for e in mine}) > 1
+
+
+def looks_line(results: Path, kind: str, domain: str, setting: str, rows) -> list[str]:
+    rows = rows_of(rows)
+    seed = rows[0].get("test_seed")
+    n, changed = looks(results, f"{kind}-{domain}-{setting}", seed)
+    if n == 0:
+        return []
+    old = "" if seed == FINAL_TEST_SEED else (
+        f" **From the earlier final set (test_seed={seed}), not yet republished on test_seed={FINAL_TEST_SEED}; "
+        "its command may name a configuration that has since left conf/ (docs/history).**")
+    return [f"Final instances (test_seed={seed}) published {n} time{'s' if n > 1 else ''}"
+            f"{'; the configuration changed between publications' if changed else (', one configuration' if n > 1 else '')}"
+            f" (results/{LEDGER}).{old}", ""]
+
+
 def published_kind(kind: str, rows: list[dict]) -> str:
-    """`adaptive` for a benchmark whose TOIL row certified its own result, else the file's kind."""
+    """`adaptive` for a benchmark whose TOIL row certified its own result because its command asked
+    for the adaptive loop (a domain whose default is that loop publishes its `benchmark`), else the file's kind."""
     if kind != "benchmark":
         return kind
-    return "adaptive" if by_name(rows).get("toil", {}).get("certified_success_lcb") is not None else kind
+    asked = "algo.coverage=adaptive" in str(rows[0].get("command", ""))
+    certified = by_name(rows).get("toil", {}).get("certified_success_lcb") is not None
+    return "adaptive" if certified and asked else kind
 
 
 # -- render ---------------------------------------------------------------------------------------------
@@ -427,7 +541,8 @@ def results_markdown(results: Path) -> str:
         if not found:
             lines += ["(none published yet)", ""]
         for key, data in found.items():
-            lines += render(*key, data)
+            section = render(*key, data)
+            lines += section[:1] + [""] + looks_line(results, kind, *key, data) + section[2:]
             png = results / f"{kind}-{key[0]}-{key[1]}.png"
             if png.is_file():
                 lines += [f"![{kind} {key[0]} {key[1]}](../results/{png.name})", ""]
@@ -443,7 +558,7 @@ def readme_with_block(readme: str, block: str) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("command", nargs="?", choices=["collect", "write"], default="write")
+    parser.add_argument("command", nargs="?", choices=["collect", "write", "ledger-history"], default="write")
     parser.add_argument("run_dirs", nargs="*", type=Path)
     parser.add_argument("--check", action="store_true", help="exit 1 if docs/results.md or the README block is stale")
     args = parser.parse_args(argv)
@@ -451,6 +566,12 @@ def main(argv=None) -> int:
         if args.command == "collect":
             for path in collect(args.run_dirs):
                 print(f"published {path.relative_to(ROOT)}")
+        if args.command == "ledger-history":
+            if read_ledger(RESULTS):
+                raise ReportError(f"results/{LEDGER} exists already; its history is written once, before any collect")
+            entries = ledger_history()
+            (RESULTS / LEDGER).write_text("".join(json.dumps(e) + "\n" for e in entries))
+            print(f"wrote {len(entries)} earlier publications into results/{LEDGER}")
         doc = results_markdown(RESULTS)
         readme = readme_with_block(README.read_text(), headline_block(RESULTS))
     except (ReportError, KeyError, json.JSONDecodeError) as exc:

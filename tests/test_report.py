@@ -12,7 +12,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import report  # noqa: E402
 
 
-def rows(test_seed=1000, toil_ok=(1, 1, 1, 0), nearest_ok=(1, 0, 0, 0)):
+def rows(test_seed=report.FINAL_TEST_SEED, toil_ok=(1, 1, 1, 0), nearest_ok=(1, 0, 0, 0)):
     from toil.benchmarking import add_paired_statistics
 
     def row(name, algo, ok, gen):
@@ -66,6 +66,8 @@ def adaptive_rows(toil_ok=(1, 1, 1, 0), lcb=0.6):
     toil.update(certified_success_lcb=lcb, certificate_level=0.975, certificate_confidence=0.95,
                 certificate_n_tasks=40, certificate_n_success=38, certificate_stream=[0, 6, 1],
                 target_success=0.6, explored_fresh_tasks=20, max_oracle_calls=15)
+    for r in out:
+        r["command"] = "python scripts/benchmark.py algo.coverage=adaptive"
     return out
 
 
@@ -75,12 +77,20 @@ def test_an_adaptive_benchmark_is_published_beside_the_paper_loops(tmp_path):
         run.mkdir()
         (run / "benchmark.json").write_text(json.dumps(data))
         report.collect([run], tmp_path / "results")
-    assert {p.name for p in (tmp_path / "results").iterdir()} == {
+    assert {p.name for p in (tmp_path / "results").iterdir()} - {report.LEDGER} == {
         "benchmark-airplane-observable.json", "adaptive-airplane-observable.json"}
     doc = report.results_markdown(tmp_path / "results")
     assert "lower bound of 0.600" in doc and "38/40" in doc and "at least the certified bound" in doc
     block = report.headline_block(tmp_path / "results")
     assert "certified lower bound 0.600" in block and "agrees with the bound" in block
+
+
+def test_a_domain_whose_default_is_the_adaptive_loop_publishes_its_benchmark():
+    data = adaptive_rows()
+    for r in data:
+        r["command"] = "python scripts/benchmark.py domain=manip"
+    assert report.published_kind("benchmark", data) == "benchmark"
+    assert report.published_kind("benchmark", adaptive_rows()) == "adaptive"
 
 
 def test_a_final_success_below_the_certificate_is_called_out(tmp_path):
@@ -95,7 +105,7 @@ def test_a_final_success_below_the_certificate_is_called_out(tmp_path):
 def robustness_rows():
     def row(level, method, ok, n=None):
         ok = list(ok)
-        return {"domain": "airplane", "setting": "observable", "test_seed": 1000, "level": level, "method": method,
+        return {"domain": "airplane", "setting": "observable", "test_seed": report.FINAL_TEST_SEED, "level": level, "method": method,
                 "n_test": len(ok), "n_success": sum(ok), "success_rate": sum(ok) / len(ok),
                 "p_vs_toil": None if method == "toil" else 0.01, "toil_on_same_instances": n,
                 "disturbance": {"wind_std": 0.1}, "replan_every": 5, "command": "python scripts/robustness.py x"}
@@ -132,7 +142,7 @@ def test_the_registered_table_stands_beside_toil_in_the_headline_and_the_table(t
 def scaling_rows():
     def row(k, name, outcome, calls, lcb=None):
         n = sum(outcome)
-        r = {"domain": "airplane", "setting": "observable", "test_seed": 1000, "k": k, "name": name, "algo": name,
+        r = {"domain": "airplane", "setting": "observable", "test_seed": report.FINAL_TEST_SEED, "k": k, "name": name, "algo": name,
              "uncertain": ["speed", "gain", "wind_x"][:k], "scaling_params": ["speed", "gain", "wind_x"],
              "n_test": len(outcome), "n_success": n, "success_rate": n / len(outcome), "oracle_calls": calls,
              "training_time_s": 12.0, "p_vs_toil": None if name == "toil" else 0.03,
@@ -161,7 +171,7 @@ def test_a_scaling_sweep_is_published_with_the_largest_k_in_the_headline(tmp_pat
 def test_a_selection_at_scale_bench_is_published_per_k(tmp_path):
     def row(K, method, p99, same=True):
         return {"command": "python scripts/bench_policy.py --only-scale --instances final", "domain": "airplane",
-                "setting": "observable", "test_seed": 1000, "K": K, "path": f"compiled/{method}", "p50_us": 9.0,
+                "setting": "observable", "test_seed": report.FINAL_TEST_SEED, "K": K, "path": f"compiled/{method}", "p50_us": 9.0,
                 "mean_us": 10.5, "p99_us": p99, "p50_fastest_pass_us": 8.0, "p99_fastest_pass_us": p99 - 4.0,
                 "cpu_mean_us": 11.0, "n_steps": 1000, "passes": 5, "uncovered_steps": 3,
                 "same_controls_as_brute_force": same, "load_average_1min": 0.9}
@@ -183,7 +193,7 @@ def test_a_timing_table_names_the_cpu_its_rows_were_measured_on(tmp_path):
     machine = machine_description()
     assert machine["cpu_model"] and machine["logical_cpus"] >= 1
     row = {"command": "python scripts/bench_policy.py --only-scale --instances final", "domain": "airplane",
-           "setting": "observable", "test_seed": 1000, "K": 1000, "path": "compiled/indexed", "p50_us": 9.0,
+           "setting": "observable", "test_seed": report.FINAL_TEST_SEED, "K": 1000, "path": "compiled/indexed", "p50_us": 9.0,
            "mean_us": 10.5, "p99_us": 19.0, "p50_fastest_pass_us": 8.0, "p99_fastest_pass_us": 15.0,
            "cpu_mean_us": 11.0, "n_steps": 1000, "passes": 5, "uncovered_steps": 3,
            "same_controls_as_brute_force": True, "load_average_1min": 0.9}
@@ -191,3 +201,27 @@ def test_a_timing_table_names_the_cpu_its_rows_were_measured_on(tmp_path):
     assert "measured on" not in older  # rows written before the field: no claim about their machine
     newer = "\n".join(report.selection_scale_section("airplane", "observable", [{**row, **machine}]))
     assert f"measured on {machine['cpu_model']}, {machine['logical_cpus']} logical CPUs" in newer
+
+
+def test_every_publication_is_a_ledger_line_and_the_docs_count_them(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "benchmark.json").write_text(json.dumps(rows()))
+    report.collect([run], tmp_path / "results")
+    doc = report.results_markdown(tmp_path / "results")
+    assert f"test_seed={report.FINAL_TEST_SEED}) published 1 time (" in doc
+    (run / "benchmark.json").write_text(json.dumps([{**r, "command": "python scripts/benchmark.py y"} for r in rows()]))
+    report.collect([run], tmp_path / "results")
+    ledger = report.read_ledger(tmp_path / "results")
+    assert [e["row"] for e in ledger] == ["benchmark-airplane-observable"] * 2
+    assert ledger[0]["result"] == {"toil": "3/4", "nearest": "1/4"} and ledger[0]["test_seed"] == report.FINAL_TEST_SEED
+    assert report.looks(tmp_path / "results", "benchmark-airplane-observable", report.FINAL_TEST_SEED) == (2, True)
+    assert "published 2 times; the configuration changed between publications" in report.results_markdown(tmp_path / "results")
+
+
+def test_collect_refuses_an_earlier_final_set(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "benchmark.json").write_text(json.dumps(rows(test_seed=report.EARLIER_FINAL_SEEDS[0])))
+    with pytest.raises(report.ReportError, match="not the final instances"):
+        report.collect([run], tmp_path / "results")

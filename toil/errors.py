@@ -48,7 +48,7 @@ def checked_mapping(key: str, node, valid) -> dict:
         return {}
     from omegaconf import DictConfig, OmegaConf
 
-    return check_keys(key, OmegaConf.to_container(node) if isinstance(node, DictConfig) else node, valid)
+    return check_keys(key, OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node, valid)
 
 
 def checked_algo_options(cfg, name: str, valid) -> dict:

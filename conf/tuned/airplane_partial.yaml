@@ -12,3 +12,4 @@ detector:
   condition_weight: 4
   sticky: true
   progress: true
+benchmark_algos: [trajopt, toil, supervised, nearest]   # scripts/benchmark.py: DAgger's labels are robust solves, hours here

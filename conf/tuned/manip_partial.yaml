@@ -21,4 +21,4 @@ oracle:
   disturbance_pass: ${when_disturbed:0.75,0.5}
   disturbance_start: ${when_disturbed:false,true}
   min_generations: ${when_disturbed:3,2}
-benchmark_algos: ${when_disturbed:[toil,nearest],[trajopt,toil,supervised,nearest]}
+benchmark_algos: [toil, supervised, nearest]   # scripts/benchmark.py: a robust online solve of the hand takes about a minute, DAgger hours; under disturbances the same rows
