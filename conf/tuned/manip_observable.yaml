@@ -34,4 +34,4 @@ oracle:
   disturbance_pass: ${when_disturbed:0.75,0.5}
   disturbance_start: ${when_disturbed:false,true}
   min_generations: ${when_disturbed:3,2}
-benchmark_algos: ${when_disturbed:[toil,nearest],[trajopt,toil,supervised,nearest]}   # dagger's labels are hours of solves here; under disturbances an online solve scores 8 draws
+benchmark_algos: ${when_disturbed:[toil,nearest],[toil,supervised,nearest]}   # scripts/benchmark.py: an online solve with COM slack takes tens of seconds here, DAgger hours (bench_generation.py times the oracle on fewer instances); under disturbances each also scores 8 draws
