@@ -38,6 +38,36 @@ def test_the_tables_policy_looks_up_at_step_0_and_replays_that_plan():
     assert policy(x, np.array([11.0]), 2)[0] is None  # past the plan's end: nothing to apply
     assert policy(x, np.array([100.0]), 0)[0][0] == 20.0  # a new episode looks up again
 
+def test_a_baseline_given_toils_answers_uses_each_it_can_and_counts_them(tmp_path):
+    """algo.answers_from: the table holds every plan TOIL's oracle solved from the start (not the
+    mid-rollout one), the regressor every plan; both count TOIL's calls (a failure included) and
+    charge their solve time."""
+    import json as _json
+    from types import SimpleNamespace
+
+    from omegaconf import OmegaConf
+
+    from toil.algorithms.supervised import given_answers
+    from toil.oracle_store import save_trajectory
+
+    folder = tmp_path / "toil" / "oracle"
+    x0, elsewhere = np.zeros(4), np.array([0.5, 3.0, 0.1, 0.0])
+    for call, (start, reason) in enumerate(((x0, "initial"), (x0, "failure"), (elsewhere, "uncovered"))):
+        plan = Trajectory(np.vstack([start, start]), np.zeros((1, 1)), np.ones(1), np.array([5.0 + call, 1.0]),
+                          np.array([5.0 + call]))
+        save_trajectory(folder / f"{call:04d}.npz", plan, {"event": {"call": call, "reason": reason, "x0": start.tolist(),
+                                                                     "params": [5.0 + call, 1.0], "ok": True, "time_s": 2.0}})
+    (folder / "failures.jsonl").write_text(_json.dumps({"call": 3, "reason": "initial", "x0": x0.tolist(),
+                                                        "params": [9.0, 1.0], "ok": False, "time_s": 1.0,
+                                                        "failure": "no plan"}) + "\n")
+    ctx = SimpleNamespace(cfg=OmegaConf.create({"algo": {"answers_from": str(tmp_path / "toil")}}),
+                          domain=SimpleNamespace(x0=x0))
+    table, calls, time_s = given_answers(ctx, whole_plans=True)
+    assert [t.condition[0] for t in table] == [5.0, 6.0] and (calls, time_s) == (4, 7.0)
+    regressor_data, calls, _ = given_answers(ctx, whole_plans=False)
+    assert len(regressor_data) == 3 and calls == 4
+
+
 def test_supervised_makes_only_the_initial_oracle_calls(tmp_path):
     res = run("train.py", f"hydra.run.dir={tmp_path}", "algo=supervised", "n_train=3", "n_test=2", "n_val=2")
     assert res.returncode == 0, res.stderr[-3000:]
