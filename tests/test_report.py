@@ -225,3 +225,14 @@ def test_collect_refuses_an_earlier_final_set(tmp_path):
     (run / "benchmark.json").write_text(json.dumps(rows(test_seed=report.EARLIER_FINAL_SEEDS[0])))
     with pytest.raises(report.ReportError, match="not the final instances"):
         report.collect([run], tmp_path / "results")
+
+
+def test_a_disturbed_benchmark_is_published_beside_the_undisturbed_one(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    data = [{**r, "command": "python scripts/benchmark.py domain.disturbance.level=1.5"} for r in rows()]
+    (run / "benchmark.json").write_text(json.dumps(data))
+    (dst,) = report.collect([run], tmp_path / "results")
+    assert dst.name == "disturbed-airplane-observable.json"
+    assert "**Disturbed at level 1.5, airplane observable**" in report.headline_block(tmp_path / "results")
+    assert "every test episode disturbed at level 1.5" in report.results_markdown(tmp_path / "results")

@@ -91,7 +91,9 @@ def run_variant(cfg, sub: Path, name: str, reuse_from=()) -> dict:
     wall = time.perf_counter() - t0
     metrics = {"name": name, "algo": cfg.algo.name, "domain": ctx.domain.name, "setting": cfg.setting.name,
                "learner": metrics.pop("learner", ctx.spec.name), "n_train": cfg.n_train,
-               "test_seed": cfg.test_seed, **metrics, **rollout_metrics(rollouts),
+               "test_seed": cfg.test_seed, "disturbance_level": float(OmegaConf.select(cfg, "domain.disturbance.level",
+                                                                                      default=0.0) or 0.0),
+               **metrics, **rollout_metrics(rollouts),
                "oracle_build_time_s": oracle_build_times(ctx.ledger.oracle)["oracle_build_time_s"]}
     metrics.setdefault("policy_path", cfg.algo.name)
     evaluation_wall = wall - metrics["training_time_s"]
