@@ -386,9 +386,14 @@ class DaggerAlgo(AlgoRecord):
 class SupervisedAlgo(AlgoRecord):
     regressor_name: str = None
     regressor: Regressor = None
+    answers_from: Optional[str] = None  # a TOIL run directory whose oracle answers it is fit on
 
 
-register("algo", "nearest")(type("NearestAlgo", (AlgoRecord,), {"__doc__": "The look-up table: no keys."}))
+@register("algo", "nearest")
+class NearestAlgo(AlgoRecord):
+    """The look-up table."""
+
+    answers_from: Optional[str] = None  # a TOIL run directory whose plans from the start it holds
 register("algo", "trajopt")(type("TrajoptAlgo", (AlgoRecord,), {"__doc__": "Online trajopt: no keys."}))
 
 
