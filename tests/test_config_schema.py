@@ -20,13 +20,17 @@ from toil.errors import ConfigError
 
 GROUPS = {p.name: sorted(q.stem for q in p.glob("*.yaml")) for p in Path(CONF_DIR).iterdir() if p.is_dir()}
 # every option of every group, and each oracle with the domain it serves
-OPTIONS = [[f"{g}={o}"] for g, opts in sorted(GROUPS.items()) for o in opts if g not in ("oracle", "domain", "task")]
+OPTIONS = [[f"{g}={o}"] for g, opts in sorted(GROUPS.items()) for o in opts if g not in ("oracle", "domain", "task", "tuned")]
 OPTIONS += [["domain=mjcf", f"task={t}"] for t in GROUPS.get("task", [])]  # domain=mjcf's task files
 OPTIONS += [[f"domain={d}", f"oracle={o}"] for d, o in (("airplane", "airplane"), ("airplane", "casadi"),
                                                          ("airplane", "casadi_warm"), ("manip", "manip"),
                                                          ("manip", "cma"), ("quadrotor", "quadrotor"))]
 OPTIONS += [["setting=partial", f"domain={d}"] for d in GROUPS["domain"]]
 OPTIONS += [["log=rerun"], ["parallel=ray"], ["parallel=processes"]]
+# each tuned default through the domain and setting that pick it, undisturbed and disturbed
+OPTIONS += [[f"domain={t.rsplit('_', 1)[0]}", f"setting={t.rsplit('_', 1)[1]}", *level]
+            for t in GROUPS["tuned"] for level in ([], ["domain.disturbance.level=1.5"])
+            if not level or "disturbance:" in (Path(CONF_DIR) / "domain" / f"{t.rsplit('_', 1)[0]}.yaml").read_text()]
 
 
 def composed(*overrides):
@@ -35,8 +39,8 @@ def composed(*overrides):
 
 
 def test_every_group_is_declared():
-    # experiment and instances set keys; task is domain=mjcf's (its record checks it)
-    assert set(RUN_GROUPS) == {g for g in GROUPS if g not in ("experiment", "instances", "task")}
+    # experiment and instances set keys; task is domain=mjcf's (its record checks it); tuned is picked by domain and setting
+    assert set(RUN_GROUPS) == {g for g in GROUPS if g not in ("experiment", "instances", "task", "tuned")}
 
 
 @pytest.mark.parametrize("overrides", OPTIONS, ids=[" ".join(o) for o in OPTIONS])
