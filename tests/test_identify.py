@@ -171,9 +171,9 @@ def test_tiny_partial_run_with_identify_is_checked_from_outside_and_reloads(tmp_
     assert bad.returncode == 2 and "detector.identify" in bad.stderr and "plan" in bad.stderr
 
 
-@pytest.mark.parametrize("loop", [[], ["algo.coverage=adaptive"]])  # the rest: the truth table below
+@pytest.mark.parametrize("loop", [["algo.max_passes=5"], ["algo.coverage=adaptive"]])  # the rest: the truth table below
 def test_identify_with_a_coverage_loop_calling_mid_rollout_is_refused_before_any_oracle_call(tmp_path, loop):
-    """The paper's loop (on by default: algo.max_passes=5) and the adaptive loop calling from an
+    """The paper's loop (the partial airplane's default turns it off: algo.max_passes=0) and the adaptive loop calling from an
     uncovered state add plans that start mid-rollout, which a rollout's identification never
     flies: a clear refusal rather than oracle calls that repair nothing."""
     out = run("train.py", f"hydra.run.dir={tmp_path}", "setting=partial", "detector.identify=library", *loop)

@@ -142,7 +142,7 @@ def test_com_margin_out_of_range_is_a_config_error(domain, bad):
 
 
 def test_com_margin_exits_2_with_one_line(tmp_path):
-    out = run_script("train.py", "domain=manip", "+oracle.com_margin=-0.01", f"hydra.run.dir={tmp_path}/run",
+    out = run_script("train.py", "domain=manip", "oracle.com_margin=-0.01", f"hydra.run.dir={tmp_path}/run",
                      timeout=120)
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
