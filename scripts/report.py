@@ -92,12 +92,15 @@ def collect(run_dirs: list[Path], results: Path = RESULTS) -> list[Path]:
 
 def config_hash(run: Path, rows: list[dict]) -> str:
     """SHA-256 (first 16 hex digits) of the configuration the publication's TOIL row ran, as its
-    run wrote it (RUN_DIR/toil/config.yaml), without UNHASHED_KEYS; where there is none, of the
+    run wrote it (RUN_DIR/toil/config.yaml, or RUN_DIR/config.yaml for a TOIL run's own
+    directory), without UNHASHED_KEYS; where there is none, of the
     command (prefixed `command:`)."""
     from omegaconf import OmegaConf
 
-    config = run / "toil" / "config.yaml"
-    if config.is_file():
+    import toil.cli  # noqa: F401 (registers the resolvers a saved config may hold: when_disturbed)
+
+    config = next((c for c in (run / "toil" / "config.yaml", run / "config.yaml") if c.is_file()), None)
+    if config is not None:
         cfg = OmegaConf.to_container(OmegaConf.load(config), resolve=True)
         for key in UNHASHED_KEYS:
             cfg.pop(key, None)
