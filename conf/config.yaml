@@ -11,6 +11,7 @@ defaults:
   - log: none           # log=rerun writes RUN_DIR/rollouts.rrd (toil/recording.py)
   - _self_
   - optional tuned: ${domain}_${setting}   # the best configuration measured on development instances for this domain and setting (conf/tuned/; none: the values above)
+  - optional tuned/algo@algo: ${algo}_${domain}_${setting}   # ... and its algorithm's own keys (conf/tuned/algo/<algo>_<domain>_<setting>.yaml), so a baseline gets none of TOIL's
   - experiment: null   # e.g. experiment=paper (files in conf/experiment/)
   - instances: dev     # dev: choose on test_seed below; final: report (docs/protocol.md)
 

@@ -3,10 +3,8 @@
 # 200 of them; docs/airplane.md, docs/history): TOIL commits to the robust plan its first pick
 # belongs to and, from the observed transitions, flies the member whose posterior sample best
 # predicts them, moving to another plan when none of this one's members predicts well
-# (detector.identify=library). No coverage calls: the robust plans' members already cover the
-# posterior. `python scripts/train.py setting=partial` selects it; any key below can be overridden.
-algo:
-  max_passes: 0
+# (detector.identify=library). No coverage calls (conf/tuned/algo/toil_airplane_partial.yaml): the
+# robust plans' members already cover the posterior. `python scripts/train.py setting=partial` selects it; any key below can be overridden.
 detector:
   identify: library
   condition_weight: 4

@@ -3,7 +3,8 @@
 # docs/manip.md): the adaptive coverage loop (toil/coverage.py) from 10 initial plans, repairing
 # from x0 where rollouts of fresh tasks fail, to a certified 0.97 or 60 oracle calls, with plans
 # that hold under harder neighbouring centres of mass (oracle.com_margin: 5 mm further out and
-# higher). `python scripts/train.py domain=manip` selects it; any key below can be overridden.
+# higher). `python scripts/train.py domain=manip` selects it; any key below can be overridden. TOIL's
+# own keys (the loop, the start rating, the recovery plans): conf/tuned/algo/toil_manip_observable.yaml.
 #
 # Under run-time disturbances (domain.disturbance.level > 0, the one switch; docs/robustness.md),
 # chosen on development instances at level 1.5: each plan runs in the goal frame of the
@@ -12,18 +13,6 @@
 # on 400 fresh tasks disturbed at level 1.5; recovery plans where a kept plan ran out short of
 # the goal. `${when_disturbed:ON,OFF}` is ON when domain.disturbance.level > 0 (toil/cli.py).
 n_train: 10
-algo:
-  coverage: adaptive
-  target_success: 0.97
-  max_oracle_calls: 60
-  call_from: x0
-  start_rating:
-    tasks: ${when_disturbed:400,0}
-    level: 1.5
-  recovery:
-    draws: ${when_disturbed:30,0}
-    level: 1.5
-    max_calls: 80
 domain:
   register_start: ${when_disturbed:true,false}
 oracle:

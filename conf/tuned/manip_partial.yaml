@@ -8,10 +8,6 @@
 # draws of the servo-target noise and friction spread at level 1.5; a start rating flies every
 # whole plan on 200 fresh tasks disturbed at level 1.5. `${when_disturbed:ON,OFF}` is ON when
 # domain.disturbance.level > 0 (toil/cli.py).
-algo:
-  start_rating:
-    tasks: ${when_disturbed:200,0}
-    level: 1.5
 domain:
   register_start: ${when_disturbed:true,false}
 oracle:
