@@ -42,6 +42,7 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
+from domains.airplane import dynamics
 from domains.airplane.domain import DEFAULT_UNCERTAIN, AirplaneDomain
 from toil.domain import Task
 from toil.errors import ConfigError
@@ -415,7 +416,8 @@ class AirplaneOracle:
                     T, X, U = self._unpack(np.asarray(sol["x"]).ravel())
                     U = np.clip(U, -self.domain.u_max, self.domain.u_max)
                     durations = np.full(self.n_intervals, T / self.n_intervals)
-                    verdict, _, knots = self.domain.judge_plan(x0, U[:, None], durations, params)
+                    verdict = self.domain.judge_plan(x0, U[:, None], durations, params)[0]
+                    knots = self._knots(x0, U, durations, params)
                     attempt["verdict"] = verdict
                     if verdict != "goal":
                         continue
@@ -464,14 +466,24 @@ class AirplaneOracle:
         T, _, U = self._unpack(np.asarray(nominal_sol["x"]).ravel())
         U = np.clip(U, -self.robust_u_margin * self.domain.u_max, self.robust_u_margin * self.domain.u_max)
         durations = np.full(self.n_intervals, T / self.n_intervals)
-        states = np.stack([self.domain.judge_plan(x0, U[:, None], durations, s)[2] for s in samples])
-        if states.shape[1] != self.n_intervals + 1:  # judge_plan rejected the plan: copy x0
+        # every knot simulated (judge_plan stops where an episode would end, and not at the same
+        # knot for every sample)
+        states = np.stack([self._knots(x0, U, durations, s) for s in samples])
+        if not np.all(np.isfinite(states)):  # the simulation left the numbers: copy x0
             states = np.repeat(np.asarray(x0, float)[None, None], len(samples), 0).repeat(self.n_intervals + 1, 1)
         return self._pack_robust(T, states, U)
 
     def _verify_on_samples(self, x0, U, durations, samples) -> list:
-        """Re-simulate the shared plan under every sample with the fine simulator."""
-        return [self.domain.judge_plan(x0, U[:, None], durations, s) for s in samples]
+        """Re-simulate the shared plan under every sample with the fine simulator: (verdict, fine
+        path, every knot's state) each."""
+        return [(*self.domain.judge_plan(x0, U[:, None], durations, s)[:2], self._knots(x0, U, durations, s))
+                for s in samples]
+
+    def _knots(self, x0, U, durations, params) -> np.ndarray:
+        """The state at every knot of a plan (judge_plan's knots stop where an episode would end,
+        e.g. in the goal; a plan's states keep one per control and one after)."""
+        return dynamics.simulate_path(x0, U[:, None], durations, params[0], params[1], self.domain.max_substep,
+                                      *self.domain.wind_and_drag(params))[1]
 
     def sample_subsets(self, samples) -> list[np.ndarray]:
         """Indices of the sample sets a robust solve tries, in order: all M, then (up to
@@ -538,7 +550,8 @@ class AirplaneOracle:
                     attempt["status"] = (f"shared controls fail on sample {int(keep[failed[0]])} "
                                          f"({checks[failed[0]][0] or 'no goal'}) when re-simulated")
                     continue
-                verdict, _, knots = self.domain.judge_plan(x0, U[:, None], durations, params)
+                verdict = self.domain.judge_plan(x0, U[:, None], durations, params)[0]
+                knots = self._knots(x0, U, durations, params)
                 dropped = sorted(set(range(len(all_samples))) - set(keep.tolist()))
                 info = {"status": attempt["status"], "cost": float(sol["f"]), "attempts": attempts, "robust": True,
                         "verdict": verdict, "posterior_samples": samples, "dropped_samples": dropped,
