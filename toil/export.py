@@ -265,11 +265,10 @@ def build_model(generator):
 
     if stateful:  # the per-episode state in, the rule's variant (ReferenceSelection.select_with_rule)
         prev, prev_knot = MEMORY_INPUTS
-        false = g.const(np.zeros(1, bool), "false")
         if rule.sticky:
             valid = g.op("And", g.op("GreaterOrEqual", prev, i64(0)), g.op("Less", prev, i64(K)), hint="keep")
         else:
-            valid = g.op("Expand", false, batch1)
+            valid = g.op("Expand", g.const(np.zeros(1, bool), "false"), batch1)
         prev_c = g.op("Max", g.op("Min", prev, i64(K - 1)), i64(0))
         prev_covers = g.op("Squeeze", g.op("GatherElements", covered_mask, g.op("Unsqueeze", prev_c, i64([1])), axis=1),
                            i64([1]))
