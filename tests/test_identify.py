@@ -62,7 +62,7 @@ def test_the_member_whose_gain_the_state_shows_is_used_after_the_first_step(open
     gen = generator(open_sky, IDENTIFY)
     task = Task(params=np.array([15.0, GAINS[true_member]]), condition=np.array([1.0]))
     r = rollout(open_sky, generator_policy(gen), task, 8)
-    assert gen.policy_path == "reference"
+    assert gen.policy_path == "compiled"  # the prediction by the domain's TransitionKernel
     first = int(r.selected[0])
     assert first in (0, 1, 2)  # the observation's plan
     # step 1 has seen one transition under a nonzero control: the true gain's member from then on
@@ -140,7 +140,7 @@ def test_bad_identify_is_a_config_error_and_save_load_keeps_it(open_sky, tmp_pat
     gen = generator(open_sky, IDENTIFY)
     gen.save(tmp_path / "g.npz")
     back = TrajectoryGenerator.load(tmp_path / "g.npz", open_sky)
-    assert back.rule == IDENTIFY and back.policy_path == "reference"
+    assert back.rule == IDENTIFY and back.policy_path == "compiled"
     # a reader that predates identify refuses the file rather than fly it with the paper's rule
     assert json.loads(str(np.load(tmp_path / "g.npz")["meta"]))["version"] == 3
     generator(open_sky, SelectionRule()).save(tmp_path / "plain.npz")
@@ -159,7 +159,7 @@ def test_tiny_partial_run_with_identify_is_checked_from_outside_and_reloads(tmp_
               "detector.identify=library")
     assert res.returncode == 0, res.stderr[-3000:]
     m = json.loads((out / "metrics.json").read_text())
-    assert m["policy_path"] == "reference" and m["n_test"] == 3
+    assert m["policy_path"] == "compiled" and m["n_test"] == 3
     check = run("check_rollouts.py", str(out))
     assert check.returncode == 0 and "3/3 verdicts agree" in check.stdout, check.stdout + check.stderr
     again = run("evaluate.py", f"run_dir={out}", f"out_dir={tmp_path / 'eval'}")
@@ -209,8 +209,55 @@ def test_identify_with_the_adaptive_loop_from_x0_adds_whole_plans_and_certifies(
               "detector.sticky=true", "detector.progress=true", "detector.identify=library")
     assert res.returncode == 0, res.stderr[-3000:]
     m = json.loads((out / "metrics.json").read_text())
-    assert m["policy_path"] == "reference" and m["oracle_calls"] <= 4
+    assert m["policy_path"] == "compiled" and m["oracle_calls"] <= 4
     assert m["certified_success_lcb"] is not None and m["adaptive_calls_uncovered"] == 0
     events = [json.loads(str(np.load(p)["meta"]))["event"] for p in sorted((out / "oracle").glob("*.npz"))]
     x0 = [0.0, 0.0, 0.0, 0.0]
     assert events and all(e["x0"] == x0 for e in events), events  # every plan starts where a rollout does
+
+
+@pytest.mark.parametrize("identify", ["plan", "library"])
+def test_identify_on_the_compiled_path_makes_the_reference_paths_rollouts(open_sky, identify):
+    """Whole rollouts, one `SelectionMemory` each: the same picks, knots and controls as the
+    reference path (the prediction by the domain's TransitionKernel, the errors in the kernel)."""
+    rule = SelectionRule(sticky=True, progress=True, identify=identify)
+    gen = generator(open_sky, rule, sluggish=(0.25, 0.3, 0.35))
+    ref = gen.with_compiled(False)
+    assert gen.policy_path == "compiled" and ref.policy_path == "reference"
+    tasks = [Task(params=np.array([15.0, g]), condition=np.array([m]))
+             for g, m in ((0.3, 1.0), (1.3, 1.6), (0.6, 1.0), (1.0, 1.2), (0.33, 1.6))]
+    for task in tasks:
+        a, b = rollout(open_sky, generator_policy(gen), task, 8), rollout(open_sky, generator_policy(ref), task, 8)
+        np.testing.assert_array_equal(a.selected, b.selected)
+        np.testing.assert_array_equal(a.covered, b.covered)
+        np.testing.assert_allclose(a.controls, b.controls, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a.durations, b.durations, rtol=0, atol=1e-9)
+    one = [rollout(open_sky, generator_policy(gen), t, 8) for t in tasks]
+    for a, b in zip(one, rollout_batch(open_sky, gen, tasks, 8)):  # batched: one memory per instance
+        np.testing.assert_array_equal(a.selected, b.selected)
+        np.testing.assert_array_equal(a.controls, b.controls)
+
+
+def test_the_compiled_transition_is_step_batchs_and_identify_without_one_runs_on_the_reference(open_sky):
+    kernel = open_sky.transition_kernel()
+    rng = np.random.default_rng(4)
+    for dp in (2, 5):
+        x, u, dt = rng.normal(0, 2, 4), rng.normal(0, 1, 1), 0.37
+        params = rng.uniform(0.1, 20.0, (6, dp))
+        out = np.empty((6, 4))
+        kernel(x, u, dt, params, open_sky.n_substeps(dt), out)
+        expected = open_sky.step_batch(np.repeat(x[None], 6, 0), np.repeat(u[None], 6, 0), np.full(6, dt), params,
+                                       open_sky.n_substeps(dt))
+        np.testing.assert_array_equal(out, expected)
+
+    class NoKernel:  # the airplane without its compiled transition
+        def __init__(self, base):
+            self.base = base
+
+        def __getattr__(self, name):
+            if name == "transition_kernel":
+                raise AttributeError(name)
+            return getattr(self.base, name)
+
+    gen = generator(NoKernel(open_sky), IDENTIFY)
+    assert gen.policy_path == "reference" and "TransitionKernel" in gen.path.reason

@@ -112,18 +112,29 @@ def test_default_rule_is_the_papers_and_keeps_the_compiled_path(airplane, small_
 
 
 @pytest.mark.parametrize("learner", ["tvlqr", "rf"])
-def test_stateful_rule_falls_back_to_the_reference_path_identically(airplane, small_trajectories, learner):
+@pytest.mark.parametrize("rule", [SelectionRule(sticky=True, progress=True, knot_query=True),
+                                  SelectionRule(sticky=True, progress=True), SelectionRule(fallback="nearest_knot"),
+                                  SelectionRule(sticky=True, fallback="nearest_knot")])
+def test_stateful_rule_runs_on_the_compiled_path_as_on_the_reference(airplane, small_trajectories, learner, rule):
     spec = {"tvlqr": ControllerSpec("tvlqr", None, True),
             "rf": ControllerSpec("rf", RandomForest(5, bootstrap=False), True)}[learner]
-    rule = SelectionRule(sticky=True, progress=True, knot_query=True)
     gen = airplane_generator(airplane, small_trajectories, spec, rule, condition_weight=3.0)
     ref = gen.with_compiled(False)
+    assert gen.policy_path == "compiled" and ref.policy_path == "reference"
     tasks = airplane.sample_tasks(3, np.random.default_rng(5))
     for task in tasks:
         a, b = rollout(airplane, generator_policy(gen), task, 40), rollout(airplane, generator_policy(ref), task, 40)
         np.testing.assert_array_equal(a.selected, b.selected)
-        np.testing.assert_array_equal(a.controls, b.controls)
+        np.testing.assert_array_equal(a.covered, b.covered)
+        # the feedback's sum in another order than numpy's matrix product: the last bit may differ
+        np.testing.assert_allclose(a.controls, b.controls, rtol=0, atol=1e-9)
         assert a.outcome == b.outcome
+    # a start on a given plan (a start rating's `act_on`), then the rule, committed or not
+    for start, commit in ((2, True), (4, False)):
+        a = rollout(airplane, generator_policy(gen, start=start, commit=commit), tasks[0], 40)
+        b = rollout(airplane, generator_policy(ref, start=start, commit=commit), tasks[0], 40)
+        np.testing.assert_array_equal(a.selected, b.selected)
+        np.testing.assert_allclose(a.controls, b.controls, rtol=0, atol=1e-9)
 
 
 def test_selection_state_is_reset_per_rollout_and_batches_equal_one_by_one(airplane, small_trajectories):

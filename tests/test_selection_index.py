@@ -253,7 +253,7 @@ def test_stateful_rules_with_the_index_roll_out_as_the_reference(airplane, small
     monkeypatch.setattr(compiled, "INDEX_MIN_CONTROLLERS", 20)
     spec = ControllerSpec("rf", RandomForest(3, bootstrap=False), True)
     gen = airplane_library(airplane, small_trajectories, copies=3, spec=spec, rule=rule)
-    assert gen.policy_path == "row_kernels" and gen.path.selection_method == "indexed"
+    assert gen.policy_path == "compiled" and gen.path.selection_method == "indexed"
     ref = gen.with_compiled(False)
     tasks = airplane.sample_tasks(3, np.random.default_rng(7))
     for task in tasks:

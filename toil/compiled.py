@@ -129,6 +129,12 @@ class RuleFlags(NamedTuple):
     nearest_fallback: int
 
 
+def rule_flags(rule) -> np.ndarray:
+    """A `SelectionRule`'s switches as the kernels read them: `RuleFlags` as an int64 vector."""
+    return np.array(RuleFlags(sticky=int(rule.sticky), progress=int(rule.progress), knot_query=int(rule.knot_query),
+                              nearest_fallback=int(rule.fallback == "nearest_knot")), np.int64)
+
+
 # field indices the kernels read by name (numba folds module-level ints into constants)
 FEAT, DATA, SIZES, KIND, N_NEIGHBORS, GAMMA, GRAM, THRESHOLDS, COND_COLS, COND_BOX = (
     SelectionTables._fields.index(f) for f in SelectionTables._fields)
@@ -1105,9 +1111,7 @@ class RowKernels:
         self.box = (np.ascontiguousarray(domain.control_box(), dtype=float)
                     if isinstance(domain, ControlBox) and no_feedback and self.regressor_kind else np.zeros((2, 0)))
         self.clips = self.box.shape[1] > 0
-        self.flags = np.array(RuleFlags(sticky=int(rule.sticky), progress=int(rule.progress),
-                                        knot_query=int(rule.knot_query),
-                                        nearest_fallback=int(rule.fallback == "nearest_knot")), np.int64)
+        self.flags = rule_flags(rule)
 
     selection_method = property(lambda self: "brute_force" if self.index is None else "indexed")
 

@@ -277,6 +277,18 @@ class FeatureRowKernel(Protocol):
 
 
 @runtime_checkable
+class TransitionKernel(Protocol):
+    """`transition_kernel()` -> None (not for this configuration) or a compiled (numba, `cache=True`)
+    f(x (dx,), u (du,), dt, params (n, dp), n_substeps, out (n, dx)) writing into out[i] the
+    state `step_batch` predicts from x under params[i] (row i of `step_batch(x repeated, u
+    repeated, dt, params, n_substeps)`, the same floats): `detector.identify` on the compiled
+    path (toil/compiled_rules.py checks it on probes first)."""
+
+    def transition_kernel(self):
+        """The compiled one-step prediction under many parameter rows, or None."""
+
+
+@runtime_checkable
 class NamedStates(Protocol):
     """`state_names`: dx distinct names of the state's columns (recordings and plots label with them)."""
 

@@ -7,10 +7,13 @@
   in one call) and evaluates the feed-forward; feedback and clip in numpy unless the kernel
   clips (`ControlBox`, no feedback).
 - `CompiledPath` ("compiled"): the whole step in one numba call (`toil.compiled.CompiledPolicy`),
-  for a domain with the `HotPath` capability and the paper's stateless rule.
+  for a domain with the `HotPath` capability: the paper's rule, and with a rollout's memory the
+  stateful rule (`toil.compiled_rules`; `identify` where the domain also has the
+  `TransitionKernel` capability, the prediction one call before), checked on whole probe
+  rollouts (`check_compiled_rule`).
 
 `choose_policy_path` tries them fastest first and keeps the first that matches the reference on
-probe states (`check_compiled_policy`, `check_row_kernels`); a mismatch is a warning and the
+probe states (`check_compiled_policy`, `check_compiled_rule`, `check_row_kernels`); a mismatch is a warning and the
 next path. The compiled paths select by brute force or, for a large library (from
 `toil.selection_index.INDEX_MIN_CONTROLLERS` controllers), through the selection index
 (`selection_method`: "brute_force" / "indexed"); an indexed path is also checked to make
@@ -26,7 +29,9 @@ import logging
 
 import numpy as np
 
-from toil.compiled import CompiledPolicy, NotCompilable, RowKernels, find_hot_path_spec
+from toil.compiled import CompiledPolicy, NotCompilable, RowKernels, _direct, _plain, find_hot_path_spec, rule_flags
+from toil.compiled_rules import LIBRARY, PLAN, act_at, act_identify, act_rule, nearest_knot_of
+from toil.domain import TransitionKernel
 from toil.selection import BatchSelection, ReferenceSelection, Selection, SelectionMemory
 from toil.streams import FixedStream, fixed_rng
 
@@ -151,34 +156,99 @@ class RowKernelPath(ReferencePath):
 
 
 class CompiledPath(ReferencePath):
-    """The whole step in one numba call (`toil.compiled.CompiledPolicy`); the paper's rule."""
+    """The whole step in one numba call (`toil.compiled.CompiledPolicy`): the paper's rule, and
+    with a rollout's memory the stateful rule (`toil.compiled_rules`; `identify` with the
+    domain's compiled `transition`, one call more for the prediction)."""
 
     name = "compiled"
 
-    def __init__(self, controller_set, rule, policy: CompiledPolicy):
+    def __init__(self, controller_set, rule, policy: CompiledPolicy, transition=None):
         super().__init__(controller_set, rule)
         self.policy = policy
         self.selection_method = policy.selection_method
+        self.transition = transition  # the domain's TransitionKernel function, for identify
+        self._dx, self._du = policy.control.states.shape[2], policy._du
+        if rule.stateful:
+            self._flags = rule_flags(rule)
+            x, c, u = np.zeros(self._dx), np.zeros(policy.cond_dim), np.zeros(self._du)
+            step = policy._step
+            # compiled specializations called without the dispatcher's type checks (`_direct`)
+            self._rule = _direct(act_rule, x, c, step, self._flags, 0, 0, u)
+            self._at = _direct(act_at, x, c, step, self._flags, 0, 0, u)
+            if rule.identify != "none":
+                self._mode = PLAN if rule.identify == "plan" else LIBRARY
+                self._plan_ids = self.selection.plan_ids()
+                self._no_prediction = np.zeros((0, self._dx))
+                self._identify = _direct(act_identify, x, c, step, self._flags, 0, 0, 0, np.zeros(1, np.int64),
+                                         np.zeros(1), self._plan_ids, self._no_prediction, np.ones(self._dx), u)
 
     def select(self, row, with_scores: bool = False, memory=None) -> Selection:
-        if with_scores:
-            return self.selection.select(row, True, memory)
+        if with_scores or self._stateful(memory):  # `select` never updates the memory: the reference's
+            return self.selection.select(row, with_scores, memory)
         k, covered, knot = self.policy.select_row(np.asarray(row, float))
         return Selection(k, covered, knot, None)
 
     def act(self, state, condition, with_scores: bool = False, memory=None):
         if with_scores:
             return self._act_rows(state, condition, True, memory, None)
+        if self._stateful(memory):
+            return self._act_stateful(state, condition, memory)
         u, dt, k, covered, knot = self.policy.act(state, condition)  # it makes them plain float vectors
         return u, dt, _new_tuple(Selection, (k, covered, knot, None))
 
+    def _act_stateful(self, state, condition, memory):
+        x, c, u = _plain(state), _plain(condition), np.empty(self._du)
+        identifies = self.rule.identify != "none"
+        if identifies and memory.plan is not None:
+            dt, k, covered, knot = self._identify(x, c, self.policy._step, self._flags, self._mode, memory.index,
+                                                  memory.knot, memory.plan, memory.errors, self._plan_ids,
+                                                  self._predicted(memory), memory.scale, u)
+        else:  # the rule itself (identify: its first step, before a plan is committed to)
+            dt, k, covered, knot = self._rule(x, c, self.policy._step, self._flags, memory.index, memory.knot, u)
+        selection = _new_tuple(Selection, (k, covered, knot, None))
+        if identifies:  # this step's transition, scored against the next state
+            self.selection.remember(memory, selection, x, u, dt)
+        memory.index, memory.knot = k, knot
+        return u, dt, selection
+
+    def _predicted(self, memory) -> np.ndarray:
+        """The states the committed plan's members predict for the pending transition (no rows
+        when none is pending); the transition is then scored."""
+        if memory.pending is None:
+            return self._no_prediction
+        x, u, dt = memory.pending
+        memory.pending = None
+        out = np.empty((len(memory.params), self._dx))
+        self.transition(x, u, dt, memory.params, self.cset.domain.n_substeps(dt), out)
+        return out
+
+    def act_on(self, index: int, state, condition, memory, with_scores: bool = False, knot: int | None = None):
+        if with_scores:
+            return super().act_on(index, state, condition, memory, True, knot)
+        x, c, u = _plain(state), _plain(condition), np.empty(self._du)
+        index = int(index)
+        if knot is None:
+            knot = 0 if self.rule.progress else nearest_knot_of(x, c, self.policy._step, index)
+        dt, covered = self._at(x, c, self.policy._step, self._flags, index, int(knot), u)
+        selection = Selection(index, bool(covered), int(knot), None)
+        memory.commit(selection)
+        return u, dt, selection
+
     def act_batch(self, X, C, memories=None):
+        if memories is not None and self.rule.stateful:
+            return super().act_batch(X, C, memories)
         U, DT, index, covered, knots = self.policy.act_batch(X, C)
         return U, DT, BatchSelection(index, covered, knots)
 
     def warm(self):
         c = self.cset.controllers[0].trajectory
-        self.policy.act(np.asarray(c.states[0], float), np.asarray(c.condition, float))
+        x, cond = np.asarray(c.states[0], float), np.asarray(c.condition, float)
+        self.policy.act(x, cond)
+        if self.rule.stateful:
+            memory = SelectionMemory()
+            for _ in range(2):  # the rule's first step and, with identify, a committed one
+                self.act(x, cond, memory=memory)
+            self.act_on(0, x, cond, memory)
 
 
 def choose_policy_path(controller_set, rule, compiled: bool = True) -> ReferencePath:
@@ -188,26 +258,33 @@ def choose_policy_path(controller_set, rule, compiled: bool = True) -> Reference
         return ReferencePath(controller_set, rule, "compiled=False")
     if not controller_set.controllers:
         return ReferencePath(controller_set, rule, "no controllers")
-    if rule.identify != "none":  # simulates each plan member's prediction: no compiled form
-        return ReferencePath(controller_set, rule, f"identify={rule.identify} runs on the reference path")
+    domain = controller_set.domain
+    spec = find_hot_path_spec(domain)
+    transition = domain.transition_kernel() if isinstance(domain, TransitionKernel) else None
+    if rule.identify != "none" and (spec is None or transition is None):
+        # the row kernels have no identify: without the full compiled path it is the reference's
+        missing = "HotPathSpec" if spec is None else "compiled transition (TransitionKernel)"
+        return ReferencePath(controller_set, rule, f"identify={rule.identify} needs the domain's {missing}")
     reasons = []
-    spec = find_hot_path_spec(controller_set.domain)
     if spec is None:
         reasons.append("the domain has no HotPathSpec")
-    elif rule.stateful:
-        reasons.append("the selection rule is stateful")
     else:
         try:
             policy = _checked_index(_kernel_classes(controller_set)[0](controller_set, spec), rule)
             problem = check_compiled_policy(controller_set, rule, policy, spec)
+            path = CompiledPath(controller_set, rule, policy, transition) if not problem else None
+            if path is not None and rule.stateful:
+                problem = check_compiled_rule(controller_set, rule, path)
         except NotCompilable as exc:
-            policy, problem = None, None
+            path, problem = None, None
             reasons.append(str(exc))
         if problem:
             log.warning("compiled hot path disagrees with the reference (%s); not using it", problem)
             reasons.append(f"compiled path disagrees: {problem}")
-        elif policy is not None:
-            return CompiledPath(controller_set, rule, policy)
+            if rule.identify != "none":
+                return ReferencePath(controller_set, rule, "; ".join(reasons))
+        elif path is not None:
+            return path
     try:
         kernels = _checked_index(_kernel_classes(controller_set)[1](controller_set, rule), rule)
         problem = check_row_kernels(controller_set, rule, kernels)
@@ -322,6 +399,49 @@ def check_compiled_policy(controller_set, rule, policy, spec, n_probes: int = 16
             return f"probe {p}: selection {(k, covered, knot)} vs {tuple(sel_ref[:3])}"
         if not (np.allclose(u, u_ref, rtol=0, atol=1e-9) and abs(dt - dt_ref) <= 1e-9):
             return f"probe {p}: control {u, dt} vs {u_ref, dt_ref}"
+    return None
+
+
+def check_compiled_rule(controller_set, rule, path, n_rollouts: int = 6, n_steps: int = 8) -> str | None:
+    """Compare a `CompiledPath`'s stateful steps with the reference path's over probe rollouts,
+    each with its own `SelectionMemory`: from a controller's knot state (perturbed), under a
+    condition near its own, simulated by the domain's `step_batch` under another controller's
+    parameters; every other rollout starts with `act_on` (a start rating's choice). The
+    selection (controller, covered, knot), the control to 1e-9 and, with identify, the
+    domain's compiled transition and the prediction errors. A description of the first mismatch."""
+    domain, rng = controller_set.domain, np.random.default_rng(2468)
+    controllers = controller_set.controllers
+    reference = ReferencePath(controller_set, rule)
+    K = len(controllers)
+    for r in range(n_rollouts):
+        t = controllers[int(rng.integers(K))].trajectory
+        x = np.asarray(t.states[int(rng.integers(t.n_knots))], float) + rng.normal(0.0, 0.05, t.states.shape[1])
+        cond = np.asarray(t.condition, float) + rng.normal(0.0, 0.05, len(np.atleast_1d(t.condition)))
+        params = np.asarray(controllers[int(rng.integers(K))].trajectory.params, float)
+        mem, mem_ref = SelectionMemory(), SelectionMemory()
+        for step in range(n_steps):
+            if step == 0 and r % 2:
+                k = int(rng.integers(K))
+                got, ref = path.act_on(k, x, cond, mem), reference.act_on(k, x, cond, mem_ref)
+            else:
+                got, ref = path.act(x, cond, memory=mem), reference.act(x, cond, memory=mem_ref)
+            if tuple(got[2][:3]) != tuple(ref[2][:3]):
+                return f"probe rollout {r} step {step}: selection {tuple(got[2][:3])} vs {tuple(ref[2][:3])}"
+            if not (np.allclose(got[0], ref[0], rtol=0, atol=1e-9) and abs(got[1] - ref[1]) <= 1e-9):
+                return f"probe rollout {r} step {step}: control {got[0], got[1]} vs {ref[0], ref[1]}"
+            if rule.identify != "none" and mem_ref.errors is not None:
+                if not np.allclose(mem.errors, mem_ref.errors, rtol=1e-9, atol=1e-12):
+                    return f"probe rollout {r} step {step}: prediction errors differ"
+                n = len(mem_ref.params)
+                predicted = np.empty((n, len(x)))
+                n_sub = domain.n_substeps(float(ref[1]))
+                path.transition(x, np.asarray(ref[0], float), float(ref[1]), mem_ref.params, n_sub, predicted)
+                expected = domain.step_batch(np.repeat(x[None], n, 0), np.repeat(np.asarray(ref[0], float)[None], n, 0),
+                                             np.full(n, float(ref[1])), mem_ref.params, n_sub)
+                if not np.allclose(predicted, expected, rtol=1e-12, atol=1e-12):
+                    return f"probe rollout {r} step {step}: the domain's compiled transition differs from step_batch"
+            x = np.asarray(domain.step_batch(x[None], np.asarray(ref[0], float)[None], np.array([float(ref[1])]),
+                                             params[None], domain.n_substeps(float(ref[1]))), float)[0]
     return None
 
 

@@ -132,6 +132,8 @@ class ReferenceSelection:
         self.cset, self.rule = controller_set, rule
         self._pad, self._pad_for = None, None
         self._plan_index, self._plans_for = [], -1  # identify: each controller's plan members
+        self._plan_ids = None
+        self._records, self._records_for = {}, -1  # identify: (params, scale) per committed plan
 
     def select(self, row, with_scores: bool = False, memory=None) -> Selection:
         """The rule's pick for one feature row; `memory` is read, never updated."""
@@ -224,8 +226,28 @@ class ReferenceSelection:
                 self._plan_index.append(groups.setdefault(key, []))
                 groups[key].append(i)
             self._plan_index = [np.array(g, np.int64) for g in self._plan_index]
+            self._plan_ids = np.array([int(g[0]) for g in self._plan_index], np.int64)
             self._plans_for = self.cset.version
         return self._plan_index[k]
+
+    def plan_ids(self) -> np.ndarray:
+        """(K,) int64: each controller's plan, named by its plan's first controller."""
+        self.plan_of(0)
+        return self._plan_ids
+
+    def plan_record(self, members) -> tuple[np.ndarray, np.ndarray]:
+        """(params (n, dp), state scale (dx,)) of a committed plan's members: their parameters
+        stacked, and the spread of their knot states (1 where a column does not vary), which
+        divides each prediction error; made once per plan, not per rollout."""
+        if self._records_for != self.cset.version:
+            self._records, self._records_for = {}, self.cset.version
+        key = members.tobytes()
+        if key not in self._records:
+            controllers = self.cset.controllers
+            spread = np.concatenate([controllers[k].trajectory.states for k in members]).std(axis=0)
+            params = np.stack([np.asarray(controllers[k].trajectory.params, float) for k in members])
+            self._records[key] = (params, np.where(spread > 1e-9, spread, 1.0))
+        return self._records[key]
 
     def _select_in_plan(self, row, with_scores, memory) -> Selection:
         members, errors = memory.plan, memory.errors
@@ -288,11 +310,6 @@ class ReferenceSelection:
         if memory.plan is None:
             members = self.plan_of(int(selection.index)) if self.rule.identify == "plan" else \
                 np.arange(len(self.cset.controllers))
-            states = np.concatenate([self.cset.controllers[k].trajectory.states for k in members])
-            spread = states.std(axis=0)
             memory.plan, memory.errors = members, np.zeros(len(members))
-            # the members' parameters, stacked once per rollout rather than at every step
-            memory.params = np.stack([np.asarray(self.cset.controllers[k].trajectory.params, float)
-                                      for k in members])
-            memory.scale = np.where(spread > 1e-9, spread, 1.0)
+            memory.params, memory.scale = self.plan_record(members)
         memory.pending = Transition(np.array(state, float), np.array(control, float), float(duration))

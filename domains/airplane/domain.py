@@ -271,6 +271,13 @@ class AirplaneDomain(AirplaneDisturbances):
 
         return hot_path_spec(self)
 
+    def transition_kernel(self):
+        """One-step predictions under many parameter rows, compiled (`TransitionKernel`, for
+        `detector.identify`; domains/airplane/transition_kernel.py)."""
+        from domains.airplane.transition_kernel import predict_states
+
+        return predict_states
+
     # -- drawing (recordings and plots: the Draws2D capability) ---------------------------
     def world_2d(self) -> dict:
         """Obstacles and the goal as disks, the start as a point, in the plane's metres."""
