@@ -333,6 +333,24 @@ def check_FeatureRowKernel(domain):
         np.testing.assert_allclose(kernel(x, t.condition, mean, scale), (f - mean) / scale, rtol=1e-12, atol=1e-12)
 
 
+def check_TransitionKernel(domain):
+    kernel = domain.transition_kernel()
+    assert kernel is None or callable(kernel)
+    if kernel is None:
+        return
+    rng = np.random.default_rng(9)
+    tasks = domain.sample_tasks(4, rng)
+    params = np.stack([np.asarray(t.params, float) for t in tasks])
+    x = domain.x0 + 1e-2 * rng.normal(size=domain.state_dim)
+    for dt in (0.05, 0.4):
+        u = rng.normal(0.0, 0.3, domain.control_dim)
+        out = np.empty((len(params), domain.state_dim))
+        kernel(x, u, dt, params, domain.n_substeps(dt), out)
+        expected = domain.step_batch(np.repeat(x[None], len(params), 0), np.repeat(u[None], len(params), 0),
+                                     np.full(len(params), dt), params, domain.n_substeps(dt))
+        np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-12)
+
+
 def check_NamedStates(domain):
     names = tuple(domain.state_names)
     assert len(names) == domain.state_dim and len(set(names)) == len(names)

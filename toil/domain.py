@@ -413,7 +413,8 @@ class RestartRegistration(Protocol):
 
 
 DOMAIN_CAPABILITIES = (PartiallyObservableDomain, JudgesPlans, BatchedStep, HotPath, FeedbackLaw,
-                       SelectionDefaults, BandwidthCandidates, ControlBox, FeatureRowKernel, NamedStates,
+                       SelectionDefaults, BandwidthCandidates, ControlBox, FeatureRowKernel, TransitionKernel,
+                       NamedStates,
                        Draws2D, Draws3D, RunTimeDisturbances, StartRegistration, RestartRegistration)
 
 

@@ -261,16 +261,22 @@ def choose_policy_path(controller_set, rule, compiled: bool = True) -> Reference
     domain = controller_set.domain
     spec = find_hot_path_spec(domain)
     transition = domain.transition_kernel() if isinstance(domain, TransitionKernel) else None
-    if rule.identify != "none" and (spec is None or transition is None):
+    full_step = _kernel_classes(controller_set)[0]
+    # the stateful rules' kernels (toil/compiled_rules.py) run over `CompiledPolicy`'s tables
+    stateful_kernels = full_step is CompiledPolicy
+    if rule.identify != "none" and (spec is None or transition is None or not stateful_kernels):
         # the row kernels have no identify: without the full compiled path it is the reference's
-        missing = "HotPathSpec" if spec is None else "compiled transition (TransitionKernel)"
-        return ReferencePath(controller_set, rule, f"identify={rule.identify} needs the domain's {missing}")
+        missing = ("the domain's HotPathSpec" if spec is None else "the domain's compiled transition "
+                   "(TransitionKernel)" if transition is None else f"a {controller_set.selector.kind} stateful step")
+        return ReferencePath(controller_set, rule, f"identify={rule.identify} needs {missing}")
     reasons = []
     if spec is None:
         reasons.append("the domain has no HotPathSpec")
+    elif rule.stateful and not stateful_kernels:
+        reasons.append(f"the selection rule is stateful (no {controller_set.selector.kind} stateful step)")
     else:
         try:
-            policy = _checked_index(_kernel_classes(controller_set)[0](controller_set, spec), rule)
+            policy = _checked_index(full_step(controller_set, spec), rule)
             problem = check_compiled_policy(controller_set, rule, policy, spec)
             path = CompiledPath(controller_set, rule, policy, transition) if not problem else None
             if path is not None and rule.stateful:
@@ -409,7 +415,7 @@ def check_compiled_rule(controller_set, rule, path, n_rollouts: int = 6, n_steps
     parameters; every other rollout starts with `act_on` (a start rating's choice). The
     selection (controller, covered, knot), the control to 1e-9 and, with identify, the
     domain's compiled transition and the prediction errors. A description of the first mismatch."""
-    domain, rng = controller_set.domain, np.random.default_rng(2468)
+    domain, rng = controller_set.domain, fixed_rng(FixedStream.PROBE_ROLLOUTS)
     controllers = controller_set.controllers
     reference = ReferencePath(controller_set, rule)
     K = len(controllers)

@@ -44,6 +44,7 @@ class FixedStream(IntEnum):
     QUALITY_SUBSAMPLE = 3   # scripts/coverage_quality.py's subsample of visited states (its diagnostics)
     PROBE_STATES = 12345    # probe states a fast policy path is verified on against the reference
     INDEX_PROBE = 54321     # probe rows an indexed selection is verified on against brute force
+    PROBE_ROLLOUTS = 2468   # probe rollouts a compiled stateful rule is verified on against the reference
 
 
 def rng(seed: int, stream: Stream, *index: int) -> np.random.Generator:
