@@ -70,6 +70,26 @@ import numpy as np
 import yaml
 
 SUPPORTED = ("airplane", "manip", "quadrotor", "mjcf")
+TICK_S = 5.0  # a replay longer than this says how far it is, on stderr (no phase silent over 10 s)
+
+
+class Ticker:
+    """`replayed 3/20 rollouts, 0.41/s, ETA 41 s` on stderr at most every TICK_S seconds."""
+
+    def __init__(self, run_dir: Path, total: int):
+        import time
+
+        self.run_dir, self.total, self.clock = run_dir, total, time.monotonic
+        self.started = self.last = self.clock()
+
+    def tick(self, done: int):
+        now = self.clock()
+        if now - self.last < TICK_S or done >= self.total:
+            return
+        self.last = now
+        rate = done / (now - self.started)
+        eta = f", ETA {(self.total - done) / rate:.0f} s" if rate > 0 else ""
+        print(f"{self.run_dir}: replayed {done}/{self.total} rollouts, {rate:.2f}/s{eta}", file=sys.stderr, flush=True)
 
 
 # -- airplane ------------------------------------------------------------------------------------
@@ -84,7 +104,9 @@ def judge(run_dir: Path, sample_dt: float = 0.005):
     verdicts, knot_errors = [], []
     n, H = data["controls"].shape[:2]
     shocks = data["shocks"] if "shocks" in data.files else np.zeros((n, H, 3))  # [w_x, w_y, e] per step
+    ticker = Ticker(run_dir, len(data["success"]))
     for i in range(len(data["success"])):
+        ticker.tick(i)
         v = float(data["speed"][i])
         gain = float(data["gain"][i]) if "gain" in data.files else gain_cfg
         steady = [float(data[k][i]) if k in data.files else 0.0 for k in ("wind_x", "wind_y")]
@@ -330,7 +352,9 @@ def check_manip(run_dir: Path, cfg: dict) -> int:
     stored_outcome = data["outcome"].astype(str) if "outcome" in data.files else np.where(stored_ok, "goal", "?")
     mine, gaps, problems = [], [], []
     shocks = data["shocks"] if "shocks" in data.files else None
+    ticker = Ticker(run_dir, n)
     for i in range(n):
+        ticker.tick(i)
         n_steps = int(data["n_steps"][i])
         own = None if shocks is None else shocks[i]
         if own is not None and n_steps and not np.all(own[:n_steps, -2:] == own[0, -2:]):
@@ -460,7 +484,9 @@ def check_quadrotor(run_dir: Path, cfg: dict) -> int:
     stored_outcome = data["outcome"].astype(str)
     params = np.column_stack([data["mass"], data["inertia"], data["wind"]])
     mine, gaps, exact_gaps, problems = [], [], [], []
+    ticker = Ticker(run_dir, n)
     for i in range(n):
+        ticker.tick(i)
         n_steps = int(data["n_steps"][i])
         outcome, knots, exact = checker.replay(params[i], data["states"][i, 0], data["controls"][i],
                                                data["durations"][i], n_steps)
@@ -687,14 +713,19 @@ def main(argv):
     run_dir = Path(argv[0])
     sample_dt = float(argv[1].split("=", 1)[1]) if len(argv) > 1 else 0.005
     domain = run_domain(run_dir)
-    if domain == "airplane":
-        return check_airplane(run_dir, sample_dt)
-    if domain == "manip":
-        return check_manip(run_dir, run_config(run_dir))
-    if domain == "quadrotor":
-        return check_quadrotor(run_dir, run_config(run_dir))
-    if domain == "mjcf":
-        return check_mjcf(run_dir, run_config(run_dir))
+    checks = {"airplane": lambda: check_airplane(run_dir, sample_dt),
+              "manip": lambda: check_manip(run_dir, run_config(run_dir)),
+              "quadrotor": lambda: check_quadrotor(run_dir, run_config(run_dir)),
+              "mjcf": lambda: check_mjcf(run_dir, run_config(run_dir))}
+    if domain in checks:
+        import zipfile
+
+        try:
+            return checks[domain]()
+        except (zipfile.BadZipFile, OSError, EOFError, KeyError, ValueError) as exc:  # a damaged or cut file
+            print(f"error: {run_dir / 'rollouts.npz'}: unreadable or incomplete ({type(exc).__name__}: "
+                  f"{' '.join(str(exc).split())})", file=sys.stderr)
+            return 2
     print(f"{run_dir}: domain {domain!r} is not served by this checker (it serves: {', '.join(SUPPORTED)})",
           file=sys.stderr)
     return 2

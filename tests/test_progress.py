@@ -96,3 +96,16 @@ def test_bad_mode_and_total_are_one_line_errors(monkeypatch):
 def test_durations_read_well():
     assert (format_duration(12.4), format_duration(185), format_duration(3725)) == ("12 s", "3 min 05 s",
                                                                                      "1 h 02 min")
+
+
+def test_a_long_item_is_not_silent(caplog):
+    """One item that takes longer than every_s: the line again, with the item it is on (real clock)."""
+    import time
+
+    with caplog.at_level(logging.INFO, logger="toil.progress"):
+        with Progress("coverage pass 1", total=3, every_s=0.2, mode="plain") as bar:
+            bar.advance()
+            time.sleep(0.9)
+            bar.advance(2)
+    waiting = [line for line in lines(caplog) if line.endswith("on item 2")]
+    assert len(waiting) >= 2 and all("ETA" in line for line in waiting)

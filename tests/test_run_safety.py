@@ -114,6 +114,27 @@ def test_ctrl_c_to_the_process_group_with_worker_processes_ends_them_all(tmp_pat
     assert not left, "worker processes outlived the stopped run"
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_ray_backed_run_stops_on_sigint_and_sigterm_within_10_s(tmp_path, signum):
+    """A local Ray (loopback only), two actors, the second call stalls: the same exit code, one
+    line and resume hint as the serial and process backends."""
+    pytest.importorskip("ray")
+    run = tmp_path / "run"
+    proc = start(f"hydra.run.dir={run}", *TINY, STALL, "parallel=ray", "parallel.n_workers=2",
+                 env=env(stall_s=60, stall_from=1))
+    wait_for(run / "oracle" / "0000.npz", proc, timeout=300)
+    time.sleep(0.5)
+    sent = time.time()
+    proc.send_signal(signum)
+    err = proc.communicate(timeout=60)[1]
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert proc.returncode == 128 + signum and time.time() - sent < 10, err[-3000:]
+    assert lines[-1].startswith(f"interrupted ({signal.Signals(signum).name}) after") and f"resume={run}" in lines[-1]
+    assert not (run / "oracle" / "failures.jsonl").exists()
+    assert not (run / ".run.lock").exists()
+
+
 def _has_mark(proc_dir: Path, mark: str) -> bool:
     try:
         return mark.encode() in (proc_dir / "environ").read_bytes()
@@ -247,6 +268,24 @@ def test_the_lock_goes_with_its_process_however_it_ends(tmp_path):
         assert runlock.acquire(tmp_path) is lock  # the holder may claim again
     finally:
         lock.release()
+
+
+def test_the_lock_file_is_removed_when_its_run_ends_and_a_waiter_never_shares_it(tmp_path):
+    """Removed at exit (and on release); a process that opened the old file before the removal
+    locks the new one (filelock checks the inode), so one holder at a time."""
+    script = ("import sys; sys.path.insert(0, sys.argv[1])\n"
+              "from toil import runlock\n"
+              "runlock.acquire(sys.argv[2]); print('held', flush=True)\n")
+    out = subprocess.run([sys.executable, "-c", script, str(ROOT), str(tmp_path)], capture_output=True, text=True)
+    assert out.stdout.strip() == "held" and not (tmp_path / runlock.LOCK_NAME).exists()
+    first = runlock.acquire(tmp_path)
+    first.release()
+    assert not (tmp_path / runlock.LOCK_NAME).exists()
+    second = runlock.acquire(tmp_path)
+    try:
+        assert (tmp_path / runlock.LOCK_NAME).exists()
+    finally:
+        second.release()
 
 
 def test_a_new_run_into_a_directory_holding_a_run_is_refused_unless_resumed(tmp_path):

@@ -155,3 +155,14 @@ def test_a_declared_plugin_is_trusted(monkeypatch):
     with pytest.raises(UntrustedConfig):  # a prefix of the name is not the module
         check_targets(OmegaConf.create({"domain": {"_target_": "my_robotics.Evil"}}), "x.yaml")
 
+
+
+def test_check_rollouts_on_a_damaged_rollouts_file_is_one_line(tmp_path):
+    run = tmp_path / "run"
+    (run / ".hydra").mkdir(parents=True)
+    (run / ".hydra" / "config.yaml").write_text(yaml.safe_dump(composed()))
+    (run / "rollouts.npz").write_bytes(b"PK\x03\x04 cut short")
+    out = check(run)
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert out.returncode == 2 and len(lines) == 1, out.stderr[-2000:]
+    assert "rollouts.npz: unreadable or incomplete" in lines[0]

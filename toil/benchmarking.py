@@ -11,6 +11,7 @@ trajectory.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import time
@@ -77,13 +78,24 @@ def run_variant(cfg, sub: Path, name: str, reuse_from=()) -> dict:
     from toil.oracle_store import ResumeError
     from toil.progress import emit
 
-    sub.mkdir(parents=True, exist_ok=True)
-    (sub / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+    from toil.oracle_store import atomic_write_bytes
+
+    try:
+        kept = finished_row(cfg, sub, name)
+    except ConfigError as exc:
+        fail(str(exc))
+    if kept is not None:
+        emit(f"{name}: finished before the resume, kept from {sub / 'metrics.json'} (not solved again)")
+        return kept
+    atomic_write_bytes(sub / "config.yaml", OmegaConf.to_yaml(cfg).encode())
     ctx = prepare(cfg, sub, reuse_from=reuse_from)
     emit(f"{name}: started ({cfg.algo.name}, n_train={cfg.n_train}, n_test={cfg.n_test})")
     t0 = time.perf_counter()
+    from toil.solver_chatter import captured_solver_chatter
+
     try:
-        rollouts, metrics, _ = run_algorithm(ctx)
+        with captured_solver_chatter():  # CasADi's warning lines into the run's log, not the terminal
+            rollouts, metrics, _ = run_algorithm(ctx)
     except (ResumeError, ConfigError) as exc:  # as train.py: an algorithm's own keys, checked before its first call
         fail(str(exc))
     finally:
@@ -109,6 +121,33 @@ def run_variant(cfg, sub: Path, name: str, reuse_from=()) -> dict:
     save_rollouts(sub / "rollouts.npz", ctx.domain, rollouts, cfg.setting.name)
     save_json(sub / "metrics.json", metrics)
     return metrics
+
+
+def _row_config(cfg) -> dict:
+    """A row's config as it decides the row's results: resolved, without `resume`."""
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    plain.pop("resume", None)
+    return plain
+
+
+def finished_row(cfg, sub: Path, name: str) -> dict | None:
+    """On `resume=`: the row that already finished in `sub` (its metrics.json), kept as it is,
+    if it was run with this same config; None if it has not finished (it is then run, its saved
+    oracle calls replayed). A row finished with another config is a ConfigError."""
+    import json
+
+    if OmegaConf.select(cfg, "resume", default=None) is None:
+        return None
+    metrics, config = sub / "metrics.json", sub / "config.yaml"
+    if not (metrics.is_file() and config.is_file()):
+        return None
+    if _row_config(OmegaConf.load(config)) != _row_config(cfg):
+        raise ConfigError("resume", str(cfg.resume), f"row {name} in {sub} was run with another configuration; "
+                                                      "resume continues a run with its own")
+    try:
+        return json.loads(metrics.read_text())
+    except ValueError:  # cut by a kill while it was written (it is written atomically: not expected)
+        return None
 
 
 def add_paired_statistics(rows: list[dict], reference: str = "toil") -> list[dict]:
@@ -176,7 +215,8 @@ def comparison_main(main: Callable[[], None], default_run_dir: str, algo_overrid
     from toil.errors import fail
     from toil.interrupt import stop_cleanly
 
-    argv = sys.argv[1:]
+    script = Path(sys.argv[0]).name
+    argv, resume_dir, recorded = resumed_argv(sys.argv[1:], script)
     rest = argv
     if take_options is not None:
         try:
@@ -185,11 +225,56 @@ def comparison_main(main: Callable[[], None], default_run_dir: str, algo_overrid
             fail(str(exc))
     hydra_args, algos, _ = script_argv(rest, default_run_dir)
     algo_overrides.extend(algos)
-    command_args.extend(a for a in argv if not a.startswith("hydra.run.dir=${"))
+    command_args.extend(a for a in recorded if not a.startswith("hydra.run.dir=${"))
     sys.argv[1:] = hydra_args
-    with stop_cleanly():
-        sys.argv[1:] = claim_run_dir(sys.argv[1:], check_overrides(sys.argv[1:]))
-        main()
+    from toil.interrupt import resume_command
+    from toil.io_faults import exit_on_io_fault
+
+    with stop_cleanly() as stop:
+        run_dir = check_overrides(sys.argv[1:])
+        sys.argv[1:] = claim_run_dir(sys.argv[1:], run_dir)
+        hint = resume_command(f"scripts/{script}", run_dir) if run_dir else None
+        stop.resume_hint = hint
+        if run_dir and resume_dir is None:  # what `resume=DIR` replays
+            from toil.oracle_store import atomic_write_bytes
+
+            with exit_on_io_fault(run_dir):
+                atomic_write_bytes(Path(run_dir) / COMMAND_FILE, (json.dumps(argv, indent=1) + "\n").encode())
+        os.environ["HYDRA_FULL_ERROR"] = "1"  # an I/O fault reaches the handler below, not Hydra's traceback
+        with exit_on_io_fault(run_dir, hint):
+            main()
+
+
+COMMAND_FILE = "command.json"  # a comparison run's own arguments, replayed by resume=DIR
+
+
+def resumed_argv(argv: list[str], script: str) -> tuple[list[str], Path | None, list[str]]:
+    """`resume=DIR` -> (that run's saved arguments with resume=DIR and its directory, DIR, the
+    saved arguments: the command the results record); anything else (argv, None, argv). As train.py: resume takes no other arguments, and the saved
+    ones are someone else's input (no Hydra keys; targets checked once composed)."""
+    import json
+
+    from toil.errors import fail
+    from toil.run_config import check_replayed_overrides
+
+    resume = [a for a in argv if a.startswith("resume=") and a != "resume=null"]
+    if not resume:
+        return argv, None, argv
+    run_dir = Path(resume[-1].split("=", 1)[1])
+    if len(argv) != 1:
+        fail(f"invalid arguments {[a for a in argv if not a.startswith('resume=')]}: resume={run_dir} continues "
+             "that run with its own arguments and takes no other arguments")
+    saved = run_dir / COMMAND_FILE
+    if not saved.is_file():
+        fail(f"invalid resume={str(run_dir)!r}: no {COMMAND_FILE} there (not a run directory of scripts/{script})")
+    try:
+        args = check_replayed_overrides(json.loads(saved.read_text()), saved)
+    except ConfigError as exc:
+        fail(str(exc))
+    except ValueError as exc:
+        fail(f"invalid resume={str(run_dir)!r}: {saved} is not a list of arguments ({exc})")
+    replayed = [a for a in args if not a.startswith(("hydra.run.dir=", "resume="))]
+    return [*replayed, f"hydra.run.dir={run_dir}", f"resume={run_dir}"], run_dir, args
 
 
 def refuse_algo_choice(overrides: list[str], why: str) -> None:

@@ -500,7 +500,9 @@ def train_main(cfg: DictConfig, run_dir: Path) -> dict:
     from toil.interrupt import resume_command
     from toil.io_faults import exit_on_io_fault
 
-    with exit_on_io_fault(run_dir, resume_command("scripts/train.py", run_dir)):
+    from toil.solver_chatter import captured_solver_chatter
+
+    with exit_on_io_fault(run_dir, resume_command("scripts/train.py", run_dir)), captured_solver_chatter():
         return _train_main(cfg, run_dir)
 
 

@@ -434,7 +434,12 @@ class OracleLedger:
             append_line(self.directory / "failures.jsonl", json.dumps(event))
 
     def close(self):
-        """Shut the backend down; after a stop signal its workers are ended, not waited for."""
+        """Shut the backend down; after a stop signal its workers are ended, not waited for.
+        Calls that gave no plan are one warning with their counts."""
+        if self.failures or self.errors:
+            log.warning("oracle: %d of %d calls gave no plan (%d found none, %d raised; each in %s)",
+                        self.failures + self.errors, self.calls, self.failures, self.errors,
+                        self.directory / "failures.jsonl" if self.directory is not None else "the ledger")
         if interrupt.requested() is not None:
             self.backend.abandon()
         else:

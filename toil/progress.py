@@ -5,16 +5,22 @@
             ...
             bar.advance()
 
-On a terminal (stderr is a tty) a phase is one live line, redrawn at most ten times a second
-and finished with a newline and its final line in the log. Anywhere else (a log file, a
+On a terminal (stderr is a tty) a phase is a live tqdm bar (count, rate, elapsed and ETA),
+redrawn at most ten times a second, removed when the phase ends and its final line put in the
+log. Anywhere else (a log file, a
 pipe, CI) it is plain log lines: one when the phase starts, then one whenever another 10%
 is done or 10 s have passed since the last line, and one when it ends, so a log shows a
 long phase from its first seconds without a line per item. Lines go to the `toil.progress`
 logger (train.log under Hydra), or to stderr where logging is not configured.
 
 `TOIL_PROGRESS=plain|live|off` forces a mode (tests use plain). Nested phases (oracle
-calls inside a coverage pass) share the live line: the innermost one draws.
-No dependency: neither rich nor tqdm is one of the project's.
+calls inside a coverage pass) stack their bars, one line each.
+
+Why tqdm and not rich: a bar is all we draw, and tqdm draws it on stderr beside Hydra's own
+logging without taking the terminal over (rich's live display wants every log line routed
+through its console), with `smoothing=0` its rate and ETA are the phase's average (the same
+numbers the plain lines give), and it is one small pure-Python package. The plain lines stay
+our own: tqdm redraws a bar with carriage returns, which a log file cannot hold.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import threading
 import time
 
 log = logging.getLogger("toil.progress")
@@ -76,7 +83,9 @@ class Progress:
             self.mode = "off"
         self.done = 0
         self.detail = ""
-        self.started = self._last_time = self._last_draw = None
+        self.started = self._last_time = None
+        self._bar = None  # the live mode's tqdm bar
+        self._ended = threading.Event()  # stops the heartbeat thread
         self._last_done = 0
         self.closed = False
 
@@ -122,13 +131,34 @@ class Progress:
     def start(self) -> "Progress":
         if self.started is not None:
             return self
-        self.started = self._last_time = self._last_draw = self.clock()
+        self.started = self._last_time = self.clock()
         if self.mode == "plain":
             emit(self.line() + (" started" if self.done == 0 else ""))
         elif self.mode == "live":
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=self.total, desc=self.label, unit=f" {self.unit}" if self.unit else "it",
+                             initial=self.done, file=sys.stderr, leave=False, position=len(_live_stack),
+                             mininterval=0.1, smoothing=0, dynamic_ncols=True)
             _live_stack.append(self)
-            self._draw(force=True)
+        if self.mode != "off" and self.clock is time.monotonic:  # an injected clock (tests): no thread
+            self._heartbeat = threading.Thread(target=self._beat, name=f"progress: {self.label}", daemon=True)
+            self._heartbeat.start()
         return self
+
+    def _beat(self):
+        """While the phase is open, the line again whenever `every_s` passed without one (one
+        item can take minutes: a coverage pass's rollout, a solve); on a terminal the bar's
+        elapsed time is redrawn every second."""
+        interval = 1.0 if self.mode == "live" else min(self.every_s, 10.0) / 2
+        while not self._ended.wait(interval):
+            if self.mode == "live":
+                bar = self._bar
+                if bar is not None:
+                    bar.refresh()
+            elif self.clock() - self._last_time >= self.every_s:
+                self._last_time = self.clock()
+                emit(self.line() + f", on item {self.done + 1}")
 
     def advance(self, n: int = 1, detail: str | None = None):
         """`n` more items done; `detail` (e.g. "pass 2") is shown beside the numbers."""
@@ -145,33 +175,31 @@ class Progress:
                     emit(self.line())
                 self._last_done, self._last_time = self.done, now
         elif self.mode == "live":
-            self._draw()
+            if detail is not None:
+                self._bar.set_postfix_str(detail, refresh=False)
+            self._bar.update(int(n))
 
-    def _draw(self, force: bool = False):
-        now = self.clock()
-        if not _live_stack or _live_stack[-1] is not self or (not force and now - self._last_draw < 0.1):
-            return
-        self._last_draw = now
-        sys.stderr.write("\r" + self.line()[:200] + "\x1b[K")
-        sys.stderr.flush()
+    def _end_bar(self):
+        self._ended.set()
+        if self in _live_stack:
+            _live_stack.remove(self)
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
 
     def close(self):
         if self.closed:
             return
         self.closed = True
+        self._ended.set()
         if self.started is None:
             self.started = self.clock()
         if self.mode == "live":
-            if self in _live_stack:
-                _live_stack.remove(self)
-            sys.stderr.write("\r\x1b[K")
-            sys.stderr.flush()
+            self._end_bar()
             if log.hasHandlers():  # the final line in the log; the terminal gets it from the console handler
                 log.info(self.line(final=True))
             else:
                 print(self.line(final=True), file=sys.stderr, flush=True)
-            if _live_stack:
-                _live_stack[-1]._draw(force=True)
         elif self.mode == "plain":
             emit(self.line(final=True))
 
@@ -190,9 +218,8 @@ class Progress:
             self.close()
         else:  # an interrupted phase: say how far it got, not "done"
             self.closed = True
-            if self in _live_stack:
-                _live_stack.remove(self)
-                sys.stderr.write("\n")
+            self._ended.set()
+            self._end_bar()
             if self.mode != "off":
                 emit(f"{self.label}: stopped at {self.done}" + (f"/{self.total}" if self.total is not None else ""))
         return False

@@ -99,6 +99,9 @@ def check_replayed_overrides(overrides, source) -> list[str]:
         if not isinstance(o, str):
             raise UntrustedConfig(str(source), o, "expected a list of override strings")
         key = o.split("=", 1)[0].lstrip("+~")
+        if o.startswith("hydra.run.dir="):  # the callers replace it with the directory resumed
+            out.append(o)
+            continue
         if key == "hydra" or key.startswith(("hydra.", "hydra/")):
             raise UntrustedConfig(f"{source}: {key}", o, "a replayed run may not set Hydra's own config; "
                                                          "nothing was built")

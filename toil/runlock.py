@@ -1,9 +1,12 @@
 """One writer per run directory.
 
-A run holds an exclusive `fcntl.flock` on `RUN_DIR/.run.lock` for its whole life. The OS
-releases it when the process ends, however it ends (a crash or SIGKILL leaves no stale lock),
-and a lock is not inherited by spawned workers. The file also says who holds it (pid, command,
-start time), so a second run into the same directory can name the holder in its one-line error.
+A run holds an exclusive lock (`filelock.FileLock`, an `flock` on Unix) on `RUN_DIR/.run.lock`
+for its whole life. The OS releases it when the process ends, however it ends (a crash or
+SIGKILL leaves no stale lock), and a lock is not inherited by spawned workers. The file also
+says who holds it (pid, command, start time), so a second run into the same directory can name
+the holder in its one-line error. When the run ends (its process exits, `release()`), the
+file is removed while still locked: filelock's acquire sees a removed inode and takes the new
+file, so two runs never hold "the" lock at once. A SIGKILL leaves the file, not the lock.
 
 `claim_run_dir` is what `scripts/train.py` calls before Hydra writes anything into the
 directory: a second run must be refused before it overwrites the first run's `.hydra/`.
@@ -11,7 +14,7 @@ directory: a second run must be refused before it overwrites the first run's `.h
 
 from __future__ import annotations
 
-import fcntl
+import atexit
 import json
 import os
 import shlex
@@ -19,6 +22,8 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+from filelock import FileLock, Timeout
 
 from toil.errors import ConfigError
 
@@ -56,14 +61,37 @@ def _read_holder(path: Path) -> Holder | None:
         return None  # being written this very moment, or from another version: say what we can
 
 
+def _write_holder(fd: int):
+    """filelock's on_acquired: the holder's record, written through the locked descriptor."""
+    os.ftruncate(fd, 0)
+    os.lseek(fd, 0, os.SEEK_SET)
+    os.write(fd, json.dumps(asdict(Holder.me())).encode())
+    os.fsync(fd)
+
+
 @dataclass
 class RunLock:
     directory: Path
-    fd: int
+    lock: FileLock
+
+    @property
+    def path(self) -> Path:
+        return self.directory / LOCK_NAME
 
     def release(self):
+        """Remove the lock file (still locked: see the module's note), then unlock."""
         _HELD.pop(self.directory, None)
-        os.close(self.fd)  # closing the descriptor drops the flock
+        try:
+            self.path.unlink()
+        except OSError:
+            pass  # the directory went away, or is read-only now: the unlock below still frees it
+        self.lock.release(force=True)
+
+
+@atexit.register
+def _release_all():
+    for lock in list(_HELD.values()):
+        lock.release()
 
 
 def acquire(directory, key: str = "hydra.run.dir") -> RunLock:
@@ -75,20 +103,16 @@ def acquire(directory, key: str = "hydra.run.dir") -> RunLock:
         return _HELD[directory]
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / LOCK_NAME
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    lock = FileLock(path, timeout=0, thread_local=False, on_acquired=_write_holder)
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        os.close(fd)
+        lock.acquire()
+    except Timeout:
         holder = _read_holder(path)
         who = holder.describe() if holder else "a process whose details could not be read"
         raise RunDirInUse(key, str(directory), f"in use by another run ({who}); wait for it to end or "
                                                "choose another directory") from None
-    os.ftruncate(fd, 0)
-    os.write(fd, json.dumps(asdict(Holder.me())).encode())
-    os.fsync(fd)
-    lock = _HELD[directory] = RunLock(directory, fd)
-    return lock
+    held = _HELD[directory] = RunLock(directory, lock)
+    return held
 
 
 def check_fresh_or_resumed(directory, resume: bool):
@@ -103,6 +127,16 @@ def check_fresh_or_resumed(directory, resume: bool):
     oracle = directory / "oracle"
     if oracle.is_dir() and (any(oracle.glob("[0-9]*.npz")) or (oracle / "failures.jsonl").is_file()):
         raise ConfigError("hydra.run.dir", str(directory), f"holds the saved oracle calls of an unfinished run; {hint}")
+    # a comparison script's rows (benchmark, budget, ...): one sub-directory each, at any depth
+    row = next(directory.rglob("metrics.json"), None) if directory.is_dir() else None
+    if row is not None:
+        raise ConfigError("hydra.run.dir", str(directory),
+                          f"holds the rows of another run ({row.relative_to(directory)}); {hint}")
+    saved = next((p for p in directory.rglob("[0-9]*.npz") if p.parent.name == "oracle"), None) \
+        if directory.is_dir() else None
+    if saved is not None:
+        raise ConfigError("hydra.run.dir", str(directory),
+                          f"holds the saved oracle calls of an unfinished run ({saved.relative_to(directory)}); {hint}")
 
 
 def claim_run_dir(directory, resume: bool) -> RunLock:

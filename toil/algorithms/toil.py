@@ -351,6 +351,9 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
     generator = loop(generator, ledger, spec, train_tasks, max_steps, max_passes, report) or generator
     log.info("coverage loop: %d passes, %d oracle calls, %d states given up, %.1fs",
              report.passes, report.coverage_calls, report.given_up_states, time.perf_counter() - t0)
+    if report.given_up_states:  # uncovered for good: the run's result should say so out loud
+        log.warning("coverage loop: %d states given up (the oracle found no plan from them; "
+                    "given_up_states in metrics.json)", report.given_up_states)
     if start_rating.on:
         t0 = time.perf_counter()
         rating = generator.start_rating = start_rating_phase(generator, max_steps, start_rating)
