@@ -21,7 +21,9 @@ seeded initial weights on either, so the two agree to rounding. On the CPU it ru
 threads on a busy 2-core machine make them about 30x slower).
 
 The ensemble's disagreement (the members' standard deviation) is available per query
-(`disagreement`); `toil.detectors.EnsembleDisagreement` builds a detector from it.
+(`disagreement`). It is not the coverage test of `detector=ensemble`: members standardized per
+plan and extrapolating by their initial weights disagree at plan-dependent rates, which failed on
+a domain (docs/neural.md); `toil.detectors.EnsembleDisagreement` has members of its own.
 """
 
 from __future__ import annotations
@@ -121,7 +123,7 @@ class MLPEnsemble(RegressorMixin, BaseEstimator):
         # a column constant over the rows, which no slope target asks about, tells the fit nothing:
         # with `ignore_constant` the members ignore it (zero input weights), as a forest does,
         # instead of keeping the random initial weights on it (a condition constant along a plan,
-        # queried at another one); the ensemble detector keeps them, as its members' disagreement
+        # queried at another one); `ignore_constant=False` keeps them
         inert = (X.std(axis=0) <= 1e-12) & bool(self.ignore_constant)
         if J is not None:  # a column some direction with a nonzero slope target moves
             asked = np.any(np.abs(J) > 0, axis=1)  # (N, p)
