@@ -116,7 +116,8 @@ def ledger_result(kind: str, rows: list[dict]) -> dict:
         name = r.get("name", r.get("method", r.get("algo")))
         if name not in ("toil", "nearest") or "n_success" not in r:
             continue
-        at = next((f"{k}={r[k]:g}" for k in ("level", "n_train", "k") if k in r and kind != "benchmark"), None)
+        at = next((f"{k}={r[k]:g}" for k in ("level", "n_train", "k")
+                   if k in r and kind not in ("benchmark", "adaptive", "disturbed")), None)
         out[name if at is None else f"{name}@{at}"] = f"{r['n_success']}/{r['n_test']}"
     return out
 
