@@ -27,7 +27,7 @@ from numba import njit
 
 from toil.compiled import (_COVER_TOL, COND_COLS, DATA, FEAT, HORIZONS, KNOT_QUERY, PROGRESS, SIZES,
                            THRESHOLDS, WRAP, _d2, _feature_row, _feed_forward, _feedback_and_clip, _knot_query_row,
-                           _nearest_knot, _rule_select, score_one)
+                           _nearest_knot, _rule_feed_forward, _rule_select, score_one)
 
 PLAN, LIBRARY = 1, 2  # `act_identify`'s mode: SelectionRule.identify "plan" / "library"
 
@@ -183,3 +183,29 @@ def act_identify(x, c, tables, flags, mode, prev, prev_knot, members, errors, pl
     return dt, k, covered, knot
 
 
+# -- a domain with its own features (`FeatureRowKernel`) whose clip is a box (`ControlBox`) ------
+@njit(cache=True)
+def row_rule_step(row, prev, prev_knot, flags, tables, n_out, box, w):
+    """`toil.compiled.rule_step` over one `StepTables` (its `ctl` unused): the stateful rule on a
+    feature row the domain's kernel made, then the clipped feed-forward into `w` (n_out,):
+    (controller, covered, knot)."""
+    sel, reg, idx = tables.sel, tables.reg, tables.idx
+    k, covered, knot = _rule_select(row, prev, prev_knot, flags, sel, idx)
+    q = _knot_query_row(row, k, knot, sel, sel[COND_COLS].shape[0]) if flags[KNOT_QUERY] == 1 else row
+    w[:] = _rule_feed_forward(q, k, reg, n_out, box)
+    return k, covered, knot
+
+
+@njit(cache=True)
+def row_act_at(row, k, knot, flags, tables, n_out, box, w):
+    """One step on controller k at `knot` from a feature row (`act_on`), the clipped feed-forward
+    into `w`: covered by k's own score."""
+    sel, reg = tables.sel, tables.reg
+    q = _knot_query_row(row, k, knot, sel, sel[COND_COLS].shape[0]) if flags[KNOT_QUERY] == 1 else row
+    w[:] = _rule_feed_forward(q, k, reg, n_out, box)
+    return score_one(row, k, sel) <= sel[THRESHOLDS][k] + _COVER_TOL
+
+
+@njit(cache=True)
+def row_nearest_knot(row, tables, k):
+    return _nearest_knot(row, k, tables.sel)

@@ -1,4 +1,4 @@
-"""The three ways a generator computes one step, one of them chosen and verified per controller set.
+"""The ways a generator computes one step, one of them chosen and verified per controller set.
 
 - `ReferencePath` ("reference"): the domain's own methods and `ReferenceSelection` (torch MMD,
   or the detector's numpy score): any domain, detector, regressor and rule.
@@ -6,6 +6,9 @@
   the `FeatureRowKernel` capability), `toil.compiled.RowKernels` selects (the stateful rule
   in one call) and evaluates the feed-forward; feedback and clip in numpy unless the kernel
   clips (`ControlBox`, no feedback).
+- `CompiledRowPath` ("compiled"): a domain with its own compiled feature row (`FeatureRowKernel`)
+  and a box clip (`ControlBox`), a stateful rule and a learned feed-forward with no feedback:
+  the feature row, then the rule, the feed-forward and the clip in one call (no numpy).
 - `CompiledPath` ("compiled"): the whole step in one numba call (`toil.compiled.CompiledPolicy`),
   for a domain with the `HotPath` capability: the paper's rule, and with a rollout's memory the
   stateful rule (`toil.compiled_rules`; `identify` where the domain also has the
@@ -29,8 +32,10 @@ import logging
 
 import numpy as np
 
-from toil.compiled import CompiledPolicy, NotCompilable, RowKernels, _direct, _plain, find_hot_path_spec, rule_flags
-from toil.compiled_rules import LIBRARY, PLAN, act_at, act_identify, act_rule, nearest_knot_of
+from toil.compiled import (CompiledPolicy, NotCompilable, RowKernels, StepTables, _direct, _plain, find_hot_path_spec,
+                           rule_flags)
+from toil.compiled_rules import (LIBRARY, PLAN, act_at, act_identify, act_rule, nearest_knot_of, row_act_at,
+                                 row_nearest_knot, row_rule_step)
 from toil.domain import TransitionKernel
 from toil.selection import BatchSelection, ReferenceSelection, Selection, SelectionMemory
 from toil.streams import FixedStream, fixed_rng
@@ -153,6 +158,51 @@ class RowKernelPath(ReferencePath):
 
     def warm(self):
         self.kernels.predict(self.cset.controllers[0].features[0], 0)  # checked on probes already: compiled
+
+
+class CompiledRowPath(RowKernelPath):
+    """"compiled" for a domain with its own features: every part of a stateful rule's step
+    compiled, in two calls and no numpy: the domain's feature row (`FeatureRowKernel`), then the
+    rule, the feed-forward and the domain's box clip (`ControlBox`; no feedback to add) in one
+    (`toil.compiled_rules.row_rule_step`); `act_on` the same way (`row_act_at`)."""
+
+    name = "compiled"
+
+    def __init__(self, controller_set, rule, kernels: RowKernels):
+        super().__init__(controller_set, rule, kernels)
+        self._flags, self._box, self._n_out = kernels.flags, kernels.box, kernels.n_out
+        self._tables = StepTables(kernels._sel, (), kernels._reg, kernels._idx)
+        row, w = np.zeros(kernels.tables.data.shape[2]), np.zeros(self._n_out)
+        self._rule = _direct(row_rule_step, row, 0, 0, self._flags, self._tables, self._n_out, self._box, w)
+        self._at = _direct(row_act_at, row, 0, 0, self._flags, self._tables, self._n_out, self._box, w)
+
+    def act(self, state, condition, with_scores: bool = False, memory=None):
+        if with_scores or not self._stateful(memory):
+            return super().act(state, condition, with_scores, memory)
+        w = np.empty(self._n_out)
+        k, covered, knot = self._rule(self.kernels.feature_row(state, condition), memory.index, memory.knot,
+                                      self._flags, self._tables, self._n_out, self._box, w)
+        memory.index, memory.knot = k, knot
+        return w[:-1], float(w[-1]), _new_tuple(Selection, (k, covered, knot, None))
+
+    def act_on(self, index: int, state, condition, memory, with_scores: bool = False, knot: int | None = None):
+        if with_scores:
+            return super().act_on(index, state, condition, memory, True, knot)
+        row, index, w = self.kernels.feature_row(state, condition), int(index), np.empty(self._n_out)
+        if knot is None:
+            knot = 0 if self.rule.progress else row_nearest_knot(row, self._tables, index)
+        covered = self._at(row, index, int(knot), self._flags, self._tables, self._n_out, self._box, w)
+        selection = Selection(index, bool(covered), int(knot), None)
+        memory.commit(selection)
+        return w[:-1], float(w[-1]), selection
+
+    def warm(self):
+        super().warm()
+        c = self.cset.controllers[0].trajectory
+        x, cond = np.asarray(c.states[0], float), np.asarray(c.condition, float)
+        memory = SelectionMemory()
+        self.act(x, cond, memory=memory)
+        self.act_on(0, x, cond, memory)
 
 
 class CompiledPath(ReferencePath):
@@ -299,6 +349,12 @@ def choose_policy_path(controller_set, rule, compiled: bool = True) -> Reference
     if problem:
         log.warning("compiled row kernels disagree with the reference (%s); using the reference path", problem)
         return ReferencePath(controller_set, rule, "; ".join(reasons + [f"row kernels disagree: {problem}"]))
+    if rule.stateful and isinstance(kernels, RowKernels) and kernels.feature_row is not None and kernels.clips:
+        path = CompiledRowPath(controller_set, rule, kernels)  # no numpy left in the step
+        problem = check_compiled_rule(controller_set, rule, path, n_rollouts=4, n_steps=6)
+        if not problem:
+            return path
+        log.warning("compiled rule steps disagree with the reference (%s); using the row kernels", problem)
     return RowKernelPath(controller_set, rule, kernels)
 
 
