@@ -25,7 +25,7 @@ import numpy as np
 
 from toil.controllers import (FIT_ON, ControllerSet, ControllerSpec, FeatureScaler, LocalController,  # noqa: F401
                               build_local_controller, tvlqr_tube)
-from toil.policy_paths import PATH_NAMES, ReferencePath, choose_policy_path  # noqa: F401
+from toil.policy_paths import PATH_NAMES, CompiledPath, ReferencePath, RowKernelPath, choose_policy_path  # noqa: F401
 from toil.selection import BatchSelection, Selection, SelectionMemory, SelectionRule  # noqa: F401
 
 log = logging.getLogger(__name__)
@@ -125,12 +125,12 @@ class TrajectoryGenerator:
     @property
     def compiled_policy(self):
         """The full compiled policy (`toil.compiled.CompiledPolicy`) where that path runs, else None."""
-        return self.path.policy if self.path.name == "compiled" else None
+        return self.path.policy if isinstance(self.path, CompiledPath) else None
 
     @property
     def row_kernels(self):
-        """The row kernels (`toil.compiled.RowKernels`) where that path runs, else None."""
-        return self.path.kernels if self.path.name == "row_kernels" else None
+        """The row kernels (`toil.compiled.RowKernels`) where they run (`CompiledRowPath` too), else None."""
+        return self.path.kernels if isinstance(self.path, RowKernelPath) else None
 
     def prepare(self) -> "TrajectoryGenerator":
         """Choose (and JIT-compile) the path now, so no timed step pays for it."""
