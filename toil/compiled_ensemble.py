@@ -206,6 +206,7 @@ class EnsembleCompiledPolicy:
         self.regressor_kind, self.regressor = ck.regressor_tables(controllers)
         self._ens, self._sel = tuple(ensemble_tables(controller_set.selector)), tuple(self.tables)
         self._ctl, self._reg = tuple(self.control), tuple(self.regressor)
+        self._du = self.control.bounds.shape[1]  # what `CompiledPath` reads (the paper's rule only here)
 
     def with_index(self, index: bool) -> "EnsembleCompiledPolicy":
         return self  # no selection index for these scores: always the brute force
