@@ -19,6 +19,6 @@ params:                   # alpha, uniform over these ranges (stated before any 
   cart_damping: {field: dof_damping, element: slider, range: [0.0, 1.0]}  # N s/m (model: 5e-4)
 partial:                  # setting=partial: the pole's mass read with noise, the damping hidden
   observed: {pole_mass: 0.01}
-  prior: {cart_damping: [0.0, 0.5]}
+  prior: {cart_damping: [0.0, 1.0]}
 cost: {running: 0.2, terminal: 100.0}
 lqr: {q: 1.0, qv: 0.1, r: 0.1, goal: 10.0}

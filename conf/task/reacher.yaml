@@ -7,7 +7,7 @@ horizon: 20               # knots (2 s)
 initial:
   qpos: {shoulder: 0.0, wrist: 0.0}   # the arm stretched along +x, at rest
 goal:
-  - {term: body_pos, body: finger, target: goal, axes: [0, 1], tolerance: 0.015, weight: 100.0}   # m, in the plane
+  - {term: body_pos, body: finger, target: goal, axes: [0, 1], tolerance: 0.025, weight: 100.0}   # m, in the plane: dm_control reacher-hard (target .015 + finger .01)
   - {term: joint_vel, joint: shoulder, target: 0.0, tolerance: 2.0, weight: 0.01}            # rad/s
   - {term: joint_vel, joint: wrist, target: 0.0, tolerance: 2.0, weight: 0.01}
   - {term: ctrl, weight: 0.01}
