@@ -29,9 +29,26 @@ OmegaConf.register_new_resolver("when_disturbed", when_disturbed, replace=True)
 
 
 # -- validation before anything expensive ---------------------------------------------------
+def searchpath_dirs(argv: list[str]) -> list[Path]:
+    """The folders a `hydra.searchpath=[file://DIR, ...]` override adds (a user's own group options,
+    e.g. a task file of domain=mjcf's, docs/mjcf.md)."""
+    dirs = []
+    for arg in argv:
+        if arg.startswith("hydra.searchpath="):
+            for item in arg.split("=", 1)[1].strip("[]").split(","):
+                item = item.strip().strip("'\"")
+                if item.startswith("file://"):
+                    dirs.append(Path(item[len("file://"):]))
+    return dirs
+
+
 def check_group_choices(argv: list[str], conf_dir: Path = CONF_DIR):
     """Unknown config group options (`learner=foo`) are named with the valid ones, exit 2."""
-    groups = {p.name: sorted(q.stem for q in p.glob("*.yaml")) for p in conf_dir.iterdir() if p.is_dir()}
+    groups = {}
+    for root in [conf_dir, *searchpath_dirs(argv)]:
+        for p in (root.iterdir() if root.is_dir() else ()):
+            if p.is_dir():
+                groups[p.name] = sorted(set(groups.get(p.name, [])) | {q.stem for q in p.glob("*.yaml")})
     for arg in argv:
         if "=" not in arg or arg.startswith("-"):
             continue
@@ -53,7 +70,8 @@ def check_overrides(argv: list[str], conf_dir: Path = CONF_DIR) -> str | None:
         return None  # multirun lists and hydra flags: Hydra checks them itself
     from hydra import compose, initialize_config_dir
 
-    overrides = [a for a in argv if not a.startswith(("hydra.", "hydra/")) or a.startswith("hydra.run.dir=")]
+    overrides = [a for a in argv if not a.startswith(("hydra.", "hydra/"))
+                 or a.startswith(("hydra.run.dir=", "hydra.searchpath="))]
     from toil.config_schema import validate_run_config
 
     with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
