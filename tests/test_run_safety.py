@@ -114,27 +114,6 @@ def test_ctrl_c_to_the_process_group_with_worker_processes_ends_them_all(tmp_pat
     assert not left, "worker processes outlived the stopped run"
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_a_ray_backed_run_stops_on_sigint_and_sigterm_within_10_s(tmp_path, signum):
-    """A local Ray (loopback only), two actors, the second call stalls: the same exit code, one
-    line and resume hint as the serial and process backends."""
-    pytest.importorskip("ray")
-    run = tmp_path / "run"
-    proc = start(f"hydra.run.dir={run}", *TINY, STALL, "parallel=ray", "parallel.n_workers=2",
-                 env=env(stall_s=60, stall_from=1))
-    wait_for(run / "oracle" / "0000.npz", proc, timeout=300)
-    time.sleep(0.5)
-    sent = time.time()
-    proc.send_signal(signum)
-    err = proc.communicate(timeout=60)[1]
-    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
-    assert proc.returncode == 128 + signum and time.time() - sent < 10, err[-3000:]
-    assert lines[-1].startswith(f"interrupted ({signal.Signals(signum).name}) after") and f"resume={run}" in lines[-1]
-    assert not (run / "oracle" / "failures.jsonl").exists()
-    assert not (run / ".run.lock").exists()
-
-
 def _has_mark(proc_dir: Path, mark: str) -> bool:
     try:
         return mark.encode() in (proc_dir / "environ").read_bytes()

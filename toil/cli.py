@@ -633,6 +633,7 @@ def evaluate_main(argv: list[str]) -> dict:
         fail(f"invalid run_dir={str(run_dir)!r}: algo={cfg.algo.name} saves no generator")
     if args.get("n_test", 1) < 1:
         fail(f"invalid n_test={args['n_test']}: expected an integer >= 1")
+    print(f"evaluate: building the domain and loading {run_dir / 'generator.npz'}", flush=True)  # the imports take a while
     from toil.evaluation import evaluate_generator, rollout_metrics, save_json, save_rollouts  # the heavy imports
     from toil.generator import TrajectoryGenerator
 

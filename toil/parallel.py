@@ -273,8 +273,7 @@ class RayBackend:
             raise ConfigError("parallel", "ray", "Ray is not installed: pip install '.[ray]'") from None
         self.ray = ray
         if not ray.is_initialized():
-            # a local Ray listens on loopback only (nothing of ours talks to another host)
-            kwargs = {"address": address} if address else {"num_cpus": n_workers, "_node_ip_address": "127.0.0.1"}
+            kwargs = {"address": address} if address else {"num_cpus": n_workers}
             try:
                 ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
             except Exception as exc:  # Ray's own reason (no cluster at `auto`, refused...), one line

@@ -150,13 +150,13 @@ class Progress:
         """While the phase is open, the line again whenever `every_s` passed without one (one
         item can take minutes: a coverage pass's rollout, a solve); on a terminal the bar's
         elapsed time is redrawn every second."""
-        interval = 1.0 if self.mode == "live" else min(self.every_s, 10.0) / 2
+        interval = 1.0 if self.mode == "live" else min(self.every_s / 2, 1.0)
         while not self._ended.wait(interval):
             if self.mode == "live":
                 bar = self._bar
                 if bar is not None:
                     bar.refresh()
-            elif self.clock() - self._last_time >= self.every_s:
+            elif self.clock() - self._last_time >= self.every_s - interval:  # checked every `interval`: no gap over every_s
                 self._last_time = self.clock()
                 emit(self.line() + f", on item {self.done + 1}")
 
