@@ -14,6 +14,20 @@ detector:
 algo:
   coverage: sequential
   max_passes: 1
+  start_rating:
+    tasks: 0
+  recovery:
+    draws: 0
 oracle:
   max_generations: 3
   popsize: 8
+  # what domain.disturbance.level > 0 turns on (conf/tuned/) stays off at these sizes: a test sets
+  # the one it checks
+  families: [push, lift]
+  disturbance_draws: 0
+  disturbance_level: 1.0
+  disturbance_pass: 0.5
+  disturbance_start: true
+  min_generations: 2
+domain:
+  register_start: false
