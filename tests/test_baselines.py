@@ -119,12 +119,14 @@ def test_benchmark_writes_tables_json_and_figure(tmp_path):
         if r["algo"] != "toil":
             assert 0 <= r["p_vs_toil"] <= 1
     assert (tmp_path / "success.png").stat().st_size > 1000
-    # later algorithms reuse toil's initial answers (same training tasks), and are charged their time
+    # the table and the regressor are given TOIL's answers (its calls, their solve time charged);
+    # DAgger reuses toil's initial answers (same training tasks), charged their time
     by_algo = {r["algo"]: r for r in results}
     assert by_algo["toil"]["oracle_calls_reused"] == 0
     for algo in ("supervised", "nearest"):
-        assert by_algo[algo]["oracle_calls_reused"] == by_algo[algo]["oracle_calls"] == 3
-        assert by_algo[algo]["training_time_s"] >= by_algo[algo]["reused_oracle_time_s"] > 0
+        assert by_algo[algo]["oracle_calls"] == by_algo["toil"]["oracle_calls"] >= 3
+        assert 3 <= by_algo[algo]["oracle_answers_used"] <= by_algo[algo]["oracle_calls"]
+        assert by_algo[algo]["training_time_s"] >= by_algo[algo]["oracle_solve_time_s"] > 0
     assert by_algo["dagger"]["oracle_calls_reused"] >= 3
     # the same test instances for every algorithm
     speeds = [np.load(tmp_path / r["algo"] / "rollouts.npz")["speed"] for r in results]
