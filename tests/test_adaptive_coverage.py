@@ -129,8 +129,9 @@ def test_planned_certificate_size_follows_the_estimated_rate():
     ("call_from", "middle"), ("call_uncovered", "yes"),
 ])
 def test_bad_keys_are_config_errors(key, value):
+    cfg = OmegaConf.create({"algo": {"name": "toil", key: value}, "seed": 0, "setting": OBSERVABLE})
     with pytest.raises(ConfigError, match=f"algo.{key}"):
-        options(**{key: value})
+        AdaptiveOptions.from_config(cfg)
 
 
 def test_budget_below_the_initial_calls_is_refused():

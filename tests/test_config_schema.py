@@ -75,6 +75,8 @@ def test_each_record_names_exactly_its_targets_parameters(overrides):
         fn = get_method(target)
         signature = inspect.signature(fn)
         params = {n for n, p in signature.parameters.items() if p.kind is p.POSITIONAL_OR_KEYWORD and n != "domain"}
+        if not params and group == "domain":  # `__init__(self, **config)`: built from its record itself
+            continue
         if group == "learner" and any(p.kind is p.VAR_KEYWORD for p in signature.parameters.values()):
             from dataclasses import fields
 

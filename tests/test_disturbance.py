@@ -352,7 +352,6 @@ def test_training_meets_disturbances_only_when_asked(tmp_path):
     from hydra import compose, initialize_config_dir
 
     from toil.cli import CONF_DIR, build_domain, make_tasks
-    from toil.rollout import check_train_disturbance
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("config", overrides=["train_disturbance_level=2.0", "n_train=2", "n_val=2", "n_test=2"])
@@ -365,9 +364,11 @@ def test_training_meets_disturbances_only_when_asked(tmp_path):
         for i, t in enumerate(tasks):
             own = trained.draw_disturbance(np.random.default_rng([seed, stream, i]), cfg.max_steps)
             np.testing.assert_array_equal(t.disturbance.shocks, own.shocks)
+    from toil.config_schema import validate_run_config
+
     for bad in (-1.0, "x", True):
         with pytest.raises(ConfigError, match="train_disturbance_level"):
-            check_train_disturbance(domain, bad)
+            validate_run_config({"train_disturbance_level": bad})
 
 
 def test_initial_plans_start_where_a_disturbed_training_task_starts(airplane, oracle):

@@ -13,7 +13,7 @@ from toil.domain import PartiallyObservableDomain, Task
 from toil.errors import ConfigError
 from toil.generator import ControllerSpec, FeatureScaler, TrajectoryGenerator, build_local_controller
 from toil.rollout import rollout
-from toil.settings import (check_setting, feedback_param_indices, local_trajectories, sample_partial_tasks,
+from toil.settings import (feedback_param_indices, local_trajectories, sample_partial_tasks,
                            sample_tasks)
 from toil.types import OracleFailure
 
@@ -91,8 +91,10 @@ def test_setting_decides_tasks_and_feedback_parameters(airplane):
     assert feedback_param_indices(airplane, "partial") == ()
     assert sample_tasks(airplane, observable, 2, np.random.default_rng(0))[0].posterior_samples is None
     assert sample_tasks(airplane, PARTIAL, 2, np.random.default_rng(0))[0].posterior_samples.shape == (3, 2)
+    from toil.config_schema import validate_node
+
     with pytest.raises(ConfigError, match="setting.n_samples"):
-        check_setting(airplane, OmegaConf.create({"name": "partial", "n_samples": 0}))
+        validate_node("setting", {"name": "partial", "n_samples": 0})
 
 
 # -- the robust oracle ----------------------------------------------------------------------------

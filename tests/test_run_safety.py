@@ -402,8 +402,9 @@ def _cfg(**groups):
 
     base = {"seed": 0, "setting": {"name": "observable"}, "algo": {"name": "toil", "max_passes": 1, "coverage": "sequential"},
             "log": {"name": "none"}, "parallel": {"name": "serial"}}
-    for key, value in groups.items():
-        base[key] = {**base.get(key, {}), **value}
+    for key, value in groups.items():  # another option of a group (algo.name): its own keys only
+        old = base.get(key, {})
+        base[key] = value if "name" in value and value["name"] != old.get("name") else {**old, **value}
     return OmegaConf.create(base)
 
 

@@ -12,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from toil import streams
 from toil.errors import ConfigError, GeneratorFileError, fail  # noqa: F401 (fail: scripts import it from here)
-from toil.settings import SETTINGS, check_setting, sample_tasks
+from toil.settings import check_setting, sample_tasks
 
 log = logging.getLogger("toil")
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
@@ -167,13 +167,6 @@ def resume_argv(argv: list[str]) -> list[str]:
     return [*map(str, overrides), f"hydra.run.dir={run_dir}", f"resume={run_dir}"]
 
 
-def _int_at_least(cfg, key: str, lo: int):
-    value = OmegaConf.select(cfg, key)
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        raise ConfigError(key, value, f"expected an integer >= {lo}")
-    return value
-
-
 def saved_run_config(run: Path):
     """The config a run directory was made with: `.hydra/config.yaml` (train.py) or
     `config.yaml` (an algorithm's sub-directory of a benchmark run); None if neither exists."""
@@ -248,126 +241,40 @@ def charge_reused_calls(metrics: dict, ledger) -> dict:
 
 
 def validate_config(cfg: DictConfig):
-    from toil.config_schema import validate_run_config
-
-    validate_run_config(cfg)  # every key's type, range and choices (the records in toil/config_schema.py)
-    for key, lo in (("n_train", 1), ("n_test", 1), ("n_val", 1), ("max_steps", 1), ("seed", 0),
-                    ("test_seed", 0)):
-        _int_at_least(cfg, key, lo)
-    if cfg.setting.name not in SETTINGS:
-        raise ConfigError("setting", cfg.setting.name, f"valid settings are {', '.join(SETTINGS)}")
-    if cfg.setting.name == "partial":
-        _int_at_least(cfg, "setting.n_samples", 1)
+    """Everything a user can get wrong in `cfg`, before any oracle call: `check_groups`, then what
+    a record cannot say: the runs named by `reuse_oracle_from`, the algorithm's and the detector's
+    targets, the adaptive budget against `n_train`."""
+    check_groups(cfg)
     for run in reuse_dirs(cfg):
         if not run.is_dir():
             raise ConfigError("reuse_oracle_from", str(run.parent), "expected run directories that hold an oracle/ folder")
         check_same_oracle(cfg, run.parent)
-    if cfg.algo.name not in ALGORITHMS:
-        raise ConfigError("algo", cfg.algo.name, f"valid algorithms are {', '.join(ALGORITHMS)}")
     algorithm_entry(cfg)  # its entry point exists
-    bw = cfg.detector.get("bandwidth", "auto")  # detectors without a bandwidth (knn) have none
-    if bw not in ("auto", "median"):
-        try:
-            ok = float(bw) > 0
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
-            raise ConfigError("detector.bandwidth", bw, "expected 'auto', 'median' or a positive number")
     from toil.detectors import detector_from_config
 
-    detector_from_config(cfg.detector)  # its own parameters, checked before any oracle call
-    from toil.algorithms.toil import bandwidth_candidate
-    from toil.generator import FeatureScaler, SelectionRule
-
-    SelectionRule.from_config(cfg.detector)  # sticky / progress / knot_query: booleans or null
-    weight = cfg.detector.get("condition_weight", None)
-    FeatureScaler(1.0 if weight is None else weight)  # a positive number or null
-    for c in cfg.detector.get("candidates", None) or []:
-        bandwidth_candidate(c, 1.0)
-    check_groups(cfg)
-
-
-# -- the plug-point groups other than the domain's: every key before any work -----------------
-def _number_in(cfg, key: str, lo: float, hi: float = float("inf"), lo_open: bool = False):
-    value = OmegaConf.select(cfg, key)
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value == value
-    ok = ok and (value > lo if lo_open else value >= lo) and value <= hi
-    if not ok:
-        bound = f"> {lo:g}" if lo_open else f">= {lo:g}"
-        raise ConfigError(key, value, f"expected a number {bound}" + (f" and <= {hi:g}" if hi < float("inf") else ""))
-    return value
-
-
-def _boolean(cfg, key: str):
-    value = OmegaConf.select(cfg, key)
-    if not isinstance(value, bool):
-        raise ConfigError(key, value, "expected true or false")
-
-
-def _optional_int_at_least(cfg, key: str, lo: int, null_means: str):
-    value = OmegaConf.select(cfg, key)
-    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < lo):
-        raise ConfigError(key, value, f"expected an integer >= {lo}, or null ({null_means})")
-
-
-def check_algo_group(cfg):
-    """Each algorithm's own keys (the regressors are fitted on a few rows in `prepare`)."""
-    name = cfg.algo.name
-    if name == "toil":
-        _int_at_least(cfg, "algo.max_passes", 0)
-        from toil.algorithms.toil import COVERAGE_CHOICES
+    detector_from_config(cfg.detector)  # one of the detectors a saved generator may name
+    if cfg.algo.name == "toil" and cfg.algo.get("coverage", None) == "adaptive":
         from toil.coverage import AdaptiveOptions
 
-        coverage = cfg.algo.get("coverage", "sequential")
-        if coverage not in ("sequential", "batched", "adaptive"):
-            raise ConfigError("algo.coverage", coverage, COVERAGE_CHOICES)
-        options = AdaptiveOptions.from_config(cfg)  # its keys are checked whichever loop runs
-        if coverage == "adaptive":
-            options.check_budget(cfg.n_train)
-        from toil.recovery import RecoveryOptions
-
-        RecoveryOptions.from_config(cfg)  # phases 4-5's keys (their domain needs: in train_toil)
-        from toil.start_rating import StartRatingOptions
-
-        StartRatingOptions.from_config(cfg)
-    elif name == "dagger":
-        _int_at_least(cfg, "algo.iterations", 1)
-        _number_in(cfg, "algo.beta0", 0.0, 1.0)
-        _number_in(cfg, "algo.beta_decay", 0.0, 1.0)
-        _int_at_least(cfg, "algo.min_intervals", 1)
-        _optional_int_at_least(cfg, "algo.tasks_per_iteration", 1, "every training task")
-
-
-def check_log_group(cfg):
-    """`log=none` or `log=rerun` with a file name, booleans and a positive frame rate; a named
-    oracle run must hold the rollouts it will be drawn from."""
-    name = OmegaConf.select(cfg, "log.name", default="none")
-    if name not in ("none", "rerun"):
-        raise ConfigError("log", name, "valid options are none, rerun")
-    if name != "rerun":
-        return
-    file = cfg.log.get("file", "rollouts.rrd")
-    if not isinstance(file, str) or not file.strip() or file.endswith(("/", ".")):
-        raise ConfigError("log.file", file, "expected a file name inside the run directory, e.g. rollouts.rrd")
-    _boolean(cfg, "log.spawn")
-    _number_in(cfg, "log.fps", 0.0, lo_open=True)
-    oracle_run = cfg.log.get("oracle_run")
-    if oracle_run is not None and not (Path(str(oracle_run)) / "rollouts.npz").is_file():
-        raise ConfigError("log.oracle_run", oracle_run, "expected null or a run directory of algo=trajopt "
-                                                        "holding rollouts.npz")
+        AdaptiveOptions.from_config(cfg).check_budget(cfg.n_train)
 
 
 def check_groups(cfg):
-    """`algo`, `log` and `parallel` (a Ray address is probed with a short timeout), like the
-    domain keys: one line and exit 2 before any oracle call. Groups a config leaves out are
-    skipped (tests build small configs themselves)."""
-    from toil.parallel import check_parallel_config
+    """Each key's type, range and choices (the records of toil/config_schema.py), then a
+    recording's oracle run and a Ray address (probed with a short timeout): one line and exit 2
+    before any oracle call. Groups a config leaves out are skipped (tests build small configs)."""
+    from toil.config_schema import validate_run_config
 
-    check_algo_group(cfg)
-    if OmegaConf.select(cfg, "log") is not None:
-        check_log_group(cfg)
+    validate_run_config(cfg)
+    oracle_run = OmegaConf.select(cfg, "log.oracle_run", default=None)
+    if OmegaConf.select(cfg, "log.name") == "rerun" and oracle_run is not None \
+            and not (Path(str(oracle_run)) / "rollouts.npz").is_file():
+        raise ConfigError("log.oracle_run", oracle_run, "expected null or a run directory of algo=trajopt "
+                                                        "holding rollouts.npz")
     parallel = OmegaConf.select(cfg, "parallel")
     if parallel is not None:
+        from toil.parallel import check_parallel_config
+
         check_parallel_config(OmegaConf.to_container(parallel, resolve=True))
 
 
@@ -488,8 +395,6 @@ def prepare(cfg: DictConfig, run_dir: Path, reuse_from=()) -> RunContext:
         check_oracle_serves(str(oracle_cfg.get("_target_")), oracle_cfg, domain, CONF_DIR)  # before it is built
         oracle = instantiate_checked(cfg.oracle, domain=domain)
         faults = OmegaConf.select(cfg, "inject_oracle_failures", default=0)
-        if faults:
-            _int_at_least(cfg, "inject_oracle_failures", 1)
         factory = OracleFactory(OmegaConf.to_container(cfg.domain, resolve=True),
                                 OmegaConf.to_container(cfg.oracle, resolve=True), faults, domain, oracle)
         parallel = OmegaConf.select(cfg, "parallel", default=None) or {"name": "serial"}

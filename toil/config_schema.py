@@ -28,7 +28,7 @@ import math
 import types
 from typing import Annotated, Any, Literal, Optional, Union, get_args, get_origin  # noqa: F401 (Optional: records)
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
 from toil.errors import ConfigError, number_range
 
@@ -126,15 +126,45 @@ def validate_node(group: str, node, key: str | None = None) -> None:
     validate_record(record, node, key)
 
 
-def validate_record(record: type[Schema], node: dict, key: str) -> None:
+def plain(value):
+    """`value` as YAML would give it: tuples and arrays as lists, numpy scalars as Python ones (a
+    constructor called from Python passes its arguments through a record this way)."""
+    if isinstance(value, dict):
+        return {k: plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if hasattr(value, "tolist") and hasattr(value, "dtype"):  # a numpy array or scalar
+        return plain(value.tolist())
+    return value
+
+
+def built(record: type[Schema], config: dict, key: str) -> Schema:
+    """A constructor's keyword arguments (`config`) as its checked `record` (the record's defaults
+    where a key is left out): the one place its keys are checked, on the command line and in Python."""
+    return validate_record(record, plain(dict(config)), key)
+
+
+def checked(record: type[Schema], node, key: str) -> dict:
+    """`node` (a mapping or an OmegaConf node; None: empty) checked against `record`: the keys it
+    gives, as the record's types (an integer given for a float key comes back a float)."""
+    from omegaconf import OmegaConf
+
+    node = {} if node is None else OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+    return validate_record(record, node, key).model_dump(by_alias=True, exclude_unset=True)
+
+
+def validate_record(record: type[Schema], node: dict, key: str) -> Schema:
+    if not isinstance(node, dict):
+        raise ConfigError(key, node, f"expected a mapping of {', '.join(_aliases(record))}")
     try:
-        record.model_validate(node)
+        checked_node = record.model_validate(node)
     except ValidationError as exc:
         raise _config_error(record, node, key, exc.errors()[0]) from None
     for name, field in record.model_fields.items():  # nested target nodes
         alias = field.alias or name
         if _holds_target_node(field.annotation, field.metadata) and node.get(alias) is not None:
             validate_node("regressor", node[alias], f"{key}.{alias}")
+    return checked_node
 
 
 def validate_run_config(cfg) -> None:
@@ -188,6 +218,8 @@ def _config_error(record, node, key: str, error: dict) -> ConfigError:
     full = ".".join(filter(None, [key, *path])) or key
     if error["type"] == "value_error":
         return ConfigError(full, value, str(error["ctx"]["error"]))
+    if error["type"] == "missing":
+        return ConfigError(full, None, "a required key is missing")
     if not path:
         return ConfigError(full, value, f"expected a mapping of {', '.join(_aliases(record))}")
     field = {f.alias or n: f for n, f in (model_of(record, path[:-1]) or record).model_fields.items()}[path[-1]]
@@ -354,11 +386,9 @@ class AlgoRecord(Schema):
     target: str = Field(None, alias="_target_")  # its entry point run(ctx), checked when it is looked up
 
 
-@register("algo", "toil")
-class ToilAlgo(AlgoRecord):
-    max_passes: Count = None
-    coverage: Literal["sequential", "batched", "adaptive"] = None
-    # coverage=adaptive (toil/coverage.py)
+class AdaptiveRecord(Schema):
+    """The keys of algo.coverage=adaptive (toil/coverage.py AdaptiveOptions)."""
+
     target_success: OpenFraction = None
     confidence: OpenFraction = None
     max_oracle_calls: PositiveInt = None
@@ -367,6 +397,12 @@ class ToilAlgo(AlgoRecord):
     max_certify: PositiveInt = None
     call_from: Literal["x0", "first_uncovered", "before_failure"] = None
     call_uncovered: bool = None
+
+
+@register("algo", "toil")
+class ToilAlgo(AlgoRecord, AdaptiveRecord):
+    max_passes: Count = None
+    coverage: Literal["sequential", "batched", "adaptive"] = None
     start_rating: Optional[StartRatingRecord] = None
     recovery: Optional[RecoveryRecord] = None
 
@@ -399,7 +435,19 @@ register("algo", "trajopt")(type("TrajoptAlgo", (AlgoRecord,), {"__doc__": "Onli
 
 # -- detector -----------------------------------------------------------------------------------
 Bandwidth = Union[Literal["auto", "median"], Positive]
-Candidate = Union[Positive, str]  # a number, 'median' or 'F*median' (checked by bandwidth_candidate)
+
+
+def _candidate(value):
+    from toil.domain import bandwidth_candidate
+
+    try:
+        bandwidth_candidate(value, 1.0)
+    except ConfigError as exc:
+        raise ValueError(exc.valid) from None
+    return value
+
+
+Candidate = Annotated[Union[Positive, str], AfterValidator(_candidate)]  # a number, 'median' or 'F*median'
 
 
 class DetectorRecord(Schema):
@@ -408,7 +456,7 @@ class DetectorRecord(Schema):
 
     target: str = Field(alias="_target_")
     name: str = None
-    condition_weight: Optional[Positive] = None
+    condition_weight: Optional[Union[Positive, Annotated[list[Positive], Field(min_length=1)]]] = None  # one, or per column
     sticky: Optional[bool] = None
     progress: Optional[bool] = None
     knot_query: Optional[bool] = None

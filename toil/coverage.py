@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
-from toil.errors import ConfigError, check_int
+from toil.errors import ConfigError
 from toil.generator import ControllerSpec, TrajectoryGenerator, build_local_controller
 from toil.oracle_store import OracleLedger
 from toil.progress import Progress
@@ -49,14 +49,13 @@ from toil.streams import Stream, key, rng
 
 log = logging.getLogger(__name__)
 
-CALL_FROM = ("x0", "first_uncovered", "before_failure")
 BEFORE_FAILURE_STEPS = 3  # before_failure: this many steps before the rollout ended
 PLAN_PROBABILITY = 0.8  # a planned certificate's chance to reach the target at the estimated rate
 
 
 @dataclass(frozen=True)
 class AdaptiveOptions:
-    """The adaptive loop's keys (`algo.*`), checked on construction: a ConfigError names the bad one."""
+    """The adaptive loop's keys (`algo.*`; their types and ranges: toil/config_schema.py AdaptiveRecord)."""
 
     target_success: float
     max_oracle_calls: int
@@ -69,29 +68,14 @@ class AdaptiveOptions:
     call_from: str = "first_uncovered"
     call_uncovered: bool = False
 
-    def __post_init__(self):
-        _check_fraction("algo.target_success", self.target_success)
-        _check_fraction("algo.confidence", self.confidence)
-        check_int("algo.max_oracle_calls", self.max_oracle_calls, 1)
-        check_int("algo.fresh_per_pass", self.fresh_per_pass, 0)
-        if self.n_certify is not None:
-            check_int("algo.n_certify", self.n_certify, 1, "or null (planned from the latest fresh rollouts)")
-        check_int("algo.max_certify", self.max_certify, 1)
-        if self.call_from not in CALL_FROM:
-            raise ConfigError("algo.call_from", self.call_from, f"valid options are {', '.join(CALL_FROM)}")
-        if not isinstance(self.call_uncovered, bool):
-            raise ConfigError("algo.call_uncovered", self.call_uncovered, "expected true or false")
-
     @staticmethod
     def from_config(cfg) -> "AdaptiveOptions":
         """From a run's whole config (`algo.*`, `seed`, `setting`); the defaults above where a key is absent."""
-        algo = cfg.algo
-        defaults = AdaptiveOptions.__dataclass_fields__
-        keys = ("confidence", "fresh_per_pass", "n_certify", "max_certify", "call_from", "call_uncovered")
-        return AdaptiveOptions(target_success=algo.get("target_success", 0.95),
-                               max_oracle_calls=algo.get("max_oracle_calls", 100), seed=cfg.seed,
-                               setting=cfg.setting,
-                               **{k: algo.get(k, defaults[k].default) for k in keys})
+        from toil.config_schema import AdaptiveRecord, checked
+
+        given = {k: cfg.algo[k] for k in AdaptiveRecord.model_fields if k in cfg.algo}
+        options = {"target_success": 0.95, "max_oracle_calls": 100, **checked(AdaptiveRecord, given, "algo")}
+        return AdaptiveOptions(seed=cfg.seed, setting=cfg.setting, **options)
 
     def check_budget(self, n_train: int):
         """The initial calls count against the budget: it must leave room for them."""
@@ -133,12 +117,6 @@ class AdaptiveOptions:
             if len(certifying) and stats.binom.sf(certifying[0] - 1, n, p) >= PLAN_PROBABILITY:
                 return n
         return self.max_certify
-
-
-def _check_fraction(key, value):
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < 1
-    if not ok:
-        raise ConfigError(key, value, "expected a number strictly between 0 and 1")
 
 
 @dataclass(frozen=True)

@@ -30,22 +30,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from toil.domain import RestartRegistration, RunTimeDisturbances
-from toil.errors import ConfigError, check_int, check_number, checked_algo_options
+from toil.errors import ConfigError
 
 
 
 @dataclass(frozen=True)
 class RecoveryOptions:
-    """`algo.recovery.*`, checked on construction (a ConfigError names the bad key)."""
+    """`algo.recovery.*` (their types and ranges: toil/config_schema.py RecoveryRecord)."""
 
     draws: int = 0
     level: float = 1.0
     max_calls: int = 50
-
-    def __post_init__(self):
-        check_int("algo.recovery.draws", self.draws, 0)
-        check_int("algo.recovery.max_calls", self.max_calls, 1)
-        check_number("algo.recovery.level", self.level, 0.0, 100.0, low_open=True)
 
     @property
     def on(self) -> bool:
@@ -54,7 +49,11 @@ class RecoveryOptions:
     @staticmethod
     def from_config(cfg) -> "RecoveryOptions":
         """From a run's whole config (`algo.recovery`, absent: off)."""
-        return RecoveryOptions(**checked_algo_options(cfg, "recovery", RecoveryOptions.__dataclass_fields__))
+        from omegaconf import OmegaConf
+
+        from toil.config_schema import RecoveryRecord, checked
+
+        return RecoveryOptions(**checked(RecoveryRecord, OmegaConf.select(cfg, "algo.recovery"), "algo.recovery"))
 
     def check_domain(self, domain, rule) -> None:
         """What recovery needs of the domain and the rule, before any oracle call."""

@@ -60,11 +60,8 @@ def disturb_tasks(domain, tasks: list[Task], seed: int, max_steps: int, stream: 
 
 
 def check_train_disturbance(domain, level) -> None:
-    """`train_disturbance_level`: a number in [0, 100], above 0 only for a domain with run-time
-    disturbances (a ConfigError before any oracle call)."""
-    ok = isinstance(level, (int, float)) and not isinstance(level, bool) and 0 <= level <= 100
-    if not ok:
-        raise ConfigError("train_disturbance_level", level, "expected a number in [0, 100] (0: undisturbed training)")
+    """`train_disturbance_level` (a number in [0, 100]: toil/config_schema.py) above 0 only for a
+    domain with run-time disturbances (a ConfigError before any oracle call)."""
     if level > 0 and not isinstance(domain, RunTimeDisturbances):
         raise ConfigError("train_disturbance_level", level, f"domain {domain.name} has no run-time disturbances; valid: 0")
 

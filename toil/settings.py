@@ -19,18 +19,13 @@ from toil.domain import PartiallyObservableDomain, Task
 from toil.errors import ConfigError
 from toil.types import Trajectory
 
-SETTINGS = ("observable", "partial")
 
 
 def check_setting(domain, setting) -> None:
-    """A ConfigError (before any oracle call) when the domain cannot run this setting."""
+    """A ConfigError (before any oracle call) when the domain cannot run this setting (its keys'
+    types and ranges: toil/config_schema.py)."""
     name = setting.name
-    if name not in SETTINGS:
-        raise ConfigError("setting", name, f"valid settings are {', '.join(SETTINGS)}")
     if name == "partial":
-        n = setting.get("n_samples")
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise ConfigError("setting.n_samples", n, "expected an integer >= 1 (posterior samples per task)")
         if not isinstance(domain, PartiallyObservableDomain):
             raise ConfigError("setting", name, f"domain {domain.name} has no observation model "
                                                "(sample_observation / sample_posterior); valid: observable")

@@ -39,14 +39,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from toil.domain import RunTimeDisturbances
-from toil.errors import ConfigError, check_int, check_number, checked_algo_options
+from toil.errors import ConfigError
 
-USER_KEYS = ("tasks", "level", "neighbours", "commit")  # `algo.start_rating.*`
 
 
 @dataclass(frozen=True)
 class StartRatingOptions:
-    """`algo.start_rating.*`, checked on construction (a ConfigError names the bad key)."""
+    """`algo.start_rating.*` (their types and ranges: toil/config_schema.py StartRatingRecord)."""
 
     tasks: int = 0
     level: float = 0.0
@@ -55,13 +54,6 @@ class StartRatingOptions:
     seed: int = 0  # the run's `seed`: the rating streams are keyed on it
     setting: object = None  # the `setting` config node: how fresh tasks are drawn
 
-    def __post_init__(self):
-        check_int("algo.start_rating.tasks", self.tasks, 0)
-        check_int("algo.start_rating.neighbours", self.neighbours, 1)
-        object.__setattr__(self, "level", check_number("algo.start_rating.level", self.level, 0.0, 100.0))
-        if not isinstance(self.commit, bool):
-            raise ConfigError("algo.start_rating.commit", self.commit, "expected true or false")
-
     @property
     def on(self) -> bool:
         return self.tasks > 0
@@ -69,8 +61,12 @@ class StartRatingOptions:
     @staticmethod
     def from_config(cfg) -> "StartRatingOptions":
         """From a run's whole config (`algo.start_rating`, absent: off)."""
-        return StartRatingOptions(**checked_algo_options(cfg, "start_rating", USER_KEYS), seed=cfg.seed,
-                                  setting=cfg.setting)
+        from omegaconf import OmegaConf
+
+        from toil.config_schema import StartRatingRecord, checked
+
+        return StartRatingOptions(**checked(StartRatingRecord, OmegaConf.select(cfg, "algo.start_rating"),
+                                            "algo.start_rating"), seed=cfg.seed, setting=cfg.setting)
 
     def check_domain(self, domain, rule) -> None:
         """What the rating needs of the domain and the rule, before any oracle call."""

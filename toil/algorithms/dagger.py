@@ -21,7 +21,6 @@ import numpy as np
 
 from toil.algorithms.supervised import fit_policy, initial_trajectories, trajectory_pairs
 from toil.domain import KnotBudget
-from toil.errors import ConfigError
 from toil.generator import FeatureScaler
 from toil.oracle_store import CallSpec
 from toil.rollout import rollout
@@ -82,13 +81,8 @@ def validation_success(ctx, policy) -> float:
 def run(ctx):
     from hydra.utils import instantiate
 
-    algo = ctx.cfg.algo
-    if algo.iterations < 1 or not 0 <= algo.beta0 <= 1 or not 0 <= algo.beta_decay <= 1:
-        raise ConfigError("algo", dict(algo), "need iterations >= 1 and beta0, beta_decay in [0, 1]")
+    algo = ctx.cfg.algo  # its keys' types and ranges: toil/config_schema.py DaggerAlgo, checked in prepare
     per_iteration = algo.get("tasks_per_iteration")
-    if per_iteration is not None and (isinstance(per_iteration, bool) or not isinstance(per_iteration, int)
-                                      or per_iteration < 1):
-        raise ConfigError("algo.tasks_per_iteration", per_iteration, "expected null (every training task) or an integer >= 1")
     t0 = time.perf_counter()
     prototype = instantiate(algo.regressor, _convert_="all")
     # D0: the initial trajectories, as the supervised baseline

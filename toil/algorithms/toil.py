@@ -308,8 +308,6 @@ def train_toil(domain, ledger: OracleLedger, spec: ControllerSpec, detector_cfg,
     AdaptiveOptions of `coverage=adaptive` (toil/coverage.py); `start_rating`: phase 4's options
     (toil/start_rating.py; None or tasks 0: no phase 4); `recovery`: phase 5's (toil/recovery.py;
     None or draws 0: no phase 5), its rollouts' streams keyed on `seed`."""
-    if max_passes < 0:
-        raise ConfigError("algo.max_passes", max_passes, "expected a non-negative integer")
     report = ToilReport()
     variant = selection_config(detector_cfg, domain)
     rule = SelectionRule.from_config(variant)
