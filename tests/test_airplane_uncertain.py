@@ -144,7 +144,7 @@ def test_a_disturbance_gust_adds_to_the_steady_wind():
     ({"uncertain": ["speed", "mass"]}, "domain.uncertain", "'mass'"),
     ({"uncertain": ["speed", "speed"]}, "domain.uncertain", "twice"),
     ({"uncertain": []}, "domain.uncertain", "non-empty"),
-    ({"uncertain": "speed"}, "domain.uncertain", "a list"),
+    ({"uncertain": "speed"}, "domain.uncertain", "list"),
     ({"gain_range": [1.2, 0.8]}, "domain.gain_range", "lo < hi"),
     ({"gain_range": [0.0, 1.0]}, "domain.gain_range", "0 < lo"),
     ({"wind_range": [1.0, 1.0]}, "domain.wind_range", "lo < hi"),

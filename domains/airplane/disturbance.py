@@ -20,39 +20,26 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from domains.airplane import dynamics
 from toil.domain import Disturbance, StepResult
-from toil.errors import check_keys, check_number
 
 SHOCK_COLUMNS = ("wind_x", "wind_y", "actuator")  # m/s, m/s, units of u
 
 
 @dataclass(frozen=True)
 class AirplaneDisturbanceConfig:
-    """The `domain.disturbance` keys (units in the module docstring), validated on construction."""
+    """The `domain.disturbance` keys (units in the module docstring; their ranges: the record
+    AirplaneDisturbance in domains/airplane/schema.py, whose defaults these are)."""
 
-    level: float = 0.0  # scales every magnitude below; 0: off
-    wind_std: float = 0.1  # m/s, steady wind per component, at level 1
-    gust_std: float = 0.1  # m/s, gust per component, at level 1
-    gust_correlation: float = 0.8  # AR(1) coefficient of the gust from one step to the next, in [0, 1)
-    actuator_std: float = 0.03  # units of u (|u| <= u_max), per step, at level 1
-
-    def __post_init__(self):
-        for f in fields(self):
-            correlation = f.name == "gust_correlation"  # in [0, 1): an AR(1) coefficient
-            value = check_number(f"domain.disturbance.{f.name}", getattr(self, f.name), 0.0,
-                                 1.0 if correlation else 1e3, high_open=correlation)
-            object.__setattr__(self, f.name, value)
-
-    @classmethod
-    def from_config(cls, node) -> "AirplaneDisturbanceConfig":
-        if node is None:
-            return cls()
-        return cls(**check_keys("domain.disturbance", node, [f.name for f in fields(cls)]))
+    level: float  # scales every magnitude below; 0: off
+    wind_std: float  # m/s, steady wind per component, at level 1
+    gust_std: float  # m/s, gust per component, at level 1
+    gust_correlation: float  # AR(1) coefficient of the gust from one step to the next, in [0, 1)
+    actuator_std: float  # units of u (|u| <= u_max), per step, at level 1
 
 
 class AirplaneDisturbances:

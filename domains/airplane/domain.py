@@ -29,32 +29,15 @@ thetadot' = gain * u - drag * thetadot (domains/airplane/dynamics.py).
 
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
 
 import numpy as np
 
 from domains.airplane import dynamics
 from domains.airplane.disturbance import AirplaneDisturbanceConfig, AirplaneDisturbances
+from domains.airplane.schema import DEFAULT_UNCERTAIN, UNCERTAIN_NAMES, AirplaneConfig, AirplaneDisturbance
+from toil.config_schema import built
 from toil.domain import StepResult, Task
-from toil.errors import ConfigError, check_number
-
-UNCERTAIN_NAMES = ("speed", "gain", "wind_x", "wind_y", "drag")  # the full params vector's order
-DEFAULT_UNCERTAIN = ("speed",)  # params [speed, gain], the paper's setting
-
-
-def _vector(key: str, value, lengths: Sequence[int]) -> np.ndarray:
-    try:
-        arr = np.asarray(list(value), dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(key, value, f"expected a list of {' or '.join(map(str, lengths))} numbers")
-    if arr.ndim != 1 or len(arr) not in lengths or not np.all(np.isfinite(arr)):
-        raise ConfigError(key, value, f"expected a list of {' or '.join(map(str, lengths))} finite numbers")
-    return arr
-
-
-def _positive(key: str, value) -> float:
-    return check_number(key, value, 0.0, low_open=True, parse=True)
+from toil.errors import ConfigError
 
 
 class AirplaneDomain(AirplaneDisturbances):
@@ -68,140 +51,39 @@ class AirplaneDomain(AirplaneDisturbances):
     state_names = ("x", "y", "theta", "thetadot")  # m, m, rad (heading), rad/s
     JUDGE_REFINE = 10  # judged positions per simulator substep (5 ms apart at the 0.05 s bound)
 
-    def __init__(self, start=(0.0, 0.0, 0.0, 0.0), goal=(0.0, 100.0), goal_radius=2.0,
-                 obstacles=(), speed_range=(5.0, 30.0), gain=1.0, u_max=3.0,
-                 thetadot_max=1.5, max_substep=0.05, dt_clip=(0.5, 1.5),
-                 lqr_q=(1.0, 1.0, 10.0, 1.0), lqr_r=(1.0, 10.0), lqr_qf=(100.0, 100.0, 10.0, 1.0),
-                 mass_range=(0.5, 2.0), partial_speed=15.0, gain_scale=1.0, gain_log_std=0.25,
-                 disturbance=None, uncertain=DEFAULT_UNCERTAIN, gain_range=(0.8, 1.2),
-                 wind_range=(-1.0, 1.0), drag_range=(0.0, 0.2), uncertain_weight=0.1,
-                 uncertain_fallback="nearest_knot"):
-        start = _vector("domain.start", start, (2, 3, 4))
-        self.x0 = np.concatenate([start, np.zeros(4 - len(start))])
-        self.goal = _vector("domain.goal", goal, (2,))
-        self.goal_radius = _positive("domain.goal_radius", goal_radius)
-        self.obstacles = self._validate_obstacles(obstacles)
-        self.speed_range = self._validate_range("domain.speed_range", speed_range)
-        self.gain = _positive("domain.gain", gain)
-        self.u_max = _positive("domain.u_max", u_max)
-        self.thetadot_max = _positive("domain.thetadot_max", thetadot_max)
-        self.max_substep = _positive("domain.max_substep", max_substep)
-        if self.max_substep > 0.05:
-            raise ConfigError("domain.max_substep", max_substep, "must be at most 0.05 s")
-        lo, hi = _vector("domain.dt_clip", dt_clip, (2,))
-        if not 0 < lo <= 1 <= hi:
-            raise ConfigError("domain.dt_clip", dt_clip, "expected [lo, hi] with 0 < lo <= 1 <= hi")
-        self.dt_clip = (float(lo), float(hi))
-        self._lqr = {"Q": _vector("domain.lqr_q", lqr_q, (4,)), "R": _vector("domain.lqr_r", lqr_r, (2,)),
-                     "Qf": _vector("domain.lqr_qf", lqr_qf, (4,))}
-        self._check_geometry()
+    def __init__(self, **config):
+        """The `domain` keys: their types, ranges, defaults and the layout's checks are the record
+        AirplaneConfig (domains/airplane/schema.py); a bad one is a one-line ConfigError."""
+        c = built(AirplaneConfig, config, "domain")
+        self.x0 = np.concatenate([c.start, np.zeros(4 - len(c.start))])
+        self.goal = np.asarray(c.goal, dtype=float)
+        self.goal_radius = c.goal_radius
+        self.obstacles = np.asarray(c.obstacles, dtype=float).reshape(-1, 3)
+        self.speed_range = tuple(c.speed_range)
+        self.gain = c.gain
+        self.u_max = c.u_max
+        self.thetadot_max = c.thetadot_max
+        self.max_substep = c.max_substep
+        self.dt_clip = tuple(c.dt_clip)
+        self._lqr = {"Q": np.asarray(c.lqr_q, dtype=float), "R": np.asarray(c.lqr_r, dtype=float),
+                     "Qf": np.asarray(c.lqr_qf, dtype=float)}
         # partially observable setting (setting=partial): observe the mass, hidden gain
-        self.mass_range = self._validate_range("domain.mass_range", mass_range)
-        self.partial_speed = _positive("domain.partial_speed", partial_speed)
-        self.gain_scale = _positive("domain.gain_scale", gain_scale)
-        self.gain_log_std = self._validate_spread("domain.gain_log_std", gain_log_std)
+        self.mass_range = tuple(c.mass_range)
+        self.partial_speed = c.partial_speed
+        self.gain_scale = c.gain_scale
+        self.gain_log_std = c.gain_log_std
         # run-time disturbances (off at level 0): domains/airplane/disturbance.py
-        self.disturbance = AirplaneDisturbanceConfig.from_config(disturbance)
+        self.disturbance = AirplaneDisturbanceConfig(**(c.disturbance or AirplaneDisturbance()).model_dump())
         # uncertain parameters of the observable setting (module docstring)
-        self.uncertain = self._validate_uncertain(uncertain)
-        self.gain_range = self._validate_range("domain.gain_range", gain_range)
-        self.wind_range = self._validate_signed_range("domain.wind_range", wind_range)
-        lo, hi = _vector("domain.drag_range", drag_range, (2,))
-        if not (0 <= lo < hi):
-            raise ConfigError("domain.drag_range", drag_range, "expected [lo, hi] with 0 <= lo < hi (1/s)")
-        self.drag_range = (float(lo), float(hi))
-        self.uncertain_weight = _positive("domain.uncertain_weight", uncertain_weight)
-        if uncertain_fallback not in ("least_score", "nearest_knot"):
-            raise ConfigError("domain.uncertain_fallback", uncertain_fallback,
-                              "valid fallbacks are least_score, nearest_knot")
-        self.uncertain_fallback = str(uncertain_fallback)
+        self.uncertain = tuple(c.uncertain)
+        self.gain_range = tuple(c.gain_range)
+        self.wind_range = tuple(c.wind_range)
+        self.drag_range = tuple(c.drag_range)
+        self.uncertain_weight = c.uncertain_weight
+        self.uncertain_fallback = c.uncertain_fallback
         if self.uncertain != DEFAULT_UNCERTAIN:
             self.param_names = UNCERTAIN_NAMES
             self.observed_param_indices = tuple(UNCERTAIN_NAMES.index(n) for n in self.uncertain)
-            slowest = self.speed_range[0] if "speed" in self.uncertain else self.partial_speed
-            strongest = math.hypot(*(2 * [max(abs(w) for w in self.wind_range)]))
-            if {"wind_x", "wind_y"} & set(self.uncertain) and strongest >= slowest:
-                raise ConfigError("domain.wind_range", list(wind_range),
-                                  f"the strongest wind ({strongest:.3g} m/s) must be slower than the slowest "
-                                  f"airspeed ({slowest:.3g} m/s)")
-
-    # -- validation -------------------------------------------------------------------
-    @staticmethod
-    def _validate_obstacles(obstacles) -> np.ndarray:
-        try:
-            rows = [list(o) for o in obstacles]
-        except TypeError:
-            raise ConfigError("domain.obstacles", obstacles, "expected a list of [x, y, r]")
-        arr = np.zeros((0, 3))
-        if rows:
-            if any(len(r) != 3 for r in rows):
-                raise ConfigError("domain.obstacles", obstacles, "each obstacle must be [x, y, r]")
-            try:
-                arr = np.asarray(rows, dtype=float)
-            except (TypeError, ValueError):
-                raise ConfigError("domain.obstacles", obstacles, "each obstacle must be 3 numbers [x, y, r]")
-        for i, row in enumerate(arr.tolist()):
-            if not np.all(np.isfinite(row)):
-                raise ConfigError(f"domain.obstacles[{i}]", row, "expected finite numbers")
-            if row[2] <= 0:
-                raise ConfigError(f"domain.obstacles[{i}]", row, "radius must be positive")
-        return arr
-
-    @staticmethod
-    def _validate_range(key: str, value) -> tuple[float, float]:
-        lo, hi = _vector(key, value, (2,))
-        if not (0 < lo < hi):
-            raise ConfigError(key, value, "expected [lo, hi] with 0 < lo < hi (a non-empty range)")
-        return float(lo), float(hi)
-
-    @staticmethod
-    def _validate_uncertain(value) -> tuple[str, ...]:
-        valid = f"expected a non-empty list of distinct names from {', '.join(UNCERTAIN_NAMES)}"
-        if isinstance(value, str):
-            raise ConfigError("domain.uncertain", value, valid + " (a list, e.g. [speed, gain])")
-        try:
-            names = tuple(value)
-        except TypeError:
-            raise ConfigError("domain.uncertain", value, valid)
-        if not names:
-            raise ConfigError("domain.uncertain", list(names), valid)
-        for name in names:
-            if name not in UNCERTAIN_NAMES:
-                raise ConfigError("domain.uncertain", name, f"unknown parameter; {valid}")
-        for name in names:
-            if names.count(name) > 1:
-                raise ConfigError("domain.uncertain", list(names), f"names {name} twice; {valid}")
-        return names
-
-    @staticmethod
-    def _validate_signed_range(key: str, value) -> tuple[float, float]:
-        lo, hi = _vector(key, value, (2,))
-        if not lo < hi:
-            raise ConfigError(key, value, "expected [lo, hi] with lo < hi (a non-empty range)")
-        return float(lo), float(hi)
-
-    @staticmethod
-    def _validate_spread(key: str, value) -> float:
-        try:
-            number = float(value)
-        except (TypeError, ValueError):
-            raise ConfigError(key, value, "expected a number in [0, 1]")
-        if not (math.isfinite(number) and 0 <= number <= 1):
-            raise ConfigError(key, value, "expected a number in [0, 1] (log-std of the gain)")
-        return number
-
-    def _check_geometry(self):
-        start = self.x0[:2]
-        for i, (x, y, r) in enumerate(self.obstacles.tolist()):
-            centre = np.array([x, y])
-            if np.linalg.norm(start - centre) <= r:
-                raise ConfigError(f"domain.obstacles[{i}]", [x, y, r],
-                                  f"covers the start {start.tolist()}; move it or shrink it")
-            if np.linalg.norm(self.goal - centre) <= r + self.goal_radius:
-                raise ConfigError(f"domain.obstacles[{i}]", [x, y, r],
-                                  f"overlaps the goal disk {self.goal.tolist()} r={self.goal_radius}")
-        if np.linalg.norm(start - self.goal) <= self.goal_radius:
-            raise ConfigError("domain.start", self.x0.tolist(), "lies inside the goal disk already")
 
     # -- tasks and features -------------------------------------------------------------
     def sample_tasks(self, n: int, rng: np.random.Generator) -> list[Task]:

@@ -19,15 +19,16 @@ import casadi as ca
 import numpy as np
 
 from domains.airplane.oracle import AirplaneOracle
-from toil.errors import ConfigError
+from domains.airplane.schema import WarmStartOracleConfig
+from toil.config_schema import built
 
 
 class WarmStartAirplaneOracle(AirplaneOracle):
     def __init__(self, domain, mu_init: float = 1e-6, bound_push: float = 1e-6, remember: bool = True,
                  max_stored: int = 10000, **kwargs):
-        for key, value in (("mu_init", mu_init), ("bound_push", bound_push)):
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
-                raise ConfigError(f"oracle.{key}", value, "expected a positive number")
+        # every key's type and range: the record WarmStartOracleConfig (domains/airplane/schema.py)
+        built(WarmStartOracleConfig, {"mu_init": mu_init, "bound_push": bound_push, "remember": remember,
+                                      "max_stored": max_stored, **kwargs}, "oracle")
         super().__init__(domain, **kwargs)
         self._options.update(mu_init=mu_init, bound_push=bound_push, remember=remember, max_stored=max_stored)
         self.mu_init, self.bound_push = float(mu_init), float(bound_push)

@@ -45,7 +45,8 @@ import numpy as np
 from domains.airplane import dynamics
 from domains.airplane.domain import DEFAULT_UNCERTAIN, AirplaneDomain
 from toil.domain import Task
-from toil.errors import ConfigError
+from domains.airplane.schema import AirplaneOracleConfig
+from toil.config_schema import built
 from toil.types import OracleFailure, Trajectory
 
 
@@ -74,32 +75,8 @@ class AirplaneOracle:
                  robust_goal_window: int = 8, robust_max_iter: int = 400, robust_max_dropped: int = 0,
                  robust_u_margin: float = 1.0, uncertain_obstacle_margin: float | None = None,
                  uncertain_u_margin: float = 1.0):
-        for key, value, lo in (("n_knots", n_knots, 3), ("substeps", substeps, 1), ("n_retries", n_retries, 0),
-                               ("max_iter", max_iter, 1), ("robust_goal_window", robust_goal_window, 1),
-                               ("robust_max_iter", robust_max_iter, 1), ("robust_max_dropped", robust_max_dropped, 0)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-                raise ConfigError(f"oracle.{key}", value, f"expected an integer >= {lo}")
-        for key, value in (("obstacle_margin", obstacle_margin), ("w_clear", w_clear),
-                           ("uncertain_obstacle_margin", 0.0 if uncertain_obstacle_margin is None
-                            else uncertain_obstacle_margin)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ConfigError(f"oracle.{key}", value, "expected a non-negative number")
-        for key, value in (("v_ref", v_ref), ("max_cpu_time", max_cpu_time), ("clear_saturation", clear_saturation)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigError(f"oracle.{key}", value, "expected a positive number")
-        if not (isinstance(goal_fraction, (int, float)) and 0 < goal_fraction <= 1):
-            raise ConfigError("oracle.goal_fraction", goal_fraction, "expected a number in (0, 1]")
-        if robust_samples is not None and (isinstance(robust_samples, bool) or not isinstance(robust_samples, int)
-                                           or robust_samples < 1):
-            raise ConfigError("oracle.robust_samples", robust_samples, "expected null or an integer >= 1")
-        if not (isinstance(robust_goal_softness, (int, float)) and math.isfinite(robust_goal_softness)
-                and robust_goal_softness > 0):
-            raise ConfigError("oracle.robust_goal_softness", robust_goal_softness, "expected a positive number")
-        for key, value in (("robust_u_margin", robust_u_margin), ("uncertain_u_margin", uncertain_u_margin)):
-            if not (isinstance(value, (int, float)) and 0 < value <= 1):
-                raise ConfigError(f"oracle.{key}", value, "expected a number in (0, 1]")
-        if len(time_bounds) != 2 or not 0 < time_bounds[0] < time_bounds[1]:
-            raise ConfigError("oracle.time_bounds", list(time_bounds), "expected [lo, hi] with 0 < lo < hi")
+        # every key's type and range: the record AirplaneOracleConfig (domains/airplane/schema.py)
+        built(AirplaneOracleConfig, {k: v for k, v in locals().items() if k not in ("self", "domain")}, "oracle")
         if robust_samples is not None:  # setting=partial: refused before any build with more uncertain parameters
             domain.check_partial()
         self.domain = domain

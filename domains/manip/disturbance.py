@@ -23,13 +23,12 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from domains.manip.model import N_HAND, OBJ_POS, OBJ_QUAT
 from toil.domain import Disturbance, StepResult
-from toil.errors import check_keys, check_number
 
 N_SLIDES = 3  # palm_x, palm_y, palm_z: metres; the other hand joints are hinges (radians)
 SHOCK_DIM = N_HAND + 2
@@ -41,7 +40,8 @@ LIMITS = {"level": (100.0, ""), "pose_std": (0.05, "m"), "yaw_std": (math.pi, "r
 
 @dataclass(frozen=True)
 class HandDisturbanceConfig:
-    """The `domain.disturbance` keys (units in the module docstring), validated on construction."""
+    """The `domain.disturbance` keys (units in the module docstring; their ranges, LIMITS: the record
+    HandDisturbance in domains/manip/schema.py, checked when the domain is built)."""
 
     level: float = 0.0  # scales every magnitude below; 0: off
     pose_std: float = 0.01  # m, the cylinder's start offset per planar component, at level 1
@@ -49,18 +49,6 @@ class HandDisturbanceConfig:
     palm_noise: float = 0.002  # m, per knot, on each palm slide target, at level 1
     joint_noise: float = 0.02  # rad, per knot, on each hinge target, at level 1
     friction_log_std: float = 0.15  # log-std of each friction factor, at level 1
-
-    def __post_init__(self):
-        for f in fields(self):
-            hi, unit = LIMITS[f.name]
-            value = check_number(f"domain.disturbance.{f.name}", getattr(self, f.name), 0.0, hi, unit=unit)
-            object.__setattr__(self, f.name, value)
-
-    @classmethod
-    def from_config(cls, node) -> "HandDisturbanceConfig":
-        if node is None:
-            return cls()
-        return cls(**check_keys("domain.disturbance", node, LIMITS))
 
 
 class HandDisturbances:

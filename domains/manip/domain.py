@@ -27,24 +27,11 @@ from domains.manip.model import (CTRL, N_HAND, NV, OBJ_LINVEL, OBJ_POS, OBJ_QUAT
                                  STATE_NAMES, TIP_SITES, HandGeometry, ModelCache, Simulator, model_xml, ramp_controls)
 from domains.manip.plans import Scene
 from domains.manip.registration import HandStartRegistration
-from toil.domain import StepResult, Task, bandwidth_candidate
-from toil.errors import ConfigError, check_number
+from domains.manip.schema import ManipConfig
+from toil.config_schema import built
+from toil.domain import StepResult, Task
 
 HOME = np.array([-0.15, 0.0, 0.35, 0.0, 0.0, 0.0] + [0.0] * 8)
-
-
-def _number(key, value, lo=-math.inf, hi=math.inf, strict_lo=True) -> float:
-    return check_number(key, value, lo, hi, low_open=strict_lo, parse=True)
-
-
-def _pair(key, value, lo=0.0) -> tuple[float, float]:
-    try:
-        a, b = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ConfigError(key, value, "expected [lo, hi]")
-    if not (math.isfinite(a) and math.isfinite(b) and lo < a <= b):
-        raise ConfigError(key, value, f"expected [lo, hi] with {lo} < lo <= hi")
-    return a, b
 
 
 class ManipDomain(HandDisturbances, HandStartRegistration):
@@ -55,42 +42,33 @@ class ManipDomain(HandDisturbances, HandStartRegistration):
     observed_param_indices = (0, 1, 2)  # observable setting: the condition is alpha
     state_names = STATE_NAMES  # NamedStates: recordings label the 55 columns with these
 
-    def __init__(self, radius=0.035, length=0.16, mass=0.4, goal=(0.2, 0.0),
-                 radius_range=(0.03, 0.04), length_range=(0.13, 0.17), dt_range=(0.02, 1.0),
-                 tolerances=None, hand=None, feedback_gain=0.0, fixed_com=None, n_threads=2,
-                 posterior_clip=0.85, com_clip=0.95, selection=None, bandwidth_candidates=None,
-                 fingertip_features=False, hold_s=1.0, disturbance=None, register_start=False):
-        self.radius = _number("domain.radius", radius, 0.0, 0.06)
-        self.length = _number("domain.length", length, 0.0, 0.2)
-        self.mass = _number("domain.mass", mass, 0.0, 5.0)
-        self.radius_range = _pair("domain.radius_range", radius_range)
-        self.length_range = _pair("domain.length_range", length_range)
-        if self.radius_range[1] > 0.06 or self.length_range[1] > 0.2:
-            raise ConfigError("domain.radius_range / length_range", [radius_range, length_range],
-                              "radius at most 0.06 m and length at most 0.2 m (the hand's reach)")
-        self.dt_range = _pair("domain.dt_range", dt_range)
-        self.tol = judging.Tolerances(**dict(tolerances or {}))
-        for key, value in self.tol.__dict__.items():
-            _number(f"domain.tolerances.{key}", value, 0.0)
-        self.hand = HandGeometry(**dict(hand or {}))
-        self.goal = self._validate_goal(goal)
-        self.feedback_gain = _number("domain.feedback_gain", feedback_gain, 0.0, 2.0, strict_lo=False)
-        self.fixed_com = None if fixed_com is None else self.validate_com(fixed_com, self.radius, self.length)
-        self.posterior_clip = _number("domain.posterior_clip", posterior_clip, 0.0, 1.0)
-        self.com_clip = _number("domain.com_clip", com_clip, 0.0, 1.0)
-        self.n_threads = int(_number("domain.n_threads", n_threads, 0.0, 64))
+    def __init__(self, **config):
+        """The `domain` keys: their types, ranges, defaults and the goal's and COM's checks are the
+        record ManipConfig (domains/manip/schema.py); a bad one is a one-line ConfigError."""
+        c = built(ManipConfig, config, "domain")
+        self.radius, self.length, self.mass = c.radius, c.length, c.mass
+        self.radius_range = tuple(c.radius_range)
+        self.length_range = tuple(c.length_range)
+        self.dt_range = tuple(c.dt_range)
+        self.tol = judging.Tolerances(**c.tolerances.model_dump())
+        self.hand = HandGeometry(**c.hand.model_dump())
+        self.goal = np.asarray(c.goal, dtype=float)
+        self.feedback_gain = c.feedback_gain
+        self.fixed_com = None if c.fixed_com is None else np.asarray(c.fixed_com, dtype=float)
+        self.posterior_clip = c.posterior_clip
+        self.com_clip = c.com_clip
+        self.n_threads = c.n_threads
         # a goal counts only if the cylinder stays there while the hand keeps its last target this long
-        self.hold_s = _number("domain.hold_s", hold_s, 0.0, 10.0, strict_lo=False)
-        self.selection = self._validate_selection(selection)
+        self.hold_s = c.hold_s
+        # TOIL's selection variant for the hand (docs/manip.md); a `detector.<key>` given wins over it
+        self.selection = c.selection.model_dump()
         # run-time disturbances (off at level 0): domains/manip/disturbance.py
-        self.disturbance = HandDisturbanceConfig.from_config(disturbance)
-        if not isinstance(register_start, bool):
-            raise ConfigError("domain.register_start", register_start, "expected true or false")
-        self.registers_start = register_start  # plans run in the goal frame of the cylinder's start (registration.py)
-        self.bandwidth_candidates = self._validate_candidates(bandwidth_candidates)
-        if not isinstance(fingertip_features, bool):
-            raise ConfigError("domain.fingertip_features", fingertip_features, "expected true or false")
-        self.fingertip_features = fingertip_features
+        self.disturbance = HandDisturbanceConfig(**c.disturbance.model_dump())
+        self.registers_start = c.register_start  # plans run in the goal frame of the cylinder's start (registration.py)
+        # the MMD bandwidths `detector.bandwidth=auto` tries here when `detector.candidates` is
+        # null: multiples of the median heuristic suit this 28-D feature space (docs/manip.md)
+        self.bandwidth_candidates = list(c.bandwidth_candidates or []) or None
+        self.fingertip_features = c.fingertip_features
         self._kinematics = None  # built on first use: only fingertip features import pytorch-kinematics
         self.x0 = np.concatenate([HOME, [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], np.zeros(NV), HOME])
         self.models = ModelCache(self.mass, self.goal, self.hand)
@@ -99,75 +77,8 @@ class ManipDomain(HandDisturbances, HandStartRegistration):
         self._ctrl_low, self._ctrl_high = self.ranges[:, 0].copy(), self.ranges[:, 1].copy()
         self._push_geometry = self._measure_push_geometry()
 
-    # -- validation ----------------------------------------------------------------------
-    def _validate_goal(self, goal) -> np.ndarray:
-        try:
-            g = np.asarray([float(v) for v in goal])
-        except (TypeError, ValueError):
-            raise ConfigError("domain.goal", goal, "expected [x, y] on the table")
-        half = self.hand.table_half - 0.1  # keep the hand's reach on the table too
-        if g.shape != (2,) or not np.all(np.isfinite(g)) or np.any(np.abs(g) > half):
-            raise ConfigError("domain.goal", goal, f"is off the table: expected [x, y] with |x|, |y| <= {half:g} m")
-        if np.hypot(*g) <= self.tol.goal_tolerance:
-            raise ConfigError("domain.goal", goal, "is within the goal tolerance of the start already")
-        if g[0] > 0.4 or g[0] < -0.2 or abs(g[1]) > 0.25:
-            raise ConfigError("domain.goal", goal, "outside the palm's reach: x in [-0.2, 0.4], |y| <= 0.25")
-        return g
-
-    SELECTION = {"condition_weight": 5.0, "sticky": True, "progress": True, "knot_query": True,
-                 "fallback": "nearest_knot"}
-
-    def _validate_selection(self, selection) -> dict:
-        """TOIL's selection variant for the hand (`domain.selection`, docs/manip.md); a
-        `detector.<key>` set on the command line wins over it."""
-        out = dict(self.SELECTION)
-        for key, value in dict(selection or {}).items():
-            if key not in out:
-                raise ConfigError(f"domain.selection.{key}", value, f"expected one of {', '.join(out)}")
-            if key == "condition_weight":
-                out[key] = _number("domain.selection.condition_weight", value, 0.0)
-            elif key == "fallback":
-                if value not in ("least_score", "nearest_knot"):
-                    raise ConfigError("domain.selection.fallback", value, "expected least_score or nearest_knot")
-                out[key] = value
-            elif not isinstance(value, bool):
-                raise ConfigError(f"domain.selection.{key}", value, "expected true or false")
-            else:
-                out[key] = value
-        return out
-
-    @staticmethod
-    def _validate_candidates(candidates):
-        """The MMD bandwidths `detector.bandwidth=auto` tries here when `detector.candidates` is
-        null: multiples of the median heuristic suit this 28-D feature space (docs/manip.md)."""
-        if candidates is None:
-            return None
-        out = []
-        for c in list(candidates):
-            try:
-                bandwidth_candidate(c, 1.0)
-            except ConfigError:
-                raise ConfigError("domain.bandwidth_candidates", list(candidates),
-                                  "expected positive numbers, 'median' or 'F*median'") from None
-            out.append(c)
-        return out or None
-
     def selection_defaults(self) -> dict:
         return dict(self.selection)
-
-    @staticmethod
-    def validate_com(com, radius, length) -> np.ndarray:
-        """A COM inside the cylinder (base-centre frame), or a one-line ConfigError."""
-        try:
-            c = np.asarray([float(v) for v in com])
-        except (TypeError, ValueError):
-            raise ConfigError("domain.fixed_com", com, "expected [cx, cy, cz]")
-        if c.shape != (3,) or not np.all(np.isfinite(c)):
-            raise ConfigError("domain.fixed_com", com, "expected 3 finite numbers [cx, cy, cz]")
-        if np.hypot(c[0], c[1]) > radius or not 0.0 <= c[2] <= length:
-            raise ConfigError("domain.fixed_com", com, f"is outside the cylinder (radius {radius:g}, length "
-                                                        f"{length:g}: need cx^2 + cy^2 <= r^2, 0 <= cz <= l)")
-        return c
 
     def nominal_params(self) -> np.ndarray:
         return np.array([0.0, 0.0, self.length / 2, self.radius, self.length])

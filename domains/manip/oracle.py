@@ -32,14 +32,10 @@ from domains.manip.domain import ManipDomain
 from domains.manip.model import N_HAND, OBJ_POS, OBJ_QUAT
 from domains.manip.registration import quat_mul
 from toil.domain import Task
+from domains.manip.schema import ManipOracleConfig
+from toil.config_schema import built as built_record
 from toil.errors import ConfigError
 from toil.types import OracleFailure, Trajectory
-
-
-def _positive_int(key, value, lo=1):
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        raise ConfigError(key, value, f"expected an integer >= {lo}")
-    return value
 
 
 @dataclass(frozen=True)
@@ -78,39 +74,26 @@ class ManipCMAOracle:
                  disturbance_draws=0, disturbance_level=1.0, disturbance_pass=0.5, disturbance_start=True,
                  seed=0):
         self.domain = domain
-        families = list(families)
-        bad = [f for f in families if f not in plans.FAMILIES]
-        if not families or bad:
-            raise ConfigError("oracle.families", families, f"expected a non-empty list of {', '.join(plans.FAMILIES)}")
-        self.families = families
-        self.popsize = _positive_int("oracle.popsize", popsize, 2)
-        self.max_generations = _positive_int("oracle.max_generations", max_generations)
-        self.min_generations = _positive_int("oracle.min_generations", min_generations)
-        self.give_up_generations = _positive_int("oracle.give_up_generations", give_up_generations)
-        self.robust_samples = _positive_int("oracle.robust_samples", robust_samples, 0)
-        if not (isinstance(sigma0, (int, float)) and 0 < sigma0 <= 1):
-            raise ConfigError("oracle.sigma0", sigma0, "expected a number in (0, 1] (parameters live in [0, 1])")
+        # every key's type and range: the record ManipOracleConfig (domains/manip/schema.py)
+        built_record(ManipOracleConfig, {k: v for k, v in locals().items() if k not in ("self", "domain")}, "oracle")
+        self.families = list(families)
+        self.popsize = popsize
+        self.max_generations = max_generations
+        self.min_generations = min_generations
+        self.give_up_generations = give_up_generations
+        self.robust_samples = robust_samples
         self.sigma0 = float(sigma0)
         self.stop_at_first_success = bool(stop_at_first_success)
         self.finger_torque_weight = float(finger_torque_weight)
         self.failure_penalty = float(failure_penalty)
         self.margin_weight = float(margin_weight)
-        if isinstance(com_margin, bool) or not isinstance(com_margin, (int, float)) or not 0.0 <= com_margin < domain.radius:
+        if not com_margin < domain.radius:
             raise ConfigError("oracle.com_margin", com_margin,
                               f"expected a distance in metres in [0, {domain.radius:g}) (the cylinder's radius)")
         self.com_margin = float(com_margin)
-        self.disturbance_draws = _positive_int("oracle.disturbance_draws", disturbance_draws, 0)
-        if isinstance(disturbance_level, bool) or not isinstance(disturbance_level, (int, float)) \
-                or not 0.0 < disturbance_level <= 100.0:
-            raise ConfigError("oracle.disturbance_level", disturbance_level,
-                              "expected a number in (0, 100] (the level of domain.disturbance's magnitudes)")
+        self.disturbance_draws = disturbance_draws
         self.disturbance_level = float(disturbance_level)
-        if isinstance(disturbance_pass, bool) or not isinstance(disturbance_pass, (int, float)) \
-                or not 0.0 <= disturbance_pass <= 1.0:
-            raise ConfigError("oracle.disturbance_pass", disturbance_pass, "expected a fraction in [0, 1]")
         self.disturbance_pass = float(disturbance_pass)
-        if not isinstance(disturbance_start, bool):
-            raise ConfigError("oracle.disturbance_start", disturbance_start, "expected true or false")
         self.disturbance_start = disturbance_start
         self.seed = int(seed)
         self.n_solves = 0

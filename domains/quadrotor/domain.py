@@ -19,42 +19,14 @@ touches an obstacle, the ground (z < 0) or leaves the world box.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 
 from domains.quadrotor import dynamics
+from domains.quadrotor.schema import QuadrotorConfig
+from toil.config_schema import built
 from toil.domain import StepResult, Task
-from toil.errors import ConfigError, check_number
 from toil.types import HotPathSpec
-
-
-def _vector(key: str, value, lengths: Sequence[int]) -> np.ndarray:
-    want = " or ".join(map(str, lengths))
-    try:
-        arr = np.asarray(list(value), dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(key, value, f"expected a list of {want} numbers")
-    if arr.ndim != 1 or len(arr) not in lengths or not np.all(np.isfinite(arr)):
-        raise ConfigError(key, value, f"expected a list of {want} finite numbers")
-    return arr
-
-
-def _positive(key: str, value) -> float:
-    return check_number(key, value, 0.0, low_open=True, parse=True)
-
-
-def _non_negative(key: str, value) -> float:
-    return check_number(key, value, 0.0, parse=True)
-
-
-def _range(key: str, value, positive: bool = True) -> tuple[float, float]:
-    lo, hi = _vector(key, value, (2,))
-    if positive and not 0 < lo <= hi:
-        raise ConfigError(key, value, "expected [lo, hi] with 0 < lo <= hi")
-    if not lo <= hi:
-        raise ConfigError(key, value, "expected [lo, hi] with lo <= hi")
-    return float(lo), float(hi)
 
 
 class QuadrotorDomain:
@@ -68,109 +40,34 @@ class QuadrotorDomain:
     state_names = ("x", "z", "theta", "xdot", "zdot", "thetadot")
     JUDGE_REFINE = 8  # judged positions per simulator substep
 
-    def __init__(self, start=(0.0, 1.0), goal=(8.0, 2.5), goal_radius=0.5, obstacles=(),
-                 world=(-1.0, 10.0, 5.0), mass_range=(0.5, 1.5), inertia_range=(0.01, 0.04),
-                 wind_range=(-3.0, 3.0), arm=0.2, drag=0.3, gravity=9.81, u_max=12.0,
-                 max_substep=0.02, dt_clip=(0.5, 1.5), lqr_q=(10.0, 10.0, 1.0, 1.0, 1.0, 0.1),
-                 lqr_r=(0.1, 0.1, 10.0), lqr_qf=(100.0, 100.0, 10.0, 10.0, 10.0, 1.0),
-                 payload_range=(0.0, 1.0), body_mass=0.5, payload_density=1.0, payload_log_std=0.02,
-                 partial_inertia=0.02, partial_wind=0.0):
-        start = _vector("domain.start", start, (2, 6))
-        self.x0 = np.concatenate([start, np.zeros(6 - len(start))])
-        self.goal = _vector("domain.goal", goal, (2,))
-        self.goal_radius = _positive("domain.goal_radius", goal_radius)
-        self.obstacles = self._validate_obstacles(obstacles)
-        x_lo, x_hi, z_hi = _vector("domain.world", world, (3,))
-        if not (x_lo < x_hi and z_hi > 0):
-            raise ConfigError("domain.world", list(world), "expected [x_lo, x_hi, z_hi] with x_lo < x_hi and z_hi > 0")
-        self.world = (float(x_lo), float(x_hi), float(z_hi))
-        self.mass_range = _range("domain.mass_range", mass_range)
-        self.inertia_range = _range("domain.inertia_range", inertia_range)
-        self.wind_range = _range("domain.wind_range", wind_range, positive=False)
-        self.arm = _positive("domain.arm", arm)
-        self.drag = _non_negative("domain.drag", drag)
-        self.gravity = _positive("domain.gravity", gravity)
-        self.u_max = _positive("domain.u_max", u_max)
-        self.max_substep = _positive("domain.max_substep", max_substep)
-        if self.max_substep > 0.05:
-            raise ConfigError("domain.max_substep", max_substep, "must be at most 0.05 s")
-        lo, hi = _vector("domain.dt_clip", dt_clip, (2,))
-        if not 0 < lo <= 1 <= hi:
-            raise ConfigError("domain.dt_clip", list(dt_clip), "expected [lo, hi] with 0 < lo <= 1 <= hi")
-        self.dt_clip = (float(lo), float(hi))
-        self._lqr = {"Q": self._weights("domain.lqr_q", lqr_q, 6), "R": self._weights("domain.lqr_r", lqr_r, 3),
-                     "Qf": self._weights("domain.lqr_qf", lqr_qf, 6)}
+    def __init__(self, **config):
+        """The `domain` keys: their types, ranges, defaults and the layout's and thrust's checks
+        are the record QuadrotorConfig (domains/quadrotor/schema.py); a bad one is a one-line
+        ConfigError."""
+        c = built(QuadrotorConfig, config, "domain")
+        self.x0 = np.concatenate([c.start, np.zeros(6 - len(c.start))])
+        self.goal = np.asarray(c.goal, dtype=float)
+        self.goal_radius = c.goal_radius
+        self.obstacles = np.asarray(c.obstacles, dtype=float).reshape(-1, 3)
+        self.world = tuple(c.world)
+        self.mass_range = tuple(c.mass_range)
+        self.inertia_range = tuple(c.inertia_range)
+        self.wind_range = tuple(c.wind_range)
+        self.arm = c.arm
+        self.drag = c.drag
+        self.gravity = c.gravity
+        self.u_max = c.u_max
+        self.max_substep = c.max_substep
+        self.dt_clip = tuple(c.dt_clip)
+        self._lqr = {"Q": np.asarray(c.lqr_q, dtype=float), "R": np.asarray(c.lqr_r, dtype=float),
+                     "Qf": np.asarray(c.lqr_qf, dtype=float)}
         # setting=partial: o = payload size, the mass hidden
-        self.payload_range = _range("domain.payload_range", payload_range, positive=False)
-        if self.payload_range[0] < 0:
-            raise ConfigError("domain.payload_range", list(payload_range), "expected [lo, hi] with 0 <= lo <= hi")
-        self.body_mass = _positive("domain.body_mass", body_mass)
-        self.payload_density = _positive("domain.payload_density", payload_density)
-        self.payload_log_std = _non_negative("domain.payload_log_std", payload_log_std)
-        if self.payload_log_std > 1:
-            raise ConfigError("domain.payload_log_std", payload_log_std, "expected a number in [0, 1]")
-        self.partial_inertia = _positive("domain.partial_inertia", partial_inertia)
-        self.partial_wind = float(_vector("domain.partial_wind", [partial_wind], (1,))[0])
-        self._check_geometry()
-        self._check_thrust()
-
-    # -- validation -------------------------------------------------------------------
-    @staticmethod
-    def _weights(key, value, n) -> np.ndarray:
-        arr = _vector(key, value, (n,))
-        if np.any(arr < 0):
-            raise ConfigError(key, list(value), f"expected {n} non-negative numbers")
-        return arr
-
-    @staticmethod
-    def _validate_obstacles(obstacles) -> np.ndarray:
-        try:
-            rows = [list(o) for o in obstacles]
-        except TypeError:
-            raise ConfigError("domain.obstacles", obstacles, "expected a list of [x, z, r]")
-        if any(len(r) != 3 for r in rows):
-            raise ConfigError("domain.obstacles", obstacles, "each obstacle must be [x, z, r]")
-        try:
-            arr = np.asarray(rows, dtype=float).reshape(-1, 3)
-        except (TypeError, ValueError):
-            raise ConfigError("domain.obstacles", obstacles, "each obstacle must be 3 numbers [x, z, r]")
-        for i, row in enumerate(arr.tolist()):
-            if not np.all(np.isfinite(row)) or row[2] <= 0:
-                raise ConfigError(f"domain.obstacles[{i}]", row, "expected finite [x, z, r] with r > 0")
-        return arr
-
-    def _inside_world(self, xz, margin: float = 0.0) -> bool:
-        x_lo, x_hi, z_hi = self.world
-        return bool(x_lo + margin <= xz[0] <= x_hi - margin and margin <= xz[1] <= z_hi - margin)
-
-    def _check_geometry(self):
-        start = self.x0[:2]
-        for i, (x, z, r) in enumerate(self.obstacles.tolist()):
-            centre = np.array([x, z])
-            if np.linalg.norm(start - centre) <= r:
-                raise ConfigError(f"domain.obstacles[{i}]", [x, z, r], f"covers the start {start.tolist()}")
-            if np.linalg.norm(self.goal - centre) <= r + self.goal_radius:
-                raise ConfigError(f"domain.obstacles[{i}]", [x, z, r],
-                                  f"overlaps the goal disk {self.goal.tolist()} r={self.goal_radius}")
-        if not self._inside_world(start) or start[1] <= 0:
-            raise ConfigError("domain.start", self.x0[:2].tolist(), f"must lie inside the world {list(self.world)} above z = 0")
-        if not self._inside_world(self.goal, self.goal_radius):
-            raise ConfigError("domain.goal", self.goal.tolist(),
-                              f"the goal disk (r={self.goal_radius}) must lie inside the world {list(self.world)}")
-        if np.linalg.norm(start - self.goal) <= self.goal_radius:
-            raise ConfigError("domain.start", self.x0[:2].tolist(), "lies inside the goal disk already")
-
-    def heaviest_mass(self) -> float:
-        """The largest mass either setting draws (the partial one at +3 log-std)."""
-        partial = self.body_mass + self.payload_range[1] * self.payload_density * math.exp(3 * self.payload_log_std)
-        return max(self.mass_range[1], partial)
-
-    def _check_thrust(self):
-        need = dynamics.hover_thrust(self.heaviest_mass(), self.gravity)
-        if self.u_max < 1.2 * need:  # a body that can barely hover cannot climb over anything
-            raise ConfigError("domain.u_max", self.u_max,
-                              f"must be at least 1.2 x the heaviest body's hover thrust per rotor ({1.2 * need:.3g} N; "
-                              f"mass {self.heaviest_mass():.3g} kg)")
+        self.payload_range = tuple(c.payload_range)
+        self.body_mass = c.body_mass
+        self.payload_density = c.payload_density
+        self.payload_log_std = c.payload_log_std
+        self.partial_inertia = c.partial_inertia
+        self.partial_wind = c.partial_wind
 
     # -- tasks and features -------------------------------------------------------------
     def sample_tasks(self, n: int, rng: np.random.Generator) -> list[Task]:

@@ -21,7 +21,6 @@ a robust plan) and must reach the goal without collision; anything else is an `O
 
 from __future__ import annotations
 
-import math
 import time
 
 import casadi as ca
@@ -29,13 +28,10 @@ import numpy as np
 
 from domains.quadrotor.domain import QuadrotorDomain
 from toil.domain import Task
-from toil.errors import ConfigError, check_number
+from domains.quadrotor.schema import QuadrotorOracleConfig
+from toil.config_schema import built
+from toil.errors import ConfigError
 from toil.types import OracleFailure, Trajectory
-
-
-def _check_int(key, value, lo):
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        raise ConfigError(f"oracle.{key}", value, f"expected an integer >= {lo}")
 
 
 class QuadrotorOracle:
@@ -52,27 +48,9 @@ class QuadrotorOracle:
                  robust_mu_init: float = 1e-3, robust_max_iter: int = 300):
         if not isinstance(domain, QuadrotorDomain):
             raise ConfigError("oracle", type(self).__name__, f"serves domain=quadrotor only, got a {type(domain).__name__}")
-        for key, value, lo in (("n_knots", n_knots, 2), ("substeps", substeps, 1), ("n_retries", n_retries, 0),
-                               ("max_iter", max_iter, 1), ("robust_max_iter", robust_max_iter, 1)):
-            _check_int(key, value, lo)
-        for key, value in (("obstacle_margin", obstacle_margin), ("ground_margin", ground_margin),
-                           ("w_rate", w_rate), ("w_clear", w_clear), ("retry_bulge", retry_bulge)):
-            check_number(f"oracle.{key}", value, 0.0)
-        for key, value in (("theta_max", theta_max), ("thetadot_max", thetadot_max),
-                           ("clear_saturation", clear_saturation), ("cruise_speed", cruise_speed),
-                           ("max_cpu_time", max_cpu_time), ("robust_mu_init", robust_mu_init)):
-            check_number(f"oracle.{key}", value, 0.0, low_open=True)
-        check_number("oracle.goal_fraction", goal_fraction, 0.0, 1.0, low_open=True)
-        check_number("oracle.robust_goal_fraction", robust_goal_fraction, 0.0, 1.0, low_open=True)
-        check_number("oracle.thrust_margin", thrust_margin, 0.0, 0.45)
-        try:
-            t_lo, t_hi = (float(t) for t in time_bounds)
-        except (TypeError, ValueError):
-            t_lo = t_hi = float("nan")
-        if not 0 < t_lo < t_hi < math.inf:
-            raise ConfigError("oracle.time_bounds", time_bounds, "expected [lo, hi] seconds with 0 < lo < hi")
-        if robust_samples is not None:
-            _check_int("robust_samples", robust_samples, 1)
+        # every key's type and range: the record QuadrotorOracleConfig (domains/quadrotor/schema.py)
+        built(QuadrotorOracleConfig, {k: v for k, v in locals().items() if k not in ("self", "domain")}, "oracle")
+        t_lo, t_hi = (float(t) for t in time_bounds)
         self._options = dict(n_knots=n_knots, substeps=substeps, obstacle_margin=obstacle_margin,
                              ground_margin=ground_margin, goal_fraction=goal_fraction, thrust_margin=thrust_margin,
                              theta_max=theta_max, thetadot_max=thetadot_max, w_rate=w_rate, w_clear=w_clear,
