@@ -133,11 +133,13 @@ def test_oracle_plan_succeeds_when_replayed_in_a_fresh_model():
 
 
 
-@pytest.mark.parametrize("bad", [-0.001, 0.035, "far", True])
-def test_com_margin_out_of_range_is_a_config_error(domain, bad):
+@pytest.mark.parametrize("bad, valid", [(-0.001, "a non-negative number"), (0.035, r"\[0, 0\.035\)"),
+                                        ("far", "a non-negative number"), (True, "a non-negative number")])
+def test_com_margin_out_of_range_is_a_config_error(domain, bad, valid):
+    """Its record says a distance (non-negative); below the cylinder's radius, the oracle with its domain."""
     from domains.manip.oracle import ManipCMAOracle
 
-    with pytest.raises(ConfigError, match=r"oracle\.com_margin.*\[0, 0\.035\)"):
+    with pytest.raises(ConfigError, match=rf"oracle\.com_margin.*{valid}"):
         ManipCMAOracle(domain, com_margin=bad)
 
 
