@@ -16,7 +16,8 @@ from toil.generator import ControllerSpec
 from toil.parallel import check_oracle_serves, oracle_class, serves
 
 GROUPS = {p.name: sorted(q.stem for q in p.glob("*.yaml")) for p in Path(CONF_DIR).iterdir() if p.is_dir()}
-CASES = [(g, o) for g, opts in sorted(GROUPS.items()) for o in opts if g != "oracle"]
+# tuned is picked by a domain and setting and task by domain=mjcf: test_config_schema composes each through them
+CASES = [(g, o) for g, opts in sorted(GROUPS.items()) for o in opts if g not in ("oracle", "tuned", "task")]
 DOMAINS = GROUPS["domain"]
 
 
