@@ -319,6 +319,26 @@ def check_ControlBox(domain):
             assert dt == np.clip(w[-1], box[0, -1], box[1, -1])
 
 
+def check_ActionBox(domain):
+    box = np.asarray(domain.action_box(), float)
+    du = domain.control_dim
+    assert box.shape == (2, du + 1) and np.all(np.isfinite(box)) and np.all(box[0] <= box[1]) and box[0, -1] > 0
+    rng = np.random.default_rng(9)
+    task = domain.sample_tasks(1, rng)[0]
+    for w in [box[0], box[1], *rng.uniform(box[0], box[1], size=(4, du + 1))]:  # corners and inside: accepted
+        assert domain.step(domain.x0, w[:-1], float(w[-1]), task.params).status != "invalid"
+
+
+def check_GoalDistance(domain):
+    rng = np.random.default_rng(10)
+    d0 = domain.goal_distance(domain.x0)
+    assert isinstance(d0, float) and np.isfinite(d0) and d0 > 0  # no episode starts at its goal
+    task = domain.sample_tasks(1, rng)[0]
+    u, dt = probe_control(domain, rng)
+    after = domain.goal_distance(domain.step(domain.x0, u, dt, task.params).next_state)
+    assert isinstance(after, float) and np.isfinite(after) and after >= 0
+
+
 def check_FeatureRowKernel(domain):
     kernel = domain.feature_row_kernel()
     assert kernel is None or callable(kernel)

@@ -267,6 +267,29 @@ class ControlBox(Protocol):
 
 
 @runtime_checkable
+class ActionBox(Protocol):
+    """`action_box()` -> (2, du + 1) finite [low; high] of [u..., dt], low <= high, low[-1] > 0:
+    the controls an environment step (toil/envs) may hold, with no nominal duration to clip
+    against. Every [u, dt] in the box is a control `step` accepts (never "invalid" for its
+    range), and the box holds every control `clip_control` gives the domain's plans, so a
+    generator run inside the environment is never clipped by it. A `ControlBox` domain's
+    `control_box()` serves instead."""
+
+    def action_box(self) -> np.ndarray:
+        """The box an environment's actions [u..., dt] are clipped to."""
+
+
+@runtime_checkable
+class GoalDistance(Protocol):
+    """`goal_distance(state (dx,))` -> a finite float >= 0: how far the state is from the
+    domain's goal, in the domain's own units (the same scale for every state, so differences are
+    progress). The environments' reward (toil/envs) is progress in it."""
+
+    def goal_distance(self, state: np.ndarray) -> float:
+        """Distance from the state to the goal."""
+
+
+@runtime_checkable
 class FeatureRowKernel(Protocol):
     """`feature_row_kernel()` -> None (not for this configuration) or f(state (dx,), condition
     (dc,), mean (d,), scale (d,)) -> (d,) equal to `(features(state[None], condition)[0] - mean)
@@ -415,7 +438,8 @@ class RestartRegistration(Protocol):
 DOMAIN_CAPABILITIES = (PartiallyObservableDomain, JudgesPlans, BatchedStep, HotPath, FeedbackLaw,
                        SelectionDefaults, BandwidthCandidates, ControlBox, FeatureRowKernel, TransitionKernel,
                        NamedStates,
-                       Draws2D, Draws3D, RunTimeDisturbances, StartRegistration, RestartRegistration)
+                       Draws2D, Draws3D, RunTimeDisturbances, StartRegistration, RestartRegistration,
+                       ActionBox, GoalDistance)
 
 
 # -- oracles ---------------------------------------------------------------------------------

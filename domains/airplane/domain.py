@@ -200,6 +200,19 @@ class AirplaneDomain(AirplaneDisturbances):
         dt = float(np.clip(duration, self.dt_clip[0] * nominal_duration, self.dt_clip[1] * nominal_duration))
         return u, dt
 
+    # an environment step's held duration (s), with no plan to clip against: from one short
+    # substep to beyond the longest knot a plan's clip gives at the slowest speed of speed_range
+    ACTION_DURATION = (0.05, 3.0)
+
+    def action_box(self) -> np.ndarray:
+        """(2, 2): [u, dt] of an environment step (the `ActionBox` capability): |u| <= u_max and
+        dt in ACTION_DURATION."""
+        return np.array([[-self.u_max, self.ACTION_DURATION[0]], [self.u_max, self.ACTION_DURATION[1]]])
+
+    def goal_distance(self, state) -> float:
+        """Metres from the airplane's position to the goal's centre (`GoalDistance`)."""
+        return float(np.hypot(*(np.asarray(state, dtype=float)[:2] - self.goal)))
+
     def judge_points(self, points: np.ndarray) -> tuple[str | None, int]:
         """First event along a fine path: ("goal" | "collision" | None, index of that point)."""
         xy = points[:, :2]

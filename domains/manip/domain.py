@@ -305,6 +305,10 @@ class ManipDomain(HandDisturbances, HandStartRegistration):
         so compiled kernels can clip in the same call."""
         return np.vstack([np.append(self._ctrl_low, self.dt_range[0]), np.append(self._ctrl_high, self.dt_range[1])])
 
+    def goal_distance(self, state) -> float:
+        """Metres from the cylinder's base centre to the goal in the table plane (`GoalDistance`)."""
+        return judging.goal_distance(np.asarray(state, dtype=float), self.goal)
+
     def clip_control(self, control, duration, nominal_duration):
         u = np.minimum(np.maximum(np.asarray(control, float), self._ctrl_low), self._ctrl_high)
         return u, min(max(float(duration), self.dt_range[0]), self.dt_range[1])

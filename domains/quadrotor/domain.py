@@ -125,6 +125,19 @@ class QuadrotorDomain:
         dt = float(np.clip(duration, self.dt_clip[0] * nominal_duration, self.dt_clip[1] * nominal_duration))
         return u, dt
 
+    # an environment step's held duration (s), with no plan to clip against: from one short
+    # substep to beyond the longest knot a plan's clip gives (the oracle's longest plans)
+    ACTION_DURATION = (0.005, 0.6)
+
+    def action_box(self) -> np.ndarray:
+        """(2, 3): [u_left, u_right, dt] of an environment step (the `ActionBox` capability):
+        thrusts in [0, u_max], dt in ACTION_DURATION."""
+        return np.array([[0.0, 0.0, self.ACTION_DURATION[0]], [self.u_max, self.u_max, self.ACTION_DURATION[1]]])
+
+    def goal_distance(self, state) -> float:
+        """Metres from the body's position (x, z) to the goal's centre (`GoalDistance`)."""
+        return float(np.hypot(*(np.asarray(state, dtype=float)[:2] - self.goal)))
+
     def _control_valid(self, control, duration) -> bool:
         control = np.asarray(control, dtype=float).reshape(-1)
         return bool(len(control) == 2 and np.isfinite(duration) and duration > 0 and np.all(np.isfinite(control))
