@@ -42,6 +42,7 @@ class FixedStream(IntEnum):
     CONFIG_PROBE = 1        # random rows that try a configured estimator before any oracle call
     TUBE = 2                # TVLQR tube perturbations around a plan's knots (fit_on=tube)
     QUALITY_SUBSAMPLE = 3   # scripts/coverage_quality.py's subsample of visited states (its diagnostics)
+    ENV_PROBE = 4           # the task a toil.envs environment draws to size its observation
     PROBE_STATES = 12345    # probe states a fast policy path is verified on against the reference
     INDEX_PROBE = 54321     # probe rows an indexed selection is verified on against brute force
     PROBE_ROLLOUTS = 2468   # probe rollouts a compiled stateful rule is verified on against the reference

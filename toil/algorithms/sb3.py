@@ -1,7 +1,8 @@
 """`algo=sb3`: reinforcement learning from Stable-Baselines3 as a benchmark row (docs/interop.md).
 
 The agent (`algo.agent`: PPO, SAC, or any SB3 algorithm by name) trains on the domain's
-`toil.envs.ToilEnv`, with fresh tasks from the environment's own stream (seeded by `seed`),
+`toil.envs.ToilEnv`, with fresh tasks from the environment's own stream (SB3 seeds its own
+generators and the environments, `seed` + their index, with `seed`: none of TOIL's streams),
 actions rescaled to [-1, 1] (SB3's advice for Box actions), for `algo.total_timesteps`
 environment steps, `algo.max_wall_s` seconds or `algo.max_cpu_s` seconds of this process's CPU
 time (on a shared machine, the budget other loads do not shrink), whichever comes first. It never calls the

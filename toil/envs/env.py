@@ -35,6 +35,7 @@ from toil.domain import ActionBox, ControlBox, GoalDistance, RunTimeDisturbances
 from toil.errors import ConfigError
 from toil.rollout import start_state
 from toil.settings import check_setting, sample_tasks
+from toil.streams import FixedStream, fixed_rng
 
 
 def env_id(domain: str, setting: str) -> str:
@@ -83,7 +84,7 @@ class ToilEnv(gym.Env):
         self.failure_penalty, self.goal_bonus = float(failure_penalty), float(goal_bonus)
         self.box = action_box(domain)
         self.state_dim, self.control_dim = int(domain.state_dim), int(domain.control_dim)
-        probe = self.tasks[0] if self.tasks else sample_tasks(domain, setting, 1, np.random.default_rng(0))[0]
+        probe = self.tasks[0] if self.tasks else sample_tasks(domain, setting, 1, fixed_rng(FixedStream.ENV_PROBE))[0]
         self.condition_dim = len(np.atleast_1d(probe.condition))
         self.observation_space = spaces.Box(-np.inf, np.inf, (self.state_dim + self.condition_dim,), np.float64)
         self.action_space = spaces.Box(self.box[0], self.box[1], dtype=np.float64)
