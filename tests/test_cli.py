@@ -73,7 +73,7 @@ def test_every_algorithm_is_its_configs_target():
     from toil.cli import ALGORITHMS, CONF_DIR, algorithm_entry, validate_config
     from toil.errors import ConfigError
 
-    assert set(ALGORITHMS) == {"toil", "trajopt", "supervised", "dagger", "nearest"}
+    assert set(ALGORITHMS) == {"toil", "trajopt", "supervised", "dagger", "nearest", "sb3"}
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         for name in ALGORITHMS:
             cfg = compose("config", overrides=[f"algo={name}"])

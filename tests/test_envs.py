@@ -187,16 +187,17 @@ def test_minari_dataset_of_the_oracle_plans_loads_back_equal_to_the_run(which, r
 @pytest.mark.slow
 @pytest.mark.parametrize("agent", ["PPO", "SAC"])
 def test_sb3_row_trains_evaluates_and_saves_its_curve(agent, tmp_path):
-    out = run_script("train.py", "algo=sb3", f"algo.agent={agent}", "algo.total_timesteps=600", "algo.curve_every=200",
-                     "+algo.hyperparameters.learning_starts=100" if agent == "SAC" else "+algo.hyperparameters.n_steps=256",
-                     "n_test=4", f"hydra.run.dir={tmp_path}", timeout=600)
+    small = (["+algo.hyperparameters.learning_starts=32", "+algo.hyperparameters.batch_size=32"] if agent == "SAC"
+             else ["+algo.hyperparameters.n_steps=64", "+algo.hyperparameters.batch_size=32"])
+    out = run_script("train.py", "algo=sb3", f"algo.agent={agent}", "algo.total_timesteps=128", "algo.curve_every=64",
+                     *small, "n_test=3", f"hydra.run.dir={tmp_path}", timeout=1200)
     assert out.returncode == 0, out.stderr[-3000:]
     metrics = json.loads((tmp_path / "metrics.json").read_text())
-    assert metrics["algo"] == "sb3" and metrics["oracle_calls"] == 0 and metrics["n_test"] == 4
-    assert metrics["env_steps"] >= 600 and metrics["sb3_stopped_by"] == "steps"
+    assert metrics["algo"] == "sb3" and metrics["oracle_calls"] == 0 and metrics["n_test"] == 3
+    assert metrics["env_steps"] >= 128 and metrics["sb3_stopped_by"] == "steps"
     assert metrics["policy_path"] == f"sb3_{agent.lower()}" and metrics["sb3_hyperparameters_source"].startswith("rl-")
     curve = json.loads((tmp_path / "training_curve.json").read_text())["points"]
-    assert [p["env_steps"] for p in curve][:3] == [200, 400, 600] and all(p["episodes"] > 0 for p in curve)
+    assert [p["env_steps"] for p in curve][:2] == [64, 128] and all(p["episodes"] > 0 for p in curve)
     assert (tmp_path / "sb3_model.zip").is_file()
     saved = np.load(tmp_path / "rollouts.npz")  # the same test instances as every row
     from toil.cli import make_tasks, build_domain

@@ -433,6 +433,22 @@ class NearestAlgo(AlgoRecord):
 register("algo", "trajopt")(type("TrajoptAlgo", (AlgoRecord,), {"__doc__": "Online trajopt: no keys."}))
 
 
+@register("algo", "sb3")
+class Sb3Algo(AlgoRecord):
+    """algo=sb3 (toil/algorithms/sb3.py); the agent's name and its hyper-parameters (SB3's own
+    constructor keys) are checked when it is built, before any training."""
+
+    agent: str = None
+    total_timesteps: PositiveInt = None
+    max_wall_s: Positive = None
+    max_cpu_s: Optional[Positive] = None  # null: no CPU-time budget
+    n_envs: PositiveInt = None
+    curve_every: PositiveInt = None
+    torch_threads: PositiveInt = None
+    presets: dict = None
+    hyperparameters: dict = None
+
+
 # -- detector -----------------------------------------------------------------------------------
 Bandwidth = Union[Literal["auto", "median"], Positive]
 
