@@ -23,10 +23,25 @@ IDS = [pytest.param(i, marks=pytest.mark.skipif("manip" in i and not HAS_HAND, r
        for i in envs.env_ids()]
 
 
+def offers_an_environment(ident) -> bool:
+    """Whether the id's domain has what an environment needs: a goal distance and a control box."""
+    from toil.cli import build_domain
+    from toil.domain import ActionBox, ControlBox, GoalDistance
+
+    domain = build_domain(envs.compose_config(ident.split("/")[1].rsplit("-", 2)[0], "observable"))
+    return isinstance(domain, GoalDistance) and isinstance(domain, (ControlBox, ActionBox))
+
+
 @pytest.mark.parametrize("ident", IDS)
 def test_every_domain_and_setting_passes_gymnasiums_checker(ident):
     from gymnasium.utils.env_checker import check_env
 
+    from toil.errors import ConfigError
+
+    if not offers_an_environment(ident):  # one clear line naming the missing capability
+        with pytest.raises(ConfigError, match="GoalDistance|ActionBox"):
+            gym.make(ident)
+        return
     env = gym.make(ident)
     check_env(env.unwrapped, skip_render_check=True)
     obs, info = env.reset(seed=3)
