@@ -1,7 +1,7 @@
 """TOIL's domains in the Gymnasium ecosystem (docs/interop.md); needs the `interop` extra.
 
 `import toil.envs` registers one environment per domain config (conf/domain/*.yaml) and
-setting, `toil/<domain>-<setting>-v0`; `gymnasium.make(id, overrides=[...], instances=None)`
+setting (conf/setting/*.yaml), `toil/<domain>-<setting>-v0`; `gymnasium.make(id, overrides=[...], instances=None)`
 composes the project's config with those Hydra overrides (an experiment, domain keys) and builds
 a `ToilEnv` (toil/envs/env.py). `instances="dev"` or `"final"`: episodes run the config's test
 instances in order, the very tasks every benchmark row is scored on; None: fresh tasks from the
@@ -17,7 +17,6 @@ import gymnasium as gym
 from toil.cli import CONF_DIR
 from toil.envs.env import ToilEnv, action_box, env_id
 from toil.envs.policy import GeneratorPolicy
-from toil.settings import SETTINGS
 
 __all__ = ["ToilEnv", "GeneratorPolicy", "action_box", "compose_config", "env_id", "env_ids", "make_env",
            "env_from_config"]
@@ -25,7 +24,8 @@ __all__ = ["ToilEnv", "GeneratorPolicy", "action_box", "compose_config", "env_id
 
 def env_ids() -> list[str]:
     """Every registered id: each domain config with each setting."""
-    return [env_id(p.stem, s) for p in sorted((CONF_DIR / "domain").glob("*.yaml")) for s in SETTINGS]
+    settings = sorted(p.stem for p in (CONF_DIR / "setting").glob("*.yaml"))
+    return [env_id(p.stem, s) for p in sorted((CONF_DIR / "domain").glob("*.yaml")) for s in settings]
 
 
 def compose_config(domain: str, setting: str, overrides=()):
