@@ -117,7 +117,7 @@ def main(argv=None):
     # the compiled kernels sum in another order: equal to rounding, not bit for bit
     difference = max(float(np.max(np.abs(a.controls - b.controls), initial=0.0)) for a, b in zip(rollouts, ref_rollouts))
     same = difference <= 1e-9
-    solve = oracle_times(instantiate(cfg.oracle, domain=domain), domain, test, args.passes)
+    solve = oracle_times(instantiate(cfg.oracle, domain=domain, _convert_="all"), domain, test, args.passes)
     lookup = lookup_times(generator, test, args.passes)
     command = "python scripts/bench_generation.py " + " ".join(sys.argv[1:] if argv is None else argv)
     result = {"run": str(run), "command": command, "domain": domain.name, "setting": cfg.setting.name,
