@@ -131,7 +131,7 @@ def observable_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def partial_run(tmp_path_factory):  # the reported partial rule: stateful (sticky, progress, identify)
-    return _train(tmp_path_factory, "partial", "experiment=airplane_partial", "n_train=2", "n_test=5",
+    return _train(tmp_path_factory, "partial", "setting=partial", "n_train=2", "n_test=5",
                   "setting.n_samples=3")
 
 
