@@ -241,7 +241,7 @@ class CompiledPath(ReferencePath):
     def act(self, state, condition, with_scores: bool = False, memory=None):
         if with_scores:
             return self._act_rows(state, condition, True, memory, None)
-        if self._stateful(memory):
+        if memory is not None and self.rule.stateful:  # inline: the paper's rule pays one test a step
             return self._act_stateful(state, condition, memory)
         u, dt, k, covered, knot = self.policy.act(state, condition)  # it makes them plain float vectors
         return u, dt, _new_tuple(Selection, (k, covered, knot, None))
