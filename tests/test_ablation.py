@@ -76,6 +76,7 @@ def test_ablation_figure_has_one_bar_and_interval_per_row(tmp_path):
     assert "final" in ax.get_title() and "test_seed=1000" in ax.get_title()
 
 
+@pytest.mark.slow
 def test_paper_selection_differs_from_toil_only_where_the_domain_has_selection_defaults():
     from hydra import initialize_config_dir
 
@@ -98,6 +99,7 @@ def test_paper_selection_differs_from_toil_only_where_the_domain_has_selection_d
             assert ablation.skip_reason(ablation.ROWS["no_feedback"], feedback, toil_cfg, domain) is None
 
 
+@pytest.mark.slow
 def test_identify_rows_run_only_where_the_command_identifies():
     from hydra import initialize_config_dir
 
@@ -120,6 +122,7 @@ def test_identify_rows_run_only_where_the_command_identifies():
     (["ablation_rows=[toil,foo]"], "ablation_rows"),
     (["algo=nearest"], "ablation_rows"),
 ])
+@pytest.mark.slow
 def test_ablation_rejects_bad_arguments_before_any_oracle_call(tmp_path, args, message):
     res = run(f"hydra.run.dir={tmp_path}", *args, timeout=120)
     assert res.returncode == 2 and message in res.stderr, res.stderr[-2000:]

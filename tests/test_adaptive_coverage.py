@@ -37,6 +37,7 @@ def train(airplane, oracle, tmp_path, opts, n_train=3, bandwidth=0.4, n_val=4):
     return generator, report, ledger
 
 
+@pytest.mark.slow
 def test_reaches_the_target_stops_and_reports_an_honest_bound(airplane, oracle, tmp_path):
     from toil.rollout import generator_policy, rollout
 
@@ -168,6 +169,7 @@ def test_cli_bad_adaptive_keys_exit_2_in_one_line(tmp_path, override, key):
     assert not (tmp_path / "oracle").exists()
 
 
+@pytest.mark.slow
 def test_a_generator_a_later_phase_changed_is_certified_again(airplane, oracle, tmp_path):
     """With a start rating after the loop, the reported certificate is a new one, of the final
     generator (its tasks rolled out again with it give its successes), after the loop's own."""

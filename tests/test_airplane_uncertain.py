@@ -186,6 +186,7 @@ def test_bad_uncertain_override_is_one_line_and_exit_2(tmp_path, override, needl
     assert not (tmp_path / "oracle").exists()
 
 
+@pytest.mark.slow
 def test_partial_with_more_uncertain_parameters_is_one_line_and_exit_2(tmp_path):
     res = run("train.py", f"hydra.run.dir={tmp_path}", "setting=partial", "domain.uncertain=[speed,gain]")
     assert res.returncode == 2, res.stderr[-2000:]
@@ -259,6 +260,7 @@ def test_a_weight_per_condition_column_scales_each_one():
             FeatureScaler(bad, 3)
 
 
+@pytest.mark.slow
 def test_plans_keep_the_uncertain_margins_and_the_default_keeps_its_own():
     from domains.airplane.oracle import AirplaneOracle
 
@@ -302,6 +304,7 @@ def test_bad_uncertain_oracle_margin_is_a_config_error(kwargs, key):
     assert exc.value.key == key and "\n" not in str(exc.value)
 
 
+@pytest.mark.slow
 def test_a_condition_weight_list_of_the_wrong_length_stops_before_any_oracle_call(tmp_path):
     res = run("train.py", f"hydra.run.dir={tmp_path}", "domain.uncertain=[speed,gain,wind_x]",
               "detector.condition_weight=[1,0.1]")

@@ -68,6 +68,7 @@ def test_a_baseline_given_toils_answers_uses_each_it_can_and_counts_them(tmp_pat
     assert len(regressor_data) == 3 and calls == 4
 
 
+@pytest.mark.slow
 def test_supervised_makes_only_the_initial_oracle_calls(tmp_path):
     res = run("train.py", f"hydra.run.dir={tmp_path}", "algo=supervised", "n_train=3", "n_test=2", "n_val=2")
     assert res.returncode == 0, res.stderr[-3000:]
@@ -75,6 +76,7 @@ def test_supervised_makes_only_the_initial_oracle_calls(tmp_path):
     assert m["algo"] == "supervised" and m["oracle_calls"] == 3 and m["n_pairs"] == 3 * 20
 
 
+@pytest.mark.slow
 def test_dagger_labels_every_visited_state_with_an_oracle_call(tmp_path):
     res = run("train.py", f"hydra.run.dir={tmp_path}", "algo=dagger", "n_train=2", "n_test=2", "n_val=2",
               "algo.iterations=1", "max_steps=25")
@@ -88,6 +90,7 @@ def test_dagger_labels_every_visited_state_with_an_oracle_call(tmp_path):
     assert m["n_pairs"] == 2 * 20 + (m["oracle_calls"] - 2 - m["oracle_failures"])
 
 
+@pytest.mark.slow
 def test_dagger_rolls_out_a_random_subset_of_tasks_when_asked(tmp_path):
     common = ["algo=dagger", "n_train=4", "n_test=1", "n_val=1", "algo.iterations=1", "max_steps=25"]
     res = run("train.py", f"hydra.run.dir={tmp_path / 'one'}", *common, "algo.tasks_per_iteration=1")
@@ -134,11 +137,13 @@ def test_benchmark_writes_tables_json_and_figure(tmp_path):
         np.testing.assert_array_equal(s, speeds[0])
 
 
+@pytest.mark.slow
 def test_benchmark_rejects_algo_override(tmp_path):
     res = run("benchmark.py", f"hydra.run.dir={tmp_path}", "algo=toil")
     assert res.returncode == 2 and "benchmark_algos" in res.stderr
 
 
+@pytest.mark.slow
 def test_a_rows_config_error_is_one_line_and_exit_2(tmp_path):
     """A key an algorithm checks itself (a condition-weight list of the wrong length, refused by
     TOIL before its first oracle call) stops a benchmark as train.py stops: no traceback."""

@@ -95,6 +95,7 @@ def test_budget_figure_is_log_x_with_one_line_and_interval_per_algorithm(tmp_pat
     (["budget_grid=[0,2]"], "budget_grid"),
     (["algo=toil"], "budget_algos"),
 ])
+@pytest.mark.slow
 def test_budget_rejects_bad_arguments_before_any_oracle_call(tmp_path, args, message):
     res = run(f"hydra.run.dir={tmp_path}", *args, timeout=120)
     assert res.returncode == 2 and message in res.stderr, res.stderr[-2000:]

@@ -25,6 +25,7 @@ def toil_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_train_writes_the_output_contract(toil_run):
     m = json.loads((toil_run / "metrics.json").read_text())
     for key in ("algo", "domain", "setting", "learner", "success_rate", "n_test", "generation_time_s",
@@ -90,6 +91,7 @@ def test_outside_checker_agrees_with_every_verdict(toil_run):
     assert "4/4 verdicts agree" in res.stdout
 
 
+@pytest.mark.slow
 def test_evaluate_reloads_the_generator(toil_run, tmp_path):
     res = run("evaluate.py", f"run_dir={toil_run}", "n_test=3", "seed=7", f"out_dir={tmp_path}")
     assert res.returncode == 0, res.stderr[-2000:]
@@ -101,6 +103,7 @@ def test_evaluate_reloads_the_generator(toil_run, tmp_path):
     np.testing.assert_array_equal(a["states"], b["states"])
 
 
+@pytest.mark.slow
 def test_evaluate_rejects_tampered_and_truncated_generators(toil_run, tmp_path):
     import shutil
 
@@ -113,6 +116,7 @@ def test_evaluate_rejects_tampered_and_truncated_generators(toil_run, tmp_path):
     assert len(res.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_trajopt_runs_and_counts_online_calls(tmp_path):
     res = run("train.py", f"hydra.run.dir={tmp_path}", "algo=trajopt", "n_test=3")
     assert res.returncode == 0, res.stderr[-3000:]

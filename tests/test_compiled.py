@@ -50,6 +50,7 @@ def learner(request):
 
 
 @pytest.mark.parametrize("detector", sorted(DETECTORS))
+@pytest.mark.slow
 def test_compiled_act_equals_reference_act(airplane, small_trajectories, learner, detector):
     gen = make_generator(airplane, small_trajectories, SPECS[learner], DETECTORS[detector])
     assert gen.compiled_policy is not None  # the airplane opts in (domains/airplane/hot_path.py)
@@ -75,6 +76,7 @@ def test_pruning_never_changes_the_pick_even_when_every_controller_is_far(airpla
             assert tuple(sel[:3]) == tuple(ref[:3]) and abs(dt - dt_ref) <= 1e-12
 
 
+@pytest.mark.slow
 def test_act_batch_rows_equal_single_acts(airplane, small_trajectories, learner):
     gen = make_generator(airplane, small_trajectories, SPECS[learner])
     probes = probe_states(gen, 50, seed=1)
@@ -211,6 +213,7 @@ def test_the_kernels_ball_clip_is_the_specs_in_several_dimensions():
 
 @pytest.mark.parametrize("learner_name", ["tvlqr", "mlp"])
 @pytest.mark.parametrize("index", [False, True])
+@pytest.mark.slow
 def test_the_direct_step_equals_the_dispatched_one(airplane, small_trajectories, learner_name, index):
     """`CompiledPolicy.act` passes one `StepTables` to its compiled specialization, called without
     the dispatcher: the same (u, dt, controller, covered, knot) as `act_one` on the tables' tuples,

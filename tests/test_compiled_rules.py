@@ -55,6 +55,7 @@ def forest_generator(domain, trajectories, rule):
 
 @pytest.mark.parametrize("rule", [HAND, SelectionRule(sticky=True, progress=True),
                                   SelectionRule(fallback="nearest_knot")])
+@pytest.mark.slow
 def test_the_hands_rule_runs_compiled_as_on_the_reference(domain, plans3, rule):
     gen = forest_generator(domain, plans3, rule)
     ref = gen.with_compiled(False)

@@ -72,6 +72,7 @@ def test_each_domains_default_oracle_serves_it(domain_name):
 
 
 @pytest.mark.parametrize("option", GROUPS["oracle"])
+@pytest.mark.slow
 def test_an_oracle_on_a_domain_it_does_not_serve_is_refused_naming_the_valid_ones(option):
     served = set(served_domains(option))
     others = [d for d in DOMAINS if d not in served]

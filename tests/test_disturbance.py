@@ -323,6 +323,7 @@ def test_checker_replays_a_disturbed_hand_rollout(tmp_path):
 
 
 # -- robustness.py end to end ---------------------------------------------------------------------
+@pytest.mark.slow
 def test_robustness_end_to_end_tiny(tmp_path):
     run = tmp_path / "rob"
     out = run_script("robustness.py", "n_train=2", "n_test=3", "n_val=2", "algo.max_passes=0", "robustness.levels=[0,1]",

@@ -109,6 +109,7 @@ def probe_states(gen, n=60, seed=0):
     return out
 
 
+@pytest.mark.slow
 def test_a_generator_selects_with_it_on_the_compiled_path_and_saves_and_loads_it(airplane, small_trajectories,
                                                                                  tmp_path):
     gen = make_generator(airplane, small_trajectories, EnsembleDisagreement(**SMALL))

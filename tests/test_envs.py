@@ -222,6 +222,7 @@ def test_sb3_row_trains_evaluates_and_saves_its_curve(agent, tmp_path):
     np.testing.assert_array_equal(saved["params"], np.stack([t.params for t in tasks]))
 
 
+@pytest.mark.slow
 def test_sb3_row_refuses_an_unknown_agent_in_one_line(tmp_path):
     out = run_script("train.py", "algo=sb3", "algo.agent=PPO2", f"hydra.run.dir={tmp_path}", timeout=300)
     line = one_error_line(out)

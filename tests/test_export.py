@@ -68,6 +68,7 @@ def rollout_states(gen, tmp_path, n_tasks=6):
 
 @pytest.mark.parametrize("detector", sorted(DETECTORS))
 @pytest.mark.parametrize("learner", sorted(SPECS))
+@pytest.mark.slow
 def test_onnx_equals_act_on_the_test_rollouts_states(airplane, small_trajectories, tmp_path, learner, detector):
     gen = make_generator(airplane, small_trajectories, SPECS[learner], DETECTORS[detector])
     X, C = rollout_states(gen, tmp_path)
@@ -100,6 +101,7 @@ def episodes_of(gen, tmp_path, n_tasks=6):
 
 @pytest.mark.parametrize("rule", sorted(RULES))
 @pytest.mark.parametrize("learner", ["tvlqr", "rf", "mlp"])
+@pytest.mark.slow
 def test_a_stateful_rule_exports_with_its_per_episode_state_as_input_and_output(airplane, small_trajectories,
                                                                                  tmp_path, learner, rule):
     gen = make_generator(airplane, small_trajectories, SPECS[learner], None).with_rule(RULES[rule])
@@ -137,6 +139,9 @@ assert np.abs(control - z['control']).max() <= 1e-5 and np.abs(duration - z['dur
 assert (controller == z['controller']).all()
 print('standalone ok', len(z['state']))
 """
+
+
+@pytest.mark.slow
 
 
 def test_exported_file_runs_in_a_fresh_onnxruntime_process_without_toil(airplane, small_trajectories, tmp_path):
@@ -196,6 +201,7 @@ def export_cli(*args):
     return run_script("export.py", *args, timeout=300)
 
 
+@pytest.mark.slow
 def test_export_script_writes_the_file_and_checks_parity_on_the_run_rollouts(airplane, small_trajectories,
                                                                              tmp_path):
     gen = make_generator(airplane, small_trajectories, SPECS["tvlqr"])
@@ -213,6 +219,7 @@ def test_export_script_writes_the_file_and_checks_parity_on_the_run_rollouts(air
     assert (run_dir / "generator_usage.py").is_file()
 
 
+@pytest.mark.slow
 def test_export_script_refuses_identify_with_exit_2(airplane, small_trajectories, tmp_path):
     gen = make_generator(airplane, small_trajectories, SPECS["tvlqr"]).with_rule(SelectionRule(identify="plan"))
     run_dir = run_dir_with(gen, tmp_path)

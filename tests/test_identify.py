@@ -58,6 +58,7 @@ def test_plans_are_the_controllers_sharing_a_control_sequence(open_sky):
 
 
 @pytest.mark.parametrize("true_member", [0, 1, 2])
+@pytest.mark.slow
 def test_the_member_whose_gain_the_state_shows_is_used_after_the_first_step(open_sky, true_member):
     gen = generator(open_sky, IDENTIFY)
     task = Task(params=np.array([15.0, GAINS[true_member]]), condition=np.array([1.0]))
@@ -172,6 +173,7 @@ def test_tiny_partial_run_with_identify_is_checked_from_outside_and_reloads(tmp_
 
 
 @pytest.mark.parametrize("loop", [["algo.max_passes=5"], ["algo.coverage=adaptive"]])  # the rest: the truth table below
+@pytest.mark.slow
 def test_identify_with_a_coverage_loop_calling_mid_rollout_is_refused_before_any_oracle_call(tmp_path, loop):
     """The paper's loop (the partial airplane's default turns it off: algo.max_passes=0) and the adaptive loop calling from an
     uncovered state add plans that start mid-rollout, which a rollout's identification never

@@ -172,6 +172,7 @@ def test_com_margin_neighbours_are_further_out_and_higher_within_the_clip(domain
     assert samples.shape == (3, 5) and np.array_equal(samples[0], task.params)
 
 
+@pytest.mark.slow
 def test_com_margin_plan_holds_for_its_neighbours_and_keeps_the_true_states(domain):
     """A plan solved with com_margin reaches the goal under the harder neighbours too; its knot
     states, params and condition are the true alpha's (the controller tracks the true path)."""
@@ -317,6 +318,7 @@ def test_bandwidth_candidates_come_from_the_config_else_the_domain():
         {2.0 if c == "median" else c for c in DEFAULT_CANDIDATES})
 
 
+@pytest.mark.slow
 def test_robust_plan_carries_its_states_under_every_sample_and_toil_fits_one_controller_each(domain):
     """A robust plan's rollout under the task's true COM follows one of its local controllers exactly."""
     from domains.manip.oracle import ManipCMAOracle

@@ -260,6 +260,7 @@ def test_oracle_draw_options_on_the_command_line_are_one_line_and_exit_2(tmp_pat
     assert "oracle.disturbance_draws" in one_error_line(out)
 
 
+@pytest.mark.slow
 def test_robustness_refuses_a_registered_table_where_the_domain_cannot_register(tmp_path):
     out = run_script("robustness.py", "robustness.methods=[toil,nearest_registered]", "n_train=1", "n_test=1",
                      f"hydra.run.dir={tmp_path}/run")

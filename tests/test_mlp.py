@@ -128,6 +128,7 @@ def test_cuda_where_there_is_none_is_a_config_error_naming_it():
         MLPEnsemble(max_iter=5, device="cuda").fit(*data())
 
 
+@pytest.mark.slow
 def test_train_with_learner_device_cuda_exits_2_where_there_is_none(tmp_path):
     import subprocess
     import sys

@@ -31,6 +31,7 @@ def test_sample_subsets_drop_the_most_sluggish_gain_first(airplane):
     assert [s.tolist() for s in strict.sample_subsets(samples)] == [[0, 1, 2, 3, 4]]
 
 
+@pytest.mark.slow
 def test_no_plan_for_every_sample_falls_back_to_the_rest_and_names_the_dropped(airplane, dropping_oracle):
     # a gain of 0.03 cannot turn the plane around the first obstacle: no shared plan exists
     task = _task([1.0, 0.03, 1.1], true_index=0)
@@ -46,6 +47,7 @@ def test_no_plan_for_every_sample_falls_back_to_the_rest_and_names_the_dropped(a
     assert [p.params[1] for p in parts] == [1.0, 1.1]
 
 
+@pytest.mark.slow
 def test_without_the_fallback_the_same_task_is_a_failure(airplane):
     strict = AirplaneOracle(airplane, robust_samples=3, n_retries=0, robust_max_iter=150)
     result = strict.solve(airplane.x0, _task([1.0, 0.03, 1.1]))

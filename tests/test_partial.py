@@ -98,6 +98,7 @@ def test_setting_decides_tasks_and_feedback_parameters(airplane):
 
 
 # -- the robust oracle ----------------------------------------------------------------------------
+@pytest.mark.slow
 def test_robust_plan_shares_controls_and_succeeds_on_every_sample(airplane, robust_oracle, partial_tasks):
     task = partial_tasks[0]
     traj = robust_oracle.solve(airplane.x0, task)
@@ -114,12 +115,14 @@ def test_robust_plan_shares_controls_and_succeeds_on_every_sample(airplane, robu
     np.testing.assert_array_equal(traj.condition, task.condition)
 
 
+@pytest.mark.slow
 def test_robust_nlp_is_built_once_and_reused(airplane, robust_oracle, partial_tasks):
     problem = robust_oracle.robust_problem(3)
     robust_oracle.solve(np.array([-1.0, 10.0, 0.1, 0.0]), partial_tasks[1])
     assert robust_oracle.robust_problem(3) is problem
 
 
+@pytest.mark.slow
 def test_robust_plan_that_fails_a_sample_when_resimulated_is_a_failure(airplane, partial_tasks):
     from domains.airplane.domain import AirplaneDomain
 
@@ -132,6 +135,7 @@ def test_robust_plan_that_fails_a_sample_when_resimulated_is_a_failure(airplane,
     assert "fail on sample" in result.reason and "collision" in result.reason
 
 
+@pytest.mark.slow
 def test_infeasible_robust_problem_is_a_failure(airplane, partial_tasks):
     tight = AirplaneOracle(airplane, time_bounds=(0.1, 0.2), n_retries=0, robust_samples=3)
     result = tight.solve(airplane.x0, partial_tasks[0])

@@ -51,6 +51,7 @@ def entity_chunks(path, entity):
             if str(c.entity_path) == "/" + entity]
 
 
+@pytest.mark.slow
 def test_recording_has_selected_controller_and_mmd_as_the_rollout_recorded_them(recorded_run, reloaded):
     from toil.recording import read_scalars, rollout_entity
     from toil.rollout import generator_policy, rollout
@@ -138,6 +139,7 @@ def _saved_rollout(saved, i, **changes):
     return Rollout(**{**fields, **changes})
 
 
+@pytest.mark.slow
 def test_logging_off_writes_no_recording_and_never_imports_rerun(tmp_path):
     code = (
         "import sys; from pathlib import Path\n"
@@ -153,6 +155,7 @@ def test_logging_off_writes_no_recording_and_never_imports_rerun(tmp_path):
     assert (tmp_path / "metrics.json").is_file() and not (tmp_path / "rollouts.rrd").exists()
 
 
+@pytest.mark.slow
 def test_plot_writes_figure1_and_mmd_pngs(recorded_run):
     import matplotlib.image
 

@@ -75,6 +75,7 @@ def test_recovery_needs_disturbances_restarts_and_progress(domain):
     RecoveryOptions().check_domain(AirplaneDomain(), SelectionRule())  # off: nothing needed
 
 
+@pytest.mark.slow
 def test_a_bad_recovery_key_on_the_command_line_is_one_line_and_exit_2(tmp_path):
     out = run_script("train.py", "algo.recovery.draws=1", f"hydra.run.dir={tmp_path}")
     assert out.returncode == 2 and one_error_line(out) and "algo.recovery.draws=1" in out.stderr
@@ -179,6 +180,7 @@ def test_recovery_plans_are_saved_with_the_generator(domain, short_library, tmp_
 
 
 # -- phase 4 in a tiny run ---------------------------------------------------------------------
+@pytest.mark.slow
 def test_the_recovery_phase_runs_disturbed_rollouts_and_keeps_its_plans(tmp_path):
     out = run_script("train.py", "experiment=manip_ci", "algo.recovery.draws=2", "algo.recovery.level=3.0",
                      "max_steps=20", f"hydra.run.dir={tmp_path}", timeout=600)

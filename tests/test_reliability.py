@@ -70,6 +70,7 @@ def test_sigkill_then_resume_redoes_no_saved_oracle_call(tmp_path, airplane):
     same_controls(killed, fresh, airplane)
 
 
+@pytest.mark.slow
 def test_resume_that_asks_different_questions_is_refused(tmp_path):
     run_dir = tmp_path / "run"
     assert train(f"hydra.run.dir={run_dir}", "n_train=3", "n_val=2", "n_test=2").returncode == 0
@@ -85,6 +86,7 @@ def test_resume_takes_no_other_arguments(tmp_path):
     assert res.returncode == 2 and "takes no other arguments" in res.stderr
 
 
+@pytest.mark.slow
 def test_injected_oracle_faults_are_counted_and_training_completes(tmp_path):
     # every 3rd call raises: the first call answered, so the errors are counted and the run goes on
     res = train(f"hydra.run.dir={tmp_path}", "n_train=7", "n_val=3", "n_test=3", "inject_oracle_failures=3")
@@ -100,6 +102,7 @@ def test_injected_oracle_faults_are_counted_and_training_completes(tmp_path):
 
 
 @pytest.mark.parametrize("algo", ["trajopt", "toil"])
+@pytest.mark.slow
 def test_an_oracle_that_raises_on_its_first_calls_stops_the_run_with_one_line_and_exit_2(tmp_path, algo):
     from toil.oracle_store import FATAL_FIRST_ERRORS
 
@@ -117,6 +120,7 @@ def test_an_oracle_that_raises_on_its_first_calls_stops_the_run_with_one_line_an
     assert all(e["error"] == "RuntimeError" for e in saved)
 
 
+@pytest.mark.slow
 def test_a_short_run_whose_every_call_raised_stops_too(tmp_path):
     res = train(f"hydra.run.dir={tmp_path}", "algo=trajopt", "n_test=1", "inject_oracle_failures=1")
     assert res.returncode == 2 and "raised on each of its first 1 calls" in res.stderr, res.stderr[-3000:]
@@ -179,6 +183,7 @@ def test_per_call_time_limit_is_a_counted_failure(airplane):
     assert not result and "CpuTime" in result.reason
 
 
+@pytest.mark.slow
 def test_same_seed_gives_the_same_metrics_and_rollouts(tmp_path):
     runs = [tmp_path / "a", tmp_path / "b"]
     for d in runs:
@@ -192,6 +197,7 @@ def test_same_seed_gives_the_same_metrics_and_rollouts(tmp_path):
             np.testing.assert_array_equal(za[key], zb[key], err_msg=key)
 
 
+@pytest.mark.slow
 def test_evaluate_rejects_a_tampered_generator(tmp_path):
     run_dir = tmp_path / "run"
     assert train(f"hydra.run.dir={run_dir}", "n_train=3", "n_val=2", "n_test=2").returncode == 0
@@ -271,6 +277,7 @@ def test_a_batch_interrupted_part_way_keeps_every_result_already_computed(tmp_pa
     assert sorted(load_saved_calls(tmp_path / "oracle")) == [0, 1]
 
 
+@pytest.mark.slow
 def test_reuse_oracle_from_answers_identical_questions_and_charges_their_time(tmp_path, airplane):
     """An ablation reuses an earlier run's oracle answers: same calls, same result, time charged."""
     small = ["n_train=4", "n_val=2", "n_test=3", "algo.max_passes=1"]

@@ -31,7 +31,9 @@ TIMING_KEYS = {"training_time_s", "generation_time_s", "generation_time_median_s
 
 
 def env(stall_s=0.0, stall_from=0, **extra):
+    # the stalling oracle is the tests' own module: trusted by the caller, as a user trusts theirs
     out = {**os.environ, "PYTHONPATH": str(ROOT / "tests"), "TOIL_TEST_STALL_S": str(stall_s),
+           "TOIL_TRUSTED_MODULES": "stall_oracle",
            "TOIL_TEST_STALL_FROM": str(stall_from), **extra}
     return out
 
@@ -267,6 +269,7 @@ def test_the_lock_file_is_removed_when_its_run_ends_and_a_waiter_never_shares_it
         second.release()
 
 
+@pytest.mark.slow
 def test_a_new_run_into_a_directory_holding_a_run_is_refused_unless_resumed(tmp_path):
     run = tmp_path / "run"
     assert train(f"hydra.run.dir={run}", *TINY).returncode == 0
@@ -354,11 +357,12 @@ def test_a_garbled_failure_line_is_damage_a_cut_last_line_is_an_unfinished_call(
 
 # -- 4. every config group checked before any work ------------------------------------------------
 @pytest.mark.parametrize("args, named", [
-    (["parallel=processes", "parallel.n_workers=-3"], "invalid parallel.n_workers=-3: expected an integer >= 1"),
-    (["parallel=processes", "parallel.n_workers=0"], "invalid parallel.n_workers=0: expected an integer >= 1"),
+    (["parallel=processes", "parallel.n_workers=-3"], "invalid parallel.n_workers=-3: expected null or an integer >= 1"),
+    (["parallel=processes", "parallel.n_workers=0"], "invalid parallel.n_workers=0: expected null or an integer >= 1"),
     (["parallel=ray", "parallel.address=ray://127.0.0.1:1"], "invalid parallel.address='ray://127.0.0.1:1': "
                                                              "cannot reach 127.0.0.1:1 within 3 s (Connection refused)"),
 ])
+@pytest.mark.slow
 def test_a_bad_parallel_group_is_one_line_before_any_work(tmp_path, args, named):
     t0 = time.time()
     res = train(f"hydra.run.dir={tmp_path / 'run'}", *TINY, *args)

@@ -96,6 +96,7 @@ def test_scaling_options_are_checked():
     (["domain=manip"], "domain.uncertain"),                        # a domain without the option
     (["detector.condition_weight=[1,0.1]", "scaling.ks=[2,3]"], "(3 here)"),  # fits k = 2 only
 ])
+@pytest.mark.slow
 def test_scaling_rejects_bad_arguments_before_any_oracle_call(tmp_path, args, message):
     res = run(f"hydra.run.dir={tmp_path}", *args, timeout=120)
     assert res.returncode == 2 and message in res.stderr, res.stderr[-2000:]

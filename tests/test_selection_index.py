@@ -62,6 +62,7 @@ def tables_and_index(plans, detector, leaf_size=4):
 @pytest.mark.parametrize("detector", ["mmd", "knn1", "knn3"])
 @pytest.mark.parametrize("K, d, duplicates, leaf_size", [(1, 2, 0, 4), (3, 3, 1, 1), (40, 3, 8, 4), (300, 5, 40, 4),
                                                          (300, 2, 0, 16)])
+@pytest.mark.slow
 def test_indexed_selection_equals_brute_force_on_random_libraries(detector, K, d, duplicates, leaf_size):
     rng = np.random.default_rng(K * 10 + d)
     plans = random_library(rng, K, d, duplicates=duplicates)
@@ -76,6 +77,7 @@ def test_indexed_selection_equals_brute_force_on_random_libraries(detector, K, d
 
 
 @pytest.mark.parametrize("rule", RULES)
+@pytest.mark.slow
 def test_indexed_rule_step_equals_brute_force(rule):
     rng = np.random.default_rng(5)
     plans = random_library(rng, 120, 3, duplicates=20)
@@ -89,6 +91,9 @@ def test_indexed_rule_step_equals_brute_force(rule):
         got = compiled.rule_step(q, prev, prev_knot, flags, sel, (), 2, 1, box, idx)
         ref = compiled.rule_step(q, prev, prev_knot, flags, sel, (), 2, 1, box, ())
         assert got[:3] == ref[:3]
+
+
+@pytest.mark.slow
 
 
 def test_exact_ties_resolve_to_the_lowest_index():
@@ -158,6 +163,9 @@ def test_the_float32_boxes_hold_every_knot_of_their_nodes():
     assert index.hull.dtype == np.float32 and index.hull.shape == (len(index.nodes), 3, 2)
 
 
+@pytest.mark.slow
+
+
 def test_a_wrong_index_is_caught_on_probes_and_the_brute_force_kept(airplane, small_trajectories, monkeypatch, caplog):
     gen = airplane_library(airplane, small_trajectories, copies=3)
     monkeypatch.setattr(compiled, "INDEX_MIN_CONTROLLERS", 1)
@@ -211,6 +219,7 @@ def probe_states(gen, n, seed=0):
     return out
 
 
+@pytest.mark.slow
 def test_compiled_path_with_the_index_acts_exactly_as_brute_force_and_reference(airplane, small_trajectories,
                                                                                  monkeypatch):
     monkeypatch.setattr(compiled, "INDEX_MIN_CONTROLLERS", 20)
@@ -249,6 +258,7 @@ def test_the_index_is_used_from_the_crossover_on(airplane, small_trajectories, m
 
 @pytest.mark.parametrize("rule", [SelectionRule(sticky=True, progress=True, knot_query=True),
                                   SelectionRule(fallback="nearest_knot")])
+@pytest.mark.slow
 def test_stateful_rules_with_the_index_roll_out_as_the_reference(airplane, small_trajectories, monkeypatch, rule):
     monkeypatch.setattr(compiled, "INDEX_MIN_CONTROLLERS", 20)
     spec = ControllerSpec("rf", RandomForest(3, bootstrap=False), True)

@@ -56,6 +56,7 @@ def test_evaluate_refuses_a_planted_target(tmp_path):
     assert not dst.exists()
 
 
+@pytest.mark.slow
 def test_export_refuses_a_planted_target(tmp_path):
     pytest.importorskip("onnx")
     run, _, dst = planted_run(tmp_path)
@@ -94,6 +95,7 @@ def test_resume_of_a_file_that_is_not_overrides_is_one_line(tmp_path):
     assert "overrides.yaml" in one_error_line(run_script("train.py", f"resume={run}", timeout=120))
 
 
+@pytest.mark.slow
 def test_reuse_oracle_from_refuses_a_planted_target(tmp_path):
     other, _, dst = planted_run(tmp_path, "other")
     (other / "oracle").mkdir()
@@ -155,6 +157,19 @@ def test_a_declared_plugin_is_trusted(monkeypatch):
     with pytest.raises(UntrustedConfig):  # a prefix of the name is not the module
         check_targets(OmegaConf.create({"domain": {"_target_": "my_robotics.Evil"}}), "x.yaml")
 
+
+
+def test_a_module_the_caller_names_is_trusted_and_only_it(monkeypatch):
+    from toil.run_config import TRUSTED_MODULES_ENV, UntrustedConfig, check_targets
+
+    cfg = OmegaConf.create({"oracle": {"_target_": "my_oracle.Solver"}})
+    monkeypatch.delenv(TRUSTED_MODULES_ENV, raising=False)
+    with pytest.raises(UntrustedConfig):
+        check_targets(cfg, "x.yaml")
+    monkeypatch.setenv(TRUSTED_MODULES_ENV, "other, my_oracle")
+    check_targets(cfg, "x.yaml")
+    with pytest.raises(UntrustedConfig, match="shutil.copyfile"):
+        check_targets(OmegaConf.create({"domain": {"_target_": "shutil.copyfile"}}), "x.yaml")
 
 
 def test_check_rollouts_on_a_damaged_rollouts_file_is_one_line(tmp_path):

@@ -193,6 +193,7 @@ def test_a_start_rating_is_saved_with_the_generator(domain, two_plans, tmp_path)
 
 
 # -- phase 4 in a tiny run ---------------------------------------------------------------------
+@pytest.mark.slow
 def test_the_rating_phase_rates_every_whole_plan_and_test_episodes_start_on_its_choice(tmp_path):
     """Disturbed test episodes in the start's frame: each starts on the rating's choice for its
     condition as step 0 sees it (turned into the frame of its own start)."""

@@ -10,6 +10,9 @@ installed plug-in declares in the `toil.plugins` entry-point group:
     [project.entry-points."toil.plugins"]
     my_robot = "my_robot_package"     # allows _target_: my_robot_package.<anything>
 
+Code of your own that is no installed package (a module on your PYTHONPATH) is trusted where the
+person running the command says so, never the directory: `TOIL_TRUSTED_MODULES=mod_a,mod_b`.
+
 Anything else is refused before anything is built (`UntrustedConfig`, a ConfigError: one
 line, exit 2). The files are YAML (OmegaConf), never pickle.
 """
@@ -22,6 +25,7 @@ from toil.errors import ConfigError
 
 PLUGIN_GROUP = "toil.plugins"
 PROJECT_PACKAGES = ("toil", "domains")
+TRUSTED_MODULES_ENV = "TOIL_TRUSTED_MODULES"  # the caller's own modules, comma-separated
 
 
 class UntrustedConfig(ConfigError):
@@ -29,11 +33,14 @@ class UntrustedConfig(ConfigError):
 
 
 def trusted_packages() -> tuple[str, ...]:
-    """The top modules a saved config may name: ours, and each declared plug-in's module."""
+    """The top modules a saved config may name: ours, each declared plug-in's module, and the
+    modules the caller names in TOIL_TRUSTED_MODULES."""
+    import os
     from importlib.metadata import entry_points
 
     plugins = tuple(ep.module for ep in entry_points(group=PLUGIN_GROUP))
-    return PROJECT_PACKAGES + plugins
+    own = tuple(m.strip() for m in os.environ.get(TRUSTED_MODULES_ENV, "").split(",") if m.strip())
+    return PROJECT_PACKAGES + plugins + own
 
 
 def _is_trusted(target: str, packages: tuple[str, ...]) -> bool:
